@@ -1,0 +1,907 @@
+//! The FMI 2.0 C entry points, generic over the model. [`crate::export_fmu!`] stamps
+//! them out as `#[no_mangle] extern "C"` functions in a model's cdylib.
+//!
+//! Every function here catches panics (none crosses the C boundary), checks its
+//! pointers, logs why it refuses a call, and returns fmi2Error rather than guessing.
+
+use crate::description;
+use crate::instance::{CallResult, Instance, Snapshot};
+use crate::logger::{Level, Logger};
+use crate::model::{Context, Log, Model, StepOutcome};
+use crate::state::Call;
+use fmi_sys::fmi2 as sys;
+use std::any::Any;
+use std::ffi::{c_char, CStr};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::PathBuf;
+
+pub use sys::{
+    fmi2Boolean, fmi2Byte, fmi2CallbackFunctions, fmi2Component, fmi2FMUstate, fmi2Integer,
+    fmi2Real, fmi2Status, fmi2StatusKind, fmi2String, fmi2Type, fmi2ValueReference,
+};
+
+const OK: fmi2Status = sys::fmi2Status_fmi2OK;
+const DISCARD: fmi2Status = sys::fmi2Status_fmi2Discard;
+const ERROR: fmi2Status = sys::fmi2Status_fmi2Error;
+
+fn panic_text(p: &(dyn Any + Send)) -> String {
+    if let Some(s) = p.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = p.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "unknown panic".into()
+    }
+}
+
+/// Run `f` on the instance behind `c`, turning errors and panics into a logged fmi2Error.
+fn with<M: Model>(
+    c: fmi2Component,
+    fname: &str,
+    f: impl FnOnce(&mut Instance<M>) -> CallResult<fmi2Status>,
+) -> fmi2Status {
+    if c.is_null() {
+        return ERROR;
+    }
+    let ptr = c as *mut Instance<M>;
+    // SAFETY: `c` was returned by our fmi2Instantiate and not yet freed (FMI contract).
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        let inst = unsafe { &mut *ptr };
+        inst.log.call(fname);
+        f(inst)
+    }));
+    let inst = unsafe { &mut *ptr };
+    match result {
+        Ok(Ok(status)) => status,
+        Ok(Err(msg)) => {
+            inst.log.error(&msg);
+            ERROR
+        }
+        Err(p) => {
+            inst.fail();
+            inst.log
+                .error(&format!("{fname}: internal error (panic): {}", panic_text(&*p)));
+            ERROR
+        }
+    }
+}
+
+/// Borrow a C array of `n` elements; null is refused unless `n` is 0.
+unsafe fn slice<'a, T>(p: *const T, n: usize, what: &str) -> CallResult<&'a [T]> {
+    if n == 0 {
+        Ok(&[])
+    } else if p.is_null() {
+        Err(format!("{what} is NULL"))
+    } else {
+        Ok(std::slice::from_raw_parts(p, n))
+    }
+}
+
+unsafe fn slice_mut<'a, T>(p: *mut T, n: usize, what: &str) -> CallResult<&'a mut [T]> {
+    if n == 0 {
+        Ok(&mut [])
+    } else if p.is_null() {
+        Err(format!("{what} is NULL"))
+    } else {
+        Ok(std::slice::from_raw_parts_mut(p, n))
+    }
+}
+
+unsafe fn string(p: fmi2String) -> Option<String> {
+    if p.is_null() {
+        None
+    } else {
+        Some(CStr::from_ptr(p).to_string_lossy().into_owned())
+    }
+}
+
+/// `file:///path/resources` (or `file:/path`) to a path; None if absent or not a file URI.
+fn resource_dir(uri: Option<&str>) -> Option<PathBuf> {
+    let uri = uri?;
+    url::Url::parse(uri).ok()?.to_file_path().ok()
+}
+
+pub fn get_types_platform() -> *const c_char {
+    c"default".as_ptr()
+}
+
+pub fn get_version() -> *const c_char {
+    c"2.0".as_ptr()
+}
+
+/// fmi2Instantiate: NULL (with a log line) unless the GUID matches and the type is CS.
+///
+/// # Safety
+/// Pointers as the FMI 2.0 standard defines them.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn instantiate<M: Model>(
+    instance_name: fmi2String,
+    fmu_type: fmi2Type,
+    guid: fmi2String,
+    resource_location: fmi2String,
+    functions: *const fmi2CallbackFunctions,
+    _visible: fmi2Boolean,
+    logging_on: fmi2Boolean,
+) -> fmi2Component {
+    if functions.is_null() {
+        return std::ptr::null_mut();
+    }
+    let result = catch_unwind(AssertUnwindSafe(|| {
+        let cb = &*functions;
+        let name = string(instance_name).unwrap_or_default();
+        let log = Logger::new(cb.logger, cb.componentEnvironment, &name, logging_on != 0);
+        if name.is_empty() {
+            log.error("fmi2Instantiate: instanceName is NULL or empty");
+            return std::ptr::null_mut();
+        }
+        if fmu_type != sys::fmi2Type_fmi2CoSimulation {
+            log.error(&format!(
+                "fmi2Instantiate: {} supports Co-Simulation only, not fmuType {fmu_type}",
+                M::MODEL_IDENTIFIER
+            ));
+            return std::ptr::null_mut();
+        }
+        let expected = description::guid::<M>();
+        let given = string(guid).unwrap_or_default();
+        if given != expected {
+            log.error(&format!(
+                "fmi2Instantiate: GUID {given:?} does not match this binary's {expected}"
+            ));
+            return std::ptr::null_mut();
+        }
+        let uri = string(resource_location);
+        let ctx = Context {
+            instance_name: name,
+            resource_dir: resource_dir(uri.as_deref()),
+        };
+        if uri.is_some() && ctx.resource_dir.is_none() {
+            log.warning(&format!(
+                "fmi2Instantiate: fmuResourceLocation {:?} is not a file URI; no resources",
+                uri.unwrap_or_default()
+            ));
+        }
+        match Instance::<M>::new(ctx, log, expected) {
+            Ok(inst) => {
+                inst.log.event("instantiated");
+                Box::into_raw(Box::new(inst)) as fmi2Component
+            }
+            Err(e) => {
+                // The logger went into the failed instance; make a fresh one to report.
+                let log = Logger::new(cb.logger, cb.componentEnvironment, "?", true);
+                log.error(&format!("fmi2Instantiate: {e}"));
+                std::ptr::null_mut()
+            }
+        }
+    }));
+    result.unwrap_or(std::ptr::null_mut())
+}
+
+/// # Safety
+/// `c` from fmi2Instantiate, not used afterwards.
+pub unsafe fn free_instance<M: Model>(c: fmi2Component) {
+    if c.is_null() {
+        return;
+    }
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        let inst = Box::from_raw(c as *mut Instance<M>);
+        if let Err(e) = inst.check(Call::FreeInstance, "fmi2FreeInstance") {
+            inst.log.log(Level::Warning, "logStatusWarning", &e);
+        }
+        drop(inst);
+    }));
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn set_debug_logging<M: Model>(
+    c: fmi2Component,
+    on: fmi2Boolean,
+    n: usize,
+    categories: *const fmi2String,
+) -> fmi2Status {
+    with::<M>(c, "fmi2SetDebugLogging", |inst| {
+        inst.check(Call::SetDebugLogging, "fmi2SetDebugLogging")?;
+        let cats = slice(categories, n, "fmi2SetDebugLogging: categories")?;
+        let mut names = Vec::with_capacity(n);
+        for &p in cats {
+            names.push(string(p).ok_or("fmi2SetDebugLogging: a category is NULL")?);
+        }
+        inst.log
+            .set_debug_logging(on != 0, &names)
+            .map_err(|e| format!("fmi2SetDebugLogging: {e}"))?;
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn setup_experiment<M: Model>(
+    c: fmi2Component,
+    _tolerance_defined: fmi2Boolean,
+    _tolerance: fmi2Real,
+    start: fmi2Real,
+    stop_defined: fmi2Boolean,
+    stop: fmi2Real,
+) -> fmi2Status {
+    with::<M>(c, "fmi2SetupExperiment", |inst| {
+        inst.setup_experiment(start, (stop_defined != 0).then_some(stop))?;
+        Ok(OK)
+    })
+}
+
+macro_rules! simple {
+    ($(#[$doc:meta])* $fn_name:ident, $c_name:literal, $method:ident) => {
+        $(#[$doc])*
+        /// # Safety
+        /// `c` from fmi2Instantiate.
+        pub unsafe fn $fn_name<M: Model>(c: fmi2Component) -> fmi2Status {
+            with::<M>(c, $c_name, |inst| {
+                inst.$method()?;
+                Ok(OK)
+            })
+        }
+    };
+}
+
+simple!(enter_initialization_mode, "fmi2EnterInitializationMode", enter_initialization_mode);
+simple!(exit_initialization_mode, "fmi2ExitInitializationMode", exit_initialization_mode);
+simple!(terminate, "fmi2Terminate", terminate);
+simple!(reset, "fmi2Reset", reset);
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn get_real<M: Model>(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    n: usize,
+    value: *mut fmi2Real,
+) -> fmi2Status {
+    with::<M>(c, "fmi2GetReal", |inst| {
+        let vr = slice(vr, n, "fmi2GetReal: vr[]")?;
+        let out = slice_mut(value, n, "fmi2GetReal: value[]")?;
+        inst.get_real(vr, out)?;
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn get_integer<M: Model>(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    n: usize,
+    value: *mut fmi2Integer,
+) -> fmi2Status {
+    with::<M>(c, "fmi2GetInteger", |inst| {
+        let vr = slice(vr, n, "fmi2GetInteger: vr[]")?;
+        let out = slice_mut(value, n, "fmi2GetInteger: value[]")?;
+        inst.get_integer(vr, out)?;
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn get_boolean<M: Model>(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    n: usize,
+    value: *mut fmi2Boolean,
+) -> fmi2Status {
+    with::<M>(c, "fmi2GetBoolean", |inst| {
+        let vr = slice(vr, n, "fmi2GetBoolean: vr[]")?;
+        let out = slice_mut(value, n, "fmi2GetBoolean: value[]")?;
+        let mut b = vec![false; n];
+        inst.get_boolean(vr, &mut b)?;
+        for (o, b) in out.iter_mut().zip(b) {
+            *o = b as fmi2Boolean;
+        }
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn get_string<M: Model>(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    n: usize,
+    value: *mut fmi2String,
+) -> fmi2Status {
+    with::<M>(c, "fmi2GetString", |inst| {
+        let vr = slice(vr, n, "fmi2GetString: vr[]")?;
+        let out = slice_mut(value, n, "fmi2GetString: value[]")?;
+        let strings = inst.get_string(vr)?;
+        for (o, s) in out.iter_mut().zip(strings) {
+            *o = s.as_ptr();
+        }
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn set_real<M: Model>(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    n: usize,
+    value: *const fmi2Real,
+) -> fmi2Status {
+    with::<M>(c, "fmi2SetReal", |inst| {
+        let vr = slice(vr, n, "fmi2SetReal: vr[]")?;
+        let v = slice(value, n, "fmi2SetReal: value[]")?;
+        inst.set_real(vr, v)?;
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn set_integer<M: Model>(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    n: usize,
+    value: *const fmi2Integer,
+) -> fmi2Status {
+    with::<M>(c, "fmi2SetInteger", |inst| {
+        let vr = slice(vr, n, "fmi2SetInteger: vr[]")?;
+        let v = slice(value, n, "fmi2SetInteger: value[]")?;
+        inst.set_integer(vr, v)?;
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn set_boolean<M: Model>(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    n: usize,
+    value: *const fmi2Boolean,
+) -> fmi2Status {
+    with::<M>(c, "fmi2SetBoolean", |inst| {
+        let vr = slice(vr, n, "fmi2SetBoolean: vr[]")?;
+        let v: Vec<bool> = slice(value, n, "fmi2SetBoolean: value[]")?
+            .iter()
+            .map(|&b| b != 0)
+            .collect();
+        inst.set_boolean(vr, &v)?;
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn set_string<M: Model>(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    n: usize,
+    value: *const fmi2String,
+) -> fmi2Status {
+    with::<M>(c, "fmi2SetString", |inst| {
+        let vr = slice(vr, n, "fmi2SetString: vr[]")?;
+        let mut v = Vec::with_capacity(n);
+        for &p in slice(value, n, "fmi2SetString: value[]")? {
+            v.push(string(p).ok_or("fmi2SetString: a value is NULL")?);
+        }
+        inst.set_string(vr, &v)?;
+        Ok(OK)
+    })
+}
+
+/// A snapshot behind an fmi2FMUstate pointer, checked to be one of ours.
+unsafe fn snapshot_ref<'a, M: Model>(s: fmi2FMUstate, fname: &str) -> CallResult<&'a mut Snapshot<M>> {
+    if s.is_null() {
+        return Err(format!("{fname}: FMUstate is NULL"));
+    }
+    let snap = &mut *(s as *mut Snapshot<M>);
+    if !snap.is_valid() {
+        return Err(format!("{fname}: FMUstate was not made by this FMU"));
+    }
+    Ok(snap)
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn get_fmu_state<M: Model>(c: fmi2Component, state: *mut fmi2FMUstate) -> fmi2Status {
+    with::<M>(c, "fmi2GetFMUstate", |inst| {
+        inst.check(Call::FmuState, "fmi2GetFMUstate")?;
+        if state.is_null() {
+            return Err("fmi2GetFMUstate: FMUstate* is NULL".into());
+        }
+        let snap = inst.snapshot();
+        if (*state).is_null() {
+            *state = Box::into_raw(Box::new(snap)) as fmi2FMUstate;
+        } else {
+            *snapshot_ref::<M>(*state, "fmi2GetFMUstate")? = snap;
+        }
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn set_fmu_state<M: Model>(c: fmi2Component, state: fmi2FMUstate) -> fmi2Status {
+    with::<M>(c, "fmi2SetFMUstate", |inst| {
+        inst.check(Call::FmuState, "fmi2SetFMUstate")?;
+        let snap = snapshot_ref::<M>(state, "fmi2SetFMUstate")?;
+        inst.restore(snap);
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn free_fmu_state<M: Model>(c: fmi2Component, state: *mut fmi2FMUstate) -> fmi2Status {
+    with::<M>(c, "fmi2FreeFMUstate", |inst| {
+        inst.check(Call::FmuState, "fmi2FreeFMUstate")?;
+        if state.is_null() || (*state).is_null() {
+            return Ok(OK);
+        }
+        snapshot_ref::<M>(*state, "fmi2FreeFMUstate")?;
+        drop(Box::from_raw(*state as *mut Snapshot<M>));
+        *state = std::ptr::null_mut();
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn serialized_fmu_state_size<M: Model>(
+    c: fmi2Component,
+    state: fmi2FMUstate,
+    size: *mut usize,
+) -> fmi2Status {
+    with::<M>(c, "fmi2SerializedFMUstateSize", |inst| {
+        inst.check(Call::FmuState, "fmi2SerializedFMUstateSize")?;
+        if size.is_null() {
+            return Err("fmi2SerializedFMUstateSize: size is NULL".into());
+        }
+        let snap = snapshot_ref::<M>(state, "fmi2SerializedFMUstateSize")?;
+        *size = inst.serialize(snap)?.len();
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn serialize_fmu_state<M: Model>(
+    c: fmi2Component,
+    state: fmi2FMUstate,
+    buffer: *mut fmi2Byte,
+    size: usize,
+) -> fmi2Status {
+    with::<M>(c, "fmi2SerializeFMUstate", |inst| {
+        inst.check(Call::FmuState, "fmi2SerializeFMUstate")?;
+        let snap = snapshot_ref::<M>(state, "fmi2SerializeFMUstate")?;
+        let bytes = inst.serialize(snap)?;
+        if size != bytes.len() {
+            return Err(format!(
+                "fmi2SerializeFMUstate: buffer has {size} bytes, the state needs {} \
+                 (ask fmi2SerializedFMUstateSize)",
+                bytes.len()
+            ));
+        }
+        let out = slice_mut(buffer as *mut u8, size, "fmi2SerializeFMUstate: buffer")?;
+        out.copy_from_slice(&bytes);
+        Ok(OK)
+    })
+}
+
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn deserialize_fmu_state<M: Model>(
+    c: fmi2Component,
+    buffer: *const fmi2Byte,
+    size: usize,
+    state: *mut fmi2FMUstate,
+) -> fmi2Status {
+    with::<M>(c, "fmi2DeSerializeFMUstate", |inst| {
+        inst.check(Call::FmuState, "fmi2DeSerializeFMUstate")?;
+        if state.is_null() {
+            return Err("fmi2DeSerializeFMUstate: FMUstate* is NULL".into());
+        }
+        let bytes = slice(buffer as *const u8, size, "fmi2DeSerializeFMUstate: buffer")?;
+        let snap = inst.deserialize(bytes)?;
+        if (*state).is_null() {
+            *state = Box::into_raw(Box::new(snap)) as fmi2FMUstate;
+        } else {
+            *snapshot_ref::<M>(*state, "fmi2DeSerializeFMUstate")? = snap;
+        }
+        Ok(OK)
+    })
+}
+
+/// Not provided (providesDirectionalDerivative = false): a logged fmi2Error.
+///
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn get_directional_derivative<M: Model>(c: fmi2Component) -> fmi2Status {
+    with::<M>(c, "fmi2GetDirectionalDerivative", |inst| {
+        inst.check(Call::GetDirectionalDerivative, "fmi2GetDirectionalDerivative")?;
+        Err(format!(
+            "fmi2GetDirectionalDerivative: {} does not provide directional derivatives \
+             (providesDirectionalDerivative=false)",
+            M::MODEL_IDENTIFIER
+        ))
+    })
+}
+
+/// Not supported (canInterpolateInputs = false): a logged fmi2Error.
+///
+/// # Safety
+/// `c` from fmi2Instantiate.
+pub unsafe fn set_real_input_derivatives<M: Model>(c: fmi2Component) -> fmi2Status {
+    with::<M>(c, "fmi2SetRealInputDerivatives", |inst| {
+        inst.check(Call::SetRealInputDerivatives, "fmi2SetRealInputDerivatives")?;
+        Err("fmi2SetRealInputDerivatives: this FMU cannot interpolate inputs \
+             (canInterpolateInputs=false)"
+            .into())
+    })
+}
+
+/// Not supported (maxOutputDerivativeOrder = 0): a logged fmi2Error.
+///
+/// # Safety
+/// `c` from fmi2Instantiate.
+pub unsafe fn get_real_output_derivatives<M: Model>(c: fmi2Component) -> fmi2Status {
+    with::<M>(c, "fmi2GetRealOutputDerivatives", |inst| {
+        inst.check(Call::GetRealOutputDerivatives, "fmi2GetRealOutputDerivatives")?;
+        Err("fmi2GetRealOutputDerivatives: this FMU provides no output derivatives \
+             (maxOutputDerivativeOrder=0)"
+            .into())
+    })
+}
+
+/// # Safety
+/// `c` from fmi2Instantiate.
+pub unsafe fn do_step<M: Model>(
+    c: fmi2Component,
+    t: fmi2Real,
+    h: fmi2Real,
+    _no_set_prior: fmi2Boolean,
+) -> fmi2Status {
+    with::<M>(c, "fmi2DoStep", |inst| match inst.do_step(t, h)? {
+        StepOutcome::Complete => Ok(OK),
+        StepOutcome::Terminate => {
+            inst.log.log(
+                Level::Discard,
+                "logStatusDiscard",
+                &format!("fmi2DoStep: the model asks to terminate at t = {}", inst.time()),
+            );
+            Ok(DISCARD)
+        }
+    })
+}
+
+/// doStep never returns fmi2Pending here, so there is nothing to cancel.
+///
+/// # Safety
+/// `c` from fmi2Instantiate.
+pub unsafe fn cancel_step<M: Model>(c: fmi2Component) -> fmi2Status {
+    with::<M>(c, "fmi2CancelStep", |inst| {
+        inst.check(Call::CancelStep, "fmi2CancelStep")?;
+        Err("fmi2CancelStep: doStep never returned fmi2Pending".into())
+    })
+}
+
+/// What the status getters answer: `Some` for a kind this FMU reports.
+pub enum StatusValue<'a> {
+    Status(&'a mut fmi2Status),
+    Real(&'a mut fmi2Real),
+    Integer(&'a mut fmi2Integer),
+    Boolean(&'a mut fmi2Boolean),
+    String(&'a mut fmi2String),
+}
+
+/// fmi2Get*Status: last successful time and the terminated flag are reported; the
+/// pending-related kinds get fmi2Discard since doStep is never asynchronous.
+///
+/// # Safety
+/// FMI 2.0 pointers.
+pub unsafe fn get_status<M: Model>(
+    c: fmi2Component,
+    fname: &str,
+    kind: fmi2StatusKind,
+    value: Option<StatusValue<'_>>,
+) -> fmi2Status {
+    with::<M>(c, fname, |inst| {
+        inst.check(Call::GetStatus, fname)?;
+        let Some(value) = value else {
+            return Err(format!("{fname}: value is NULL"));
+        };
+        match (kind, value) {
+            (sys::fmi2StatusKind_fmi2LastSuccessfulTime, StatusValue::Real(v)) => {
+                *v = inst.time();
+                Ok(OK)
+            }
+            (sys::fmi2StatusKind_fmi2Terminated, StatusValue::Boolean(v)) => {
+                *v = inst.terminated_flag() as fmi2Boolean;
+                Ok(OK)
+            }
+            _ => {
+                inst.log.log(
+                    Level::Discard,
+                    "logStatusDiscard",
+                    &format!("{fname}: status kind {kind} is not available from this FMU"),
+                );
+                Ok(DISCARD)
+            }
+        }
+    })
+}
+
+/// Stamp out every FMI 2.0 common and Co-Simulation function for a model type, in the
+/// cdylib crate of that model (one invocation per shared library).
+#[macro_export]
+macro_rules! export_fmu {
+    ($model:ty) => {
+        mod __fmi2_exports {
+            use super::*;
+            use $crate::ffi::*;
+            type M = $model;
+
+            #[no_mangle]
+            pub extern "C" fn fmi2GetTypesPlatform() -> *const ::std::ffi::c_char {
+                get_types_platform()
+            }
+            #[no_mangle]
+            pub extern "C" fn fmi2GetVersion() -> *const ::std::ffi::c_char {
+                get_version()
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SetDebugLogging(
+                c: fmi2Component,
+                on: fmi2Boolean,
+                n: usize,
+                cats: *const fmi2String,
+            ) -> fmi2Status {
+                set_debug_logging::<M>(c, on, n, cats)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2Instantiate(
+                name: fmi2String,
+                ty: fmi2Type,
+                guid: fmi2String,
+                res: fmi2String,
+                f: *const fmi2CallbackFunctions,
+                visible: fmi2Boolean,
+                logging_on: fmi2Boolean,
+            ) -> fmi2Component {
+                instantiate::<M>(name, ty, guid, res, f, visible, logging_on)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2FreeInstance(c: fmi2Component) {
+                free_instance::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SetupExperiment(
+                c: fmi2Component,
+                tol_defined: fmi2Boolean,
+                tol: fmi2Real,
+                start: fmi2Real,
+                stop_defined: fmi2Boolean,
+                stop: fmi2Real,
+            ) -> fmi2Status {
+                setup_experiment::<M>(c, tol_defined, tol, start, stop_defined, stop)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2EnterInitializationMode(c: fmi2Component) -> fmi2Status {
+                enter_initialization_mode::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2ExitInitializationMode(c: fmi2Component) -> fmi2Status {
+                exit_initialization_mode::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2Terminate(c: fmi2Component) -> fmi2Status {
+                terminate::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2Reset(c: fmi2Component) -> fmi2Status {
+                reset::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetReal(
+                c: fmi2Component,
+                vr: *const fmi2ValueReference,
+                n: usize,
+                v: *mut fmi2Real,
+            ) -> fmi2Status {
+                get_real::<M>(c, vr, n, v)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetInteger(
+                c: fmi2Component,
+                vr: *const fmi2ValueReference,
+                n: usize,
+                v: *mut fmi2Integer,
+            ) -> fmi2Status {
+                get_integer::<M>(c, vr, n, v)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetBoolean(
+                c: fmi2Component,
+                vr: *const fmi2ValueReference,
+                n: usize,
+                v: *mut fmi2Boolean,
+            ) -> fmi2Status {
+                get_boolean::<M>(c, vr, n, v)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetString(
+                c: fmi2Component,
+                vr: *const fmi2ValueReference,
+                n: usize,
+                v: *mut fmi2String,
+            ) -> fmi2Status {
+                get_string::<M>(c, vr, n, v)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SetReal(
+                c: fmi2Component,
+                vr: *const fmi2ValueReference,
+                n: usize,
+                v: *const fmi2Real,
+            ) -> fmi2Status {
+                set_real::<M>(c, vr, n, v)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SetInteger(
+                c: fmi2Component,
+                vr: *const fmi2ValueReference,
+                n: usize,
+                v: *const fmi2Integer,
+            ) -> fmi2Status {
+                set_integer::<M>(c, vr, n, v)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SetBoolean(
+                c: fmi2Component,
+                vr: *const fmi2ValueReference,
+                n: usize,
+                v: *const fmi2Boolean,
+            ) -> fmi2Status {
+                set_boolean::<M>(c, vr, n, v)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SetString(
+                c: fmi2Component,
+                vr: *const fmi2ValueReference,
+                n: usize,
+                v: *const fmi2String,
+            ) -> fmi2Status {
+                set_string::<M>(c, vr, n, v)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetFMUstate(
+                c: fmi2Component,
+                s: *mut fmi2FMUstate,
+            ) -> fmi2Status {
+                get_fmu_state::<M>(c, s)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SetFMUstate(c: fmi2Component, s: fmi2FMUstate) -> fmi2Status {
+                set_fmu_state::<M>(c, s)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2FreeFMUstate(
+                c: fmi2Component,
+                s: *mut fmi2FMUstate,
+            ) -> fmi2Status {
+                free_fmu_state::<M>(c, s)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SerializedFMUstateSize(
+                c: fmi2Component,
+                s: fmi2FMUstate,
+                size: *mut usize,
+            ) -> fmi2Status {
+                serialized_fmu_state_size::<M>(c, s, size)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SerializeFMUstate(
+                c: fmi2Component,
+                s: fmi2FMUstate,
+                buf: *mut fmi2Byte,
+                size: usize,
+            ) -> fmi2Status {
+                serialize_fmu_state::<M>(c, s, buf, size)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2DeSerializeFMUstate(
+                c: fmi2Component,
+                buf: *const fmi2Byte,
+                size: usize,
+                s: *mut fmi2FMUstate,
+            ) -> fmi2Status {
+                deserialize_fmu_state::<M>(c, buf, size, s)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetDirectionalDerivative(
+                c: fmi2Component,
+                _unknown: *const fmi2ValueReference,
+                _n_unknown: usize,
+                _known: *const fmi2ValueReference,
+                _n_known: usize,
+                _dv_known: *const fmi2Real,
+                _dv_unknown: *mut fmi2Real,
+            ) -> fmi2Status {
+                get_directional_derivative::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2SetRealInputDerivatives(
+                c: fmi2Component,
+                _vr: *const fmi2ValueReference,
+                _n: usize,
+                _order: *const fmi2Integer,
+                _v: *const fmi2Real,
+            ) -> fmi2Status {
+                set_real_input_derivatives::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetRealOutputDerivatives(
+                c: fmi2Component,
+                _vr: *const fmi2ValueReference,
+                _n: usize,
+                _order: *const fmi2Integer,
+                _v: *mut fmi2Real,
+            ) -> fmi2Status {
+                get_real_output_derivatives::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2DoStep(
+                c: fmi2Component,
+                t: fmi2Real,
+                h: fmi2Real,
+                no_set_prior: fmi2Boolean,
+            ) -> fmi2Status {
+                do_step::<M>(c, t, h, no_set_prior)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2CancelStep(c: fmi2Component) -> fmi2Status {
+                cancel_step::<M>(c)
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetStatus(
+                c: fmi2Component,
+                k: fmi2StatusKind,
+                v: *mut fmi2Status,
+            ) -> fmi2Status {
+                get_status::<M>(c, "fmi2GetStatus", k, v.as_mut().map(StatusValue::Status))
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetRealStatus(
+                c: fmi2Component,
+                k: fmi2StatusKind,
+                v: *mut fmi2Real,
+            ) -> fmi2Status {
+                get_status::<M>(c, "fmi2GetRealStatus", k, v.as_mut().map(StatusValue::Real))
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetIntegerStatus(
+                c: fmi2Component,
+                k: fmi2StatusKind,
+                v: *mut fmi2Integer,
+            ) -> fmi2Status {
+                get_status::<M>(c, "fmi2GetIntegerStatus", k, v.as_mut().map(StatusValue::Integer))
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetBooleanStatus(
+                c: fmi2Component,
+                k: fmi2StatusKind,
+                v: *mut fmi2Boolean,
+            ) -> fmi2Status {
+                get_status::<M>(c, "fmi2GetBooleanStatus", k, v.as_mut().map(StatusValue::Boolean))
+            }
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2GetStringStatus(
+                c: fmi2Component,
+                k: fmi2StatusKind,
+                v: *mut fmi2String,
+            ) -> fmi2Status {
+                get_status::<M>(c, "fmi2GetStringStatus", k, v.as_mut().map(StatusValue::String))
+            }
+        }
+    };
+}

@@ -1,0 +1,487 @@
+//! One FMU instance on the Rust side: the model, the call state, time, and the
+//! table-driven get/set. The C entry points in [`crate::ffi`] only unpack pointers and
+//! call in here; everything that can be checked is checked here.
+
+use crate::logger::Logger;
+use crate::model::{Context, Model, StepOutcome};
+use crate::state::{Call, State};
+use crate::variable::{Access, BaseType, Variable};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::ffi::CString;
+
+/// The error of an FMI call: the message is logged and fmi2Error returned.
+pub type CallResult<T = ()> = Result<T, String>;
+
+/// A saved FMU state (fmi2GetFMUstate): everything needed to continue exactly.
+#[derive(Clone, Serialize, Deserialize)]
+pub struct Snapshot<M> {
+    #[serde(skip, default = "snapshot_magic")]
+    magic: u64,
+    model: M,
+    state: State,
+    time: f64,
+    start_time: f64,
+    stop_time: Option<f64>,
+    terminated: bool,
+}
+
+const SNAPSHOT_MAGIC: u64 = 0x4152_4d43_534e_4150; // "ARMCSNAP"
+const SERIAL_MAGIC: &[u8; 8] = b"ARMCFMU2";
+
+fn snapshot_magic() -> u64 {
+    SNAPSHOT_MAGIC
+}
+
+impl<M> Snapshot<M> {
+    /// Whether this looks like a snapshot made by this exporter.
+    pub fn is_valid(&self) -> bool {
+        self.magic == SNAPSHOT_MAGIC
+    }
+}
+
+/// An instance of model `M`.
+pub struct Instance<M: Model> {
+    pub log: Logger,
+    ctx: Context,
+    model: M,
+    state: State,
+    time: f64,
+    start_time: f64,
+    stop_time: Option<f64>,
+    terminated: bool,
+    dirty: bool,
+    index: HashMap<(BaseType, u32), usize>,
+    guid: String,
+    /// Keeps the strings returned by fmi2GetString alive until the next call.
+    strings: Vec<CString>,
+}
+
+impl<M: Model> Instance<M> {
+    /// Create the model and apply the start values of the table.
+    pub fn new(ctx: Context, log: Logger, guid: String) -> CallResult<Self> {
+        let index = M::variables()
+            .iter()
+            .enumerate()
+            .map(|(i, v)| ((v.base_type(), v.vr), i))
+            .collect();
+        let model = fresh_model::<M>(&ctx)?;
+        Ok(Instance {
+            log,
+            ctx,
+            model,
+            state: State::Instantiated,
+            time: 0.0,
+            start_time: 0.0,
+            stop_time: None,
+            terminated: false,
+            dirty: true,
+            index,
+            guid,
+            strings: Vec::new(),
+        })
+    }
+
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    pub fn model(&self) -> &M {
+        &self.model
+    }
+
+    /// Refuse a call that is illegal in the current state.
+    pub fn check(&self, call: Call, name: &str) -> CallResult {
+        if call.is_allowed_in(self.state) {
+            Ok(())
+        } else {
+            Err(format!(
+                "{name}: illegal call sequence: not allowed in state {}",
+                self.state.name()
+            ))
+        }
+    }
+
+    /// Put the instance into the error state (after a failure the model can't vouch for).
+    pub fn fail(&mut self) {
+        if self.state != State::Fatal {
+            self.state = State::Error;
+        }
+    }
+
+    pub fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> CallResult {
+        self.check(Call::SetupExperiment, "fmi2SetupExperiment")?;
+        if !start.is_finite() {
+            return Err(format!("fmi2SetupExperiment: startTime {start} is not finite"));
+        }
+        if let Some(stop) = stop {
+            if !(stop >= start) {
+                return Err(format!(
+                    "fmi2SetupExperiment: stopTime {stop} is before startTime {start}"
+                ));
+            }
+        }
+        self.start_time = start;
+        self.stop_time = stop;
+        self.time = start;
+        Ok(())
+    }
+
+    pub fn enter_initialization_mode(&mut self) -> CallResult {
+        self.check(Call::EnterInitializationMode, "fmi2EnterInitializationMode")?;
+        self.state = State::InitializationMode;
+        Ok(())
+    }
+
+    pub fn exit_initialization_mode(&mut self) -> CallResult {
+        self.check(Call::ExitInitializationMode, "fmi2ExitInitializationMode")?;
+        match self.model.initialize(self.start_time, &self.log) {
+            Ok(()) => {
+                self.model.calculate();
+                self.dirty = false;
+                self.state = State::StepComplete;
+                crate::model::Log::event(
+                    &self.log,
+                    &format!("initialized at t = {} s", self.start_time),
+                );
+                Ok(())
+            }
+            Err(e) => {
+                self.state = State::Error;
+                Err(format!("fmi2ExitInitializationMode: {e}"))
+            }
+        }
+    }
+
+    pub fn terminate(&mut self) -> CallResult {
+        self.check(Call::Terminate, "fmi2Terminate")?;
+        self.state = State::Terminated;
+        Ok(())
+    }
+
+    /// fmi2Reset: back to Instantiated with the start values.
+    pub fn reset(&mut self) -> CallResult {
+        self.check(Call::Reset, "fmi2Reset")?;
+        self.model = fresh_model::<M>(&self.ctx)?;
+        self.state = State::Instantiated;
+        self.time = 0.0;
+        self.start_time = 0.0;
+        self.stop_time = None;
+        self.terminated = false;
+        self.dirty = true;
+        crate::model::Log::event(&self.log, "reset to start values");
+        Ok(())
+    }
+
+    fn lookup(&self, ty: BaseType, vr: u32, fname: &str) -> CallResult<&'static Variable<M>> {
+        match self.index.get(&(ty, vr)) {
+            Some(&i) => Ok(&M::variables()[i]),
+            None => Err(format!(
+                "{fname}: no {} variable has value reference {vr}",
+                ty.as_str()
+            )),
+        }
+    }
+
+    fn before_get(&mut self, call: &str) -> CallResult {
+        self.check(Call::GetValues, call)?;
+        if self.dirty && self.state == State::InitializationMode {
+            self.model.calculate();
+            self.dirty = false;
+        }
+        Ok(())
+    }
+
+    pub fn get_real(&mut self, vrs: &[u32], out: &mut [f64]) -> CallResult {
+        self.before_get("fmi2GetReal")?;
+        for (vr, o) in vrs.iter().zip(out.iter_mut()) {
+            match &self.lookup(BaseType::Real, *vr, "fmi2GetReal")?.access {
+                Access::Real { get, .. } => *o = get(&self.model),
+                _ => unreachable!("index is per base type"),
+            }
+        }
+        Ok(())
+    }
+
+    pub fn get_integer(&mut self, vrs: &[u32], out: &mut [i32]) -> CallResult {
+        self.before_get("fmi2GetInteger")?;
+        for (vr, o) in vrs.iter().zip(out.iter_mut()) {
+            match &self.lookup(BaseType::Integer, *vr, "fmi2GetInteger")?.access {
+                Access::Integer { get, .. } => *o = get(&self.model),
+                _ => unreachable!("index is per base type"),
+            }
+        }
+        Ok(())
+    }
+
+    pub fn get_boolean(&mut self, vrs: &[u32], out: &mut [bool]) -> CallResult {
+        self.before_get("fmi2GetBoolean")?;
+        for (vr, o) in vrs.iter().zip(out.iter_mut()) {
+            match &self.lookup(BaseType::Boolean, *vr, "fmi2GetBoolean")?.access {
+                Access::Boolean { get, .. } => *o = get(&self.model),
+                _ => unreachable!("index is per base type"),
+            }
+        }
+        Ok(())
+    }
+
+    /// The strings stay valid until the next fmi2GetString on this instance.
+    pub fn get_string(&mut self, vrs: &[u32]) -> CallResult<&[CString]> {
+        self.before_get("fmi2GetString")?;
+        let mut strings = Vec::with_capacity(vrs.len());
+        for vr in vrs {
+            match &self.lookup(BaseType::String, *vr, "fmi2GetString")?.access {
+                Access::String { get, .. } => {
+                    strings.push(crate::logger::to_cstring(get(&self.model)))
+                }
+                _ => unreachable!("index is per base type"),
+            }
+        }
+        self.strings = strings;
+        Ok(&self.strings)
+    }
+
+    /// Check that `v` may be set now; the reason if not.
+    fn settable_now(&self, v: &Variable<M>, fname: &str) -> CallResult {
+        let ok = match self.state {
+            State::Instantiated | State::InitializationMode => v.is_settable(),
+            State::StepComplete => v.is_settable_while_stepping(),
+            _ => false,
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(format!(
+                "{fname}: {} ({} {}) cannot be set in state {}",
+                v.name,
+                v.causality.as_str(),
+                v.variability.as_str(),
+                self.state.name()
+            ))
+        }
+    }
+
+    /// Set Reals: every value is checked first, and none is applied if one is refused.
+    pub fn set_real(&mut self, vrs: &[u32], values: &[f64]) -> CallResult {
+        self.check(Call::SetReal, "fmi2SetReal")?;
+        let mut setters = Vec::with_capacity(vrs.len());
+        for (vr, &x) in vrs.iter().zip(values) {
+            let v = self.lookup(BaseType::Real, *vr, "fmi2SetReal")?;
+            self.settable_now(v, "fmi2SetReal")?;
+            let Access::Real { min, max, set, unit, .. } = &v.access else {
+                unreachable!("index is per base type")
+            };
+            if !x.is_finite() {
+                return Err(format!("fmi2SetReal: {} = {x} refused: not a finite number", v.name));
+            }
+            let unit = unit.unwrap_or("");
+            if min.is_some_and(|lo| x < lo) || max.is_some_and(|hi| x > hi) {
+                return Err(format!(
+                    "fmi2SetReal: {} = {x} {unit} refused: outside [{}, {}]",
+                    v.name,
+                    min.map_or("-inf".into(), crate::variable::format_real),
+                    max.map_or("inf".into(), crate::variable::format_real),
+                ));
+            }
+            setters.push((set.expect("settable variables have a setter"), x));
+        }
+        for (set, x) in setters {
+            set(&mut self.model, x);
+        }
+        self.dirty = true;
+        Ok(())
+    }
+
+    pub fn set_integer(&mut self, vrs: &[u32], values: &[i32]) -> CallResult {
+        self.check(Call::SetOther, "fmi2SetInteger")?;
+        let mut setters = Vec::with_capacity(vrs.len());
+        for (vr, &x) in vrs.iter().zip(values) {
+            let v = self.lookup(BaseType::Integer, *vr, "fmi2SetInteger")?;
+            self.settable_now(v, "fmi2SetInteger")?;
+            let Access::Integer { min, max, set, .. } = &v.access else {
+                unreachable!("index is per base type")
+            };
+            if min.is_some_and(|lo| x < lo) || max.is_some_and(|hi| x > hi) {
+                return Err(format!(
+                    "fmi2SetInteger: {} = {x} refused: outside [{}, {}]",
+                    v.name,
+                    min.map_or("-inf".into(), |v| v.to_string()),
+                    max.map_or("inf".into(), |v| v.to_string()),
+                ));
+            }
+            setters.push((set.expect("settable variables have a setter"), x));
+        }
+        for (set, x) in setters {
+            set(&mut self.model, x);
+        }
+        self.dirty = true;
+        Ok(())
+    }
+
+    pub fn set_boolean(&mut self, vrs: &[u32], values: &[bool]) -> CallResult {
+        self.check(Call::SetOther, "fmi2SetBoolean")?;
+        let mut setters = Vec::with_capacity(vrs.len());
+        for (vr, &x) in vrs.iter().zip(values) {
+            let v = self.lookup(BaseType::Boolean, *vr, "fmi2SetBoolean")?;
+            self.settable_now(v, "fmi2SetBoolean")?;
+            let Access::Boolean { set, .. } = &v.access else {
+                unreachable!("index is per base type")
+            };
+            setters.push((set.expect("settable variables have a setter"), x));
+        }
+        for (set, x) in setters {
+            set(&mut self.model, x);
+        }
+        self.dirty = true;
+        Ok(())
+    }
+
+    pub fn set_string(&mut self, vrs: &[u32], values: &[String]) -> CallResult {
+        self.check(Call::SetOther, "fmi2SetString")?;
+        let mut setters = Vec::with_capacity(vrs.len());
+        for (vr, x) in vrs.iter().zip(values) {
+            let v = self.lookup(BaseType::String, *vr, "fmi2SetString")?;
+            self.settable_now(v, "fmi2SetString")?;
+            let Access::String { set, .. } = &v.access else {
+                unreachable!("index is per base type")
+            };
+            setters.push((set.expect("settable variables have a setter"), x));
+        }
+        for (set, x) in setters {
+            set(&mut self.model, x);
+        }
+        self.dirty = true;
+        Ok(())
+    }
+
+    /// fmi2DoStep: checks the communication point and the step size, then steps.
+    pub fn do_step(&mut self, t: f64, h: f64) -> CallResult<StepOutcome> {
+        self.check(Call::DoStep, "fmi2DoStep")?;
+        if !(h > 0.0) || !h.is_finite() {
+            self.state = State::Error;
+            return Err(format!(
+                "fmi2DoStep: communication step size must be > 0 and finite, got {h}"
+            ));
+        }
+        let tol = 1e-9 * self.time.abs().max(1.0);
+        if !t.is_finite() || (t - self.time).abs() > tol {
+            self.state = State::Error;
+            return Err(format!(
+                "fmi2DoStep: communication point {t} does not match the FMU's time {}",
+                self.time
+            ));
+        }
+        match self.model.do_step(self.time, h, &self.log) {
+            Ok(outcome) => {
+                self.time = t + h;
+                if outcome == StepOutcome::Terminate {
+                    // FMI 2.0: doStep returns fmi2Discard, fmi2Terminated reads true.
+                    self.terminated = true;
+                    self.state = State::StepFailed;
+                }
+                Ok(outcome)
+            }
+            Err(e) => {
+                self.state = State::Error;
+                Err(format!("fmi2DoStep at t = {t}: {e}"))
+            }
+        }
+    }
+
+    pub fn terminated_flag(&self) -> bool {
+        self.terminated
+    }
+
+    pub fn snapshot(&self) -> Snapshot<M> {
+        Snapshot {
+            magic: SNAPSHOT_MAGIC,
+            model: self.model.clone(),
+            state: self.state,
+            time: self.time,
+            start_time: self.start_time,
+            stop_time: self.stop_time,
+            terminated: self.terminated,
+        }
+    }
+
+    pub fn restore(&mut self, s: &Snapshot<M>) {
+        self.model = s.model.clone();
+        self.state = s.state;
+        self.time = s.time;
+        self.start_time = s.start_time;
+        self.stop_time = s.stop_time;
+        self.terminated = s.terminated;
+        self.dirty = true;
+    }
+
+    /// Bytes of a snapshot: magic, the GUID, then the postcard encoding of the state.
+    pub fn serialize(&self, s: &Snapshot<M>) -> CallResult<Vec<u8>> {
+        let mut out = Vec::new();
+        out.extend_from_slice(SERIAL_MAGIC);
+        out.extend_from_slice(&(self.guid.len() as u32).to_le_bytes());
+        out.extend_from_slice(self.guid.as_bytes());
+        let body = postcard::to_stdvec(s).map_err(|e| format!("cannot serialize the state: {e}"))?;
+        out.extend_from_slice(&body);
+        Ok(out)
+    }
+
+    /// The inverse of [`Instance::serialize`]; refuses bytes of another FMU or format.
+    pub fn deserialize(&self, bytes: &[u8]) -> CallResult<Snapshot<M>> {
+        let err = |why: &str| format!("fmi2DeSerializeFMUstate: {why}");
+        if bytes.len() < 12 || &bytes[..8] != SERIAL_MAGIC {
+            return Err(err("not a serialized state of this exporter (bad magic)"));
+        }
+        let n = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
+        let guid = bytes
+            .get(12..12 + n)
+            .ok_or_else(|| err("truncated header"))?;
+        if guid != self.guid.as_bytes() {
+            return Err(err(&format!(
+                "the state was saved by another FMU (GUID {}), this is {}",
+                String::from_utf8_lossy(guid),
+                self.guid
+            )));
+        }
+        let (s, rest): (Snapshot<M>, _) = postcard::take_from_bytes(&bytes[12 + n..])
+            .map_err(|e| err(&format!("corrupt state: {e}")))?;
+        if !rest.is_empty() {
+            return Err(err("trailing bytes after the state"));
+        }
+        Ok(s)
+    }
+}
+
+/// A model with its defaults and then every start value of the table applied.
+fn fresh_model<M: Model>(ctx: &Context) -> CallResult<M> {
+    let mut m = M::new(ctx)?;
+    for v in M::variables() {
+        match &v.access {
+            Access::Real {
+                start: Some(s),
+                set: Some(f),
+                ..
+            } => f(&mut m, *s),
+            Access::Integer {
+                start: Some(s),
+                set: Some(f),
+                ..
+            } => f(&mut m, *s),
+            Access::Boolean {
+                start: Some(s),
+                set: Some(f),
+                ..
+            } => f(&mut m, *s),
+            Access::String {
+                start: Some(s),
+                set: Some(f),
+                ..
+            } => f(&mut m, s),
+            _ => {}
+        }
+    }
+    Ok(m)
+}
