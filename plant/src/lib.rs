@@ -1,1 +1,14 @@
-//! placeholder
+//! The PHANToM Premium 1.5A plant of armc: a 3-DOF nonlinear rigid-body model
+//! M(q) q'' + C(q, q') q' + N(q) = tau after Cavusoglu, Feygin and Tendick (2002), its
+//! motors, friction, hard stops and encoders, a fixed-step integrator, and the FMU
+//! adapter. The controller's nominal model reuses [`dynamics`] and [`kinematics`] with
+//! its own [`params::Inertial`], so both sides run one set of equations.
+
+pub mod dynamics;
+pub mod fmu;
+pub mod integrate;
+pub mod kinematics;
+pub mod params;
+
+pub use integrate::{JointState, Phantom};
+pub use params::PhantomParams;
