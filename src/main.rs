@@ -1,1 +1,154 @@
-fn main(){}
+//! `armc`: the command-line tool of the project.
+
+use anyhow::{Context as _, Result};
+use armc::{fmus, plant_sim};
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(name = "armc", version, about = "Active relative motion canceling: heart-motion prediction, MPC and a PHANToM plant as FMI 2.0 FMUs")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Build the FMU libraries (release) and write each FMU to target/fmu/<modelIdentifier>.fmu
+    Bundle {
+        /// Output folder [default: target/fmu]
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Use the libraries already built instead of running cargo build
+        #[arg(long)]
+        no_build: bool,
+    },
+    /// Print the modelDescription.xml of an FMU (phantom_plant)
+    Describe {
+        #[arg(default_value = "phantom_plant")]
+        model: String,
+    },
+    /// Run the plant FMU for a while at 2 kHz under a joint PD + gravity-compensation
+    /// controller (Rust master, fmi crate) beside the library itself; print speed and errors
+    PlantSim {
+        /// The plant FMU [default: target/fmu/phantom_plant.fmu, bundled first if absent]
+        #[arg(long)]
+        fmu: Option<PathBuf>,
+        /// Simulated time, s (0 < duration <= 3600)
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// Write the FMU run's trace (t, q, tau, tip) as CSV
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Print the result as JSON instead of a table
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Cmd::Bundle { out, no_build } => {
+            let targets = fmus::targets();
+            if !no_build {
+                fmus::build_libraries(&targets)?;
+            }
+            let out = out.unwrap_or_else(fmus::default_fmu_dir);
+            println!("{:<16} {:>10}  {:<38}  path", "FMU", "bytes", "GUID");
+            for b in fmus::bundle(&targets, &out)? {
+                println!(
+                    "{:<16} {:>10}  {:<38}  {}",
+                    b.model_identifier,
+                    b.bytes,
+                    b.guid,
+                    b.path.display()
+                );
+            }
+        }
+        Cmd::Describe { model } => match model.as_str() {
+            "phantom_plant" => print!(
+                "{}",
+                fmi2_export::description::model_description::<plant::fmu::PhantomFmu>()
+            ),
+            other => anyhow::bail!("no FMU called {other:?}; known: phantom_plant"),
+        },
+        Cmd::PlantSim {
+            fmu,
+            duration,
+            csv,
+            json,
+        } => {
+            if !(duration > 0.0 && duration <= 3600.0) {
+                anyhow::bail!("--duration {duration}: must be in (0, 3600] s");
+            }
+            let path = match fmu {
+                Some(p) => p,
+                None => {
+                    let p = fmus::fmu_path("phantom_plant");
+                    if !p.exists() {
+                        let targets = fmus::targets();
+                        fmus::build_libraries(&targets)?;
+                        fmus::bundle(&targets, &fmus::default_fmu_dir())?;
+                    }
+                    p
+                }
+            };
+            let scenario = plant_sim::Scenario {
+                duration,
+                ..Default::default()
+            };
+            let mut f = plant_sim::Fmu::load(&path, 0.0)?;
+            let via_fmu = plant_sim::run(&mut f, &scenario, true)?;
+            let direct = plant_sim::run(&mut plant_sim::direct_default(), &scenario, true)?;
+            let identical = via_fmu.trace == direct.trace;
+            if let Some(csv) = &csv {
+                plant_sim::write_csv(csv, &via_fmu)
+                    .with_context(|| format!("writing {}", csv.display()))?;
+            }
+            let h = scenario.step;
+            if json {
+                println!(
+                    "{{\"duration_s\": {duration}, \"step_s\": {h}, \"steps\": {}, \
+                     \"fmu\": {{\"wall_s\": {:.6}, \"realtime_factor\": {:.1}, \"rms_joint_error_rad\": {:e}, \"max_torque_nm\": {}}}, \
+                     \"library\": {{\"wall_s\": {:.6}, \"realtime_factor\": {:.1}, \"rms_joint_error_rad\": {:e}}}, \
+                     \"identical\": {identical}}}",
+                    via_fmu.steps,
+                    via_fmu.wall_seconds,
+                    via_fmu.realtime_factor(h),
+                    via_fmu.rms_joint_error,
+                    via_fmu.max_torque,
+                    direct.wall_seconds,
+                    direct.realtime_factor(h),
+                    direct.rms_joint_error
+                );
+            } else {
+                println!(
+                    "PHANToM plant, {duration} s at {:.0} Hz, joint PD + gravity compensation on a sinusoidal reference",
+                    1.0 / h
+                );
+                println!(
+                    "{:<22} {:>10} {:>18} {:>20} {:>14}",
+                    "run", "wall (s)", "sim s / wall s", "RMS joint err (rad)", "max |tau| N m"
+                );
+                for (name, r) in [("FMU (fmi crate)", &via_fmu), ("library (no FMI)", &direct)] {
+                    println!(
+                        "{:<22} {:>10.3} {:>18.1} {:>20.3e} {:>14.4}",
+                        name,
+                        r.wall_seconds,
+                        r.realtime_factor(h),
+                        r.rms_joint_error,
+                        r.max_torque
+                    );
+                }
+                println!(
+                    "FMU and library trajectories identical bit for bit: {}",
+                    if identical { "yes" } else { "NO" }
+                );
+            }
+            if !identical {
+                anyhow::bail!("the FMU run differs from the library run");
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,7 @@
+//! armc: active relative motion canceling for robot-assisted beating-heart surgery.
+//!
+//! The library side of the `armc` command: which FMUs exist and how they are bundled
+//! ([`fmus`]), and the Rust co-simulation masters that drive them ([`plant_sim`]).
+
+pub mod fmus;
+pub mod plant_sim;

@@ -1,0 +1,104 @@
+"""Shared fixtures for the FMPy suites: where the bundled FMUs are, an unzipped copy,
+a logger that records what an FMU says, and a helper to make low-level instances."""
+
+import os
+import shutil
+import zipfile
+from ctypes import byref
+from pathlib import Path
+
+import pytest
+from fmpy import read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+from fmpy.logging import addLoggerProxy
+from fmpy import calloc, free
+
+ROOT = Path(__file__).resolve().parents[1]
+FMU_DIR = Path(os.environ.get("ARMC_FMU_DIR", ROOT / "target" / "fmu"))
+ARMC = Path(os.environ.get("ARMC_BIN", ROOT / "target" / "release" / "armc"))
+ALL_FMUS = ["phantom_plant"]
+
+
+def fmu_file(name):
+    path = FMU_DIR / f"{name}.fmu"
+    if not path.exists():
+        pytest.fail(f"{path} is missing: run `cargo run --release -- bundle` first")
+    return path
+
+
+@pytest.fixture(scope="session")
+def plant_fmu():
+    return fmu_file("phantom_plant")
+
+
+@pytest.fixture(scope="session")
+def plant_md(plant_fmu):
+    return read_model_description(str(plant_fmu))
+
+
+@pytest.fixture(scope="session")
+def plant_dir(plant_fmu, tmp_path_factory):
+    d = tmp_path_factory.mktemp("phantom_plant")
+    with zipfile.ZipFile(plant_fmu) as z:
+        z.extractall(d)
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.fixture(scope="session")
+def vr(plant_md):
+    """Value reference by variable name."""
+    return {v.name: v.valueReference for v in plant_md.modelVariables}
+
+
+class LogRecorder:
+    """An fmi2CallbackFunctions whose logger records (instance, status, category, message)."""
+
+    def __init__(self):
+        self.messages = []
+        self._logger = fmi2CallbackLoggerTYPE(self._log)
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = self._logger
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        # FMPy's C proxy formats the variadic message ("%s", msg) before calling us.
+        addLoggerProxy(byref(self.callbacks))
+
+    def _log(self, env, instance, status, category, message):
+        self.messages.append(
+            (instance.decode(), status, category.decode(), message.decode())
+        )
+
+    def text(self):
+        return "\n".join(m[3] for m in self.messages)
+
+
+@pytest.fixture
+def make_plant(plant_md, plant_dir):
+    """Factory for instantiated low-level FMU2Slave objects; frees them afterwards."""
+    made = []
+
+    def make(name="plant", guid=None, logging_on=False):
+        rec = LogRecorder()
+        fmu = FMU2Slave(
+            guid=guid or plant_md.guid,
+            unzipDirectory=str(plant_dir),
+            modelIdentifier=plant_md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
+        fmu.instantiate(callbacks=rec.callbacks, loggingOn=logging_on)
+        made.append(fmu)
+        return fmu, rec
+
+    yield make
+    for fmu in made:
+        try:
+            fmu.freeInstance()
+        except Exception:
+            pass
