@@ -58,7 +58,11 @@ def vr(plant_md):
 
 
 class LogRecorder:
-    """An fmi2CallbackFunctions whose logger records (instance, status, category, message)."""
+    """An fmi2CallbackFunctions whose logger records (instance, status, category, message).
+
+    FMPy's C proxy, which formats the variadic message ("%s", msg) before calling
+    Python, keeps one logger per process: so there is one recorder, and each instance
+    gets a view of its own messages (see InstanceLog)."""
 
     def __init__(self):
         self.messages = []
@@ -67,13 +71,28 @@ class LogRecorder:
         self.callbacks.logger = self._logger
         self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        # FMPy's C proxy formats the variadic message ("%s", msg) before calling us.
         addLoggerProxy(byref(self.callbacks))
 
     def _log(self, env, instance, status, category, message):
         self.messages.append(
             (instance.decode(), status, category.decode(), message.decode())
         )
+
+
+RECORDER = LogRecorder()
+
+
+class InstanceLog:
+    """The messages one instance logged since it was made."""
+
+    def __init__(self, name):
+        self.name = name
+        self.start = len(RECORDER.messages)
+        self.callbacks = RECORDER.callbacks
+
+    @property
+    def messages(self):
+        return [m for m in RECORDER.messages[self.start :] if m[0] == self.name]
 
     def text(self):
         return "\n".join(m[3] for m in self.messages)
@@ -85,7 +104,7 @@ def make_plant(plant_md, plant_dir):
     made = []
 
     def make(name="plant", guid=None, logging_on=False):
-        rec = LogRecorder()
+        rec = InstanceLog(name)
         fmu = FMU2Slave(
             guid=guid or plant_md.guid,
             unzipDirectory=str(plant_dir),
