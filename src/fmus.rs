@@ -57,11 +57,14 @@ pub fn fmu_path(model_identifier: &str) -> PathBuf {
 pub fn build_libraries(targets: &[FmuTarget]) -> Result<()> {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let mut cmd = Command::new(cargo);
-    cmd.current_dir(workspace_root()).args(["build", "--release"]);
+    cmd.current_dir(workspace_root())
+        .args(["build", "--release"]);
     for t in targets {
         cmd.args(["-p", t.package]);
     }
-    let status = cmd.status().context("running cargo build for the FMU libraries")?;
+    let status = cmd
+        .status()
+        .context("running cargo build for the FMU libraries")?;
     if !status.success() {
         bail!("cargo build of the FMU libraries failed ({status})");
     }
@@ -94,7 +97,10 @@ pub fn bundle(targets: &[FmuTarget], out: &Path) -> Result<Vec<Bundled>> {
             std::env::consts::DLL_SUFFIX
         ));
         let bytes = std::fs::read(&lib).with_context(|| {
-            format!("reading {} (build it with `armc bundle`, not --no-build)", lib.display())
+            format!(
+                "reading {} (build it with `armc bundle`, not --no-build)",
+                lib.display()
+            )
         })?;
         let archive = (t.archive)(bytes);
         let guid = archive

@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
 #[derive(Parser)]
-#[command(name = "armc", version, about = "Active relative motion canceling: heart-motion prediction, MPC and a PHANToM plant as FMI 2.0 FMUs")]
+#[command(
+    name = "armc",
+    version,
+    about = "Active relative motion canceling: heart-motion prediction, MPC and a PHANToM plant as FMI 2.0 FMUs"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -27,6 +31,9 @@ enum Cmd {
     Describe {
         #[arg(default_value = "phantom_plant")]
         model: String,
+        /// Print the variable table as Markdown instead (as in the README)
+        #[arg(long)]
+        markdown: bool,
     },
     /// Run the plant FMU for a while at 2 kHz under a joint PD + gravity-compensation
     /// controller (Rust master, fmi crate) beside the library itself; print speed and errors
@@ -65,11 +72,15 @@ fn main() -> Result<()> {
                 );
             }
         }
-        Cmd::Describe { model } => match model.as_str() {
-            "phantom_plant" => print!(
-                "{}",
-                fmi2_export::description::model_description::<plant::fmu::PhantomFmu>()
-            ),
+        Cmd::Describe { model, markdown } => match model.as_str() {
+            "phantom_plant" => {
+                type M = plant::fmu::PhantomFmu;
+                if markdown {
+                    print!("{}", fmi2_export::docs::markdown_table::<M>());
+                } else {
+                    print!("{}", fmi2_export::description::model_description::<M>());
+                }
+            }
             other => anyhow::bail!("no FMU called {other:?}; known: phantom_plant"),
         },
         Cmd::PlantSim {

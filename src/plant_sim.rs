@@ -34,8 +34,8 @@ impl Default for Scenario {
             step: 0.0005,
             kp: [3.0; 3],
             kd: [0.1; 3],
-            centre: [0.0, 0.3, 0.2],
-            amplitude: [0.3, 0.2, 0.2],
+            centre: [0.0, 0.0, 0.0],
+            amplitude: [0.15, 0.1, 0.1],
             frequency: [0.5, 0.7, 0.9],
         }
     }
@@ -50,7 +50,13 @@ impl Scenario {
     }
 
     /// Joint torque from the measured (encoder) angles and velocities.
-    fn control(&self, nominal: &PhantomParams, t: f64, q: &Vector3<f64>, qd: &Vector3<f64>) -> Vector3<f64> {
+    fn control(
+        &self,
+        nominal: &PhantomParams,
+        t: f64,
+        q: &Vector3<f64>,
+        qd: &Vector3<f64>,
+    ) -> Vector3<f64> {
         let e = self.reference(t) - q;
         let g = plant::dynamics::gravity(&nominal.inertial, nominal.gravity, q);
         Vector3::from_fn(|i, _| g[i] + self.kp[i] * e[i] - self.kd[i] * qd[i])
@@ -79,7 +85,7 @@ impl Plant for Direct {
 
 /// The plant FMU loaded with the `fmi` crate.
 pub struct Fmu {
-    inst: InstanceCS,
+    pub inst: InstanceCS,
     // Keeps the unpacked FMU alive as long as the instance.
     _import: Box<Fmi2Import>,
 }
@@ -174,7 +180,9 @@ pub fn run(plant: &mut dyn Plant, s: &Scenario, keep_trace: bool) -> Result<Run>
         sq += (s.reference(t) - q).norm_squared();
         max_torque = max_torque.max(tau.amax());
         if keep_trace {
-            trace.push([t, q[0], q[1], q[2], tau[0], tau[1], tau[2], tip[0], tip[1], tip[2]]);
+            trace.push([
+                t, q[0], q[1], q[2], tau[0], tau[1], tau[2], tip[0], tip[1], tip[2],
+            ]);
         }
         plant.step(&tau, t, s.step)?;
     }
@@ -202,5 +210,9 @@ pub fn write_csv(path: &Path, run: &Run) -> Result<()> {
 
 /// A fresh library robot with the FMU's default parameters and start values.
 pub fn direct_default() -> Direct {
-    Direct(Phantom::new(PhantomParams::DEFAULT, Vector3::zeros(), Vector3::zeros()))
+    Direct(Phantom::new(
+        PhantomParams::DEFAULT,
+        Vector3::zeros(),
+        Vector3::zeros(),
+    ))
 }

@@ -45,7 +45,11 @@ impl FmuArchive {
     /// The zip bytes, deterministic for the same contents.
     pub fn to_bytes(&self) -> io::Result<Vec<u8>> {
         let mut files: Vec<(String, &[u8], u32)> = vec![
-            ("modelDescription.xml".into(), self.model_description.as_bytes(), 0o644),
+            (
+                "modelDescription.xml".into(),
+                self.model_description.as_bytes(),
+                0o644,
+            ),
             (
                 format!(
                     "binaries/{}/{}{}",
@@ -56,7 +60,11 @@ impl FmuArchive {
                 &self.library,
                 0o755,
             ),
-            ("documentation/index.html".into(), self.documentation.as_bytes(), 0o644),
+            (
+                "documentation/index.html".into(),
+                self.documentation.as_bytes(),
+                0o644,
+            ),
         ];
         for (name, bytes) in &self.resources {
             if name.contains("..") || name.starts_with('/') {
@@ -98,7 +106,10 @@ mod tests {
             model_identifier: "m".into(),
             model_description: "<fmiModelDescription/>".into(),
             library: vec![1, 2, 3, 4],
-            resources: vec![("b.csv".into(), b"t,x\n".to_vec()), ("a.txt".into(), b"a".to_vec())],
+            resources: vec![
+                ("b.csv".into(), b"t,x\n".to_vec()),
+                ("a.txt".into(), b"a".to_vec()),
+            ],
             documentation: "<html/>".into(),
         }
     }
@@ -120,7 +131,9 @@ mod tests {
         assert_eq!(names, sorted);
         assert!(names.contains(&"modelDescription.xml".to_string()));
         assert!(names.contains(&"resources/a.txt".to_string()));
-        assert!(names.iter().any(|n| n.starts_with("binaries/") && n.ends_with("/m.so")));
+        assert!(names
+            .iter()
+            .any(|n| n.starts_with("binaries/") && n.ends_with("/m.so")));
     }
 
     #[test]

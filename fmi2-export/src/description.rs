@@ -64,15 +64,20 @@ pub fn check<M: Model>() -> Result<(), Vec<String>> {
 fn check_combination<M>(v: &Variable<M>) -> Result<(), String> {
     use Causality as C;
     use Variability as V;
-    let ok = match (v.causality, v.variability, v.initial) {
-        (C::Parameter, V::Fixed | V::Tunable, Some(Initial::Exact)) => true,
-        (C::CalculatedParameter, V::Fixed | V::Tunable, Some(Initial::Approx | Initial::Calculated)) => true,
-        (C::Input, V::Discrete | V::Continuous, None) => true,
-        (C::Output, V::Discrete | V::Continuous, Some(_)) => true,
-        (C::Output, V::Constant, Some(Initial::Exact)) => true,
-        (C::Local, _, _) => true,
-        _ => false,
-    };
+    // The legal triples of FMI 2.0 (section 2.2.7, table of causality x variability).
+    let ok = matches!(
+        (v.causality, v.variability, v.initial),
+        (C::Parameter, V::Fixed | V::Tunable, Some(Initial::Exact))
+            | (
+                C::CalculatedParameter,
+                V::Fixed | V::Tunable,
+                Some(Initial::Approx | Initial::Calculated)
+            )
+            | (C::Input, V::Discrete | V::Continuous, None)
+            | (C::Output, V::Discrete | V::Continuous, Some(_))
+            | (C::Output, V::Constant, Some(Initial::Exact))
+            | (C::Local, _, _)
+    );
     if !ok {
         return Err(format!(
             "illegal causality/variability/initial: {}/{}/{:?}",
@@ -81,7 +86,8 @@ fn check_combination<M>(v: &Variable<M>) -> Result<(), String> {
             v.initial
         ));
     }
-    let needs_start = matches!(v.initial, Some(Initial::Exact | Initial::Approx)) || v.causality == C::Input;
+    let needs_start =
+        matches!(v.initial, Some(Initial::Exact | Initial::Approx)) || v.causality == C::Input;
     let forbids_start = v.initial == Some(Initial::Calculated);
     if needs_start && !v.has_start() {
         return Err("a start value is required".into());
@@ -94,8 +100,14 @@ fn check_combination<M>(v: &Variable<M>) -> Result<(), String> {
 
 /// The units the table uses, in the order of the unit catalog.
 fn used_units<M: Model>() -> Vec<&'static units::Unit> {
-    let used: BTreeSet<&str> = M::variables().iter().filter_map(|v| v.unit_name()).collect();
-    units::UNITS.iter().filter(|u| used.contains(u.name)).collect()
+    let used: BTreeSet<&str> = M::variables()
+        .iter()
+        .filter_map(|v| v.unit_name())
+        .collect();
+    units::UNITS
+        .iter()
+        .filter(|u| used.contains(u.name))
+        .collect()
 }
 
 fn render<M: Model>(guid: &str) -> String {
@@ -139,12 +151,13 @@ fn write_all<M: Model>(w: &mut Writer<Vec<u8>>, guid: &str) -> io::Result<()> {
                 .write_empty()?;
             let units = used_units::<M>();
             if !units.is_empty() {
-                w.create_element("UnitDefinitions").write_inner_content(|w| {
-                    for u in &units {
-                        write_unit(w, u)?;
-                    }
-                    Ok(())
-                })?;
+                w.create_element("UnitDefinitions")
+                    .write_inner_content(|w| {
+                        for u in &units {
+                            write_unit(w, u)?;
+                        }
+                        Ok(())
+                    })?;
             }
             w.create_element("LogCategories").write_inner_content(|w| {
                 for c in LOG_CATEGORIES {
@@ -156,32 +169,44 @@ fn write_all<M: Model>(w: &mut Writer<Vec<u8>>, guid: &str) -> io::Result<()> {
             })?;
             let e = M::DEFAULT_EXPERIMENT;
             w.create_element("DefaultExperiment")
-                .with_attribute(("startTime", crate::variable::format_real(e.start_time).as_str()))
-                .with_attribute(("stopTime", crate::variable::format_real(e.stop_time).as_str()))
-                .with_attribute(("stepSize", crate::variable::format_real(e.step_size).as_str()))
+                .with_attribute((
+                    "startTime",
+                    crate::variable::format_real(e.start_time).as_str(),
+                ))
+                .with_attribute((
+                    "stopTime",
+                    crate::variable::format_real(e.stop_time).as_str(),
+                ))
+                .with_attribute((
+                    "stepSize",
+                    crate::variable::format_real(e.step_size).as_str(),
+                ))
                 .write_empty()?;
-            w.create_element("ModelVariables").write_inner_content(|w| {
-                for v in vars {
-                    write_variable(w, v)?;
-                }
-                Ok(())
-            })?;
-            w.create_element("ModelStructure").write_inner_content(|w| {
-                let outputs: Vec<usize> = indices(vars, |v| v.causality == Causality::Output);
-                if !outputs.is_empty() {
-                    w.create_element("Outputs").write_inner_content(|w| unknowns(w, &outputs))?;
-                }
-                let initial: Vec<usize> = indices(vars, |v| {
-                    (v.causality == Causality::Output
-                        && matches!(v.initial, Some(Initial::Approx | Initial::Calculated)))
-                        || v.causality == Causality::CalculatedParameter
-                });
-                if !initial.is_empty() {
-                    w.create_element("InitialUnknowns")
-                        .write_inner_content(|w| unknowns(w, &initial))?;
-                }
-                Ok(())
-            })?;
+            w.create_element("ModelVariables")
+                .write_inner_content(|w| {
+                    for v in vars {
+                        write_variable(w, v)?;
+                    }
+                    Ok(())
+                })?;
+            w.create_element("ModelStructure")
+                .write_inner_content(|w| {
+                    let outputs: Vec<usize> = indices(vars, |v| v.causality == Causality::Output);
+                    if !outputs.is_empty() {
+                        w.create_element("Outputs")
+                            .write_inner_content(|w| unknowns(w, &outputs))?;
+                    }
+                    let initial: Vec<usize> = indices(vars, |v| {
+                        (v.causality == Causality::Output
+                            && matches!(v.initial, Some(Initial::Approx | Initial::Calculated)))
+                            || v.causality == Causality::CalculatedParameter
+                    });
+                    if !initial.is_empty() {
+                        w.create_element("InitialUnknowns")
+                            .write_inner_content(|w| unknowns(w, &initial))?;
+                    }
+                    Ok(())
+                })?;
             Ok(())
         })?;
     Ok(())
@@ -210,13 +235,20 @@ fn write_unit(w: &mut Writer<Vec<u8>>, u: &units::Unit) -> io::Result<()> {
         .with_attribute(("name", u.name))
         .write_inner_content(|w| {
             let mut base = w.create_element("BaseUnit");
-            for (name, exp) in [("kg", u.kg), ("m", u.m), ("s", u.s), ("A", u.a), ("rad", u.rad)] {
+            for (name, exp) in [
+                ("kg", u.kg),
+                ("m", u.m),
+                ("s", u.s),
+                ("A", u.a),
+                ("rad", u.rad),
+            ] {
                 if exp != 0 {
                     base = base.with_attribute((name, exp.to_string().as_str()));
                 }
             }
             if u.factor != 1.0 {
-                base = base.with_attribute(("factor", crate::variable::format_real(u.factor).as_str()));
+                base = base
+                    .with_attribute(("factor", crate::variable::format_real(u.factor).as_str()));
             }
             base.write_empty()?;
             Ok(())
@@ -226,10 +258,9 @@ fn write_unit(w: &mut Writer<Vec<u8>>, u: &units::Unit) -> io::Result<()> {
 
 fn write_variable<M>(w: &mut Writer<Vec<u8>>, v: &Variable<M>) -> io::Result<()> {
     let vr = v.vr.to_string();
-    let mut e = w.create_element("ScalarVariable").with_attributes([
-        ("name", v.name),
-        ("valueReference", vr.as_str()),
-    ]);
+    let mut e = w
+        .create_element("ScalarVariable")
+        .with_attributes([("name", v.name), ("valueReference", vr.as_str())]);
     if !v.description.is_empty() {
         e = e.with_attribute(("description", v.description));
     }

@@ -72,3 +72,28 @@ modelDescription.xml and the get/set functions come from.</p>
         tool = crate::description::GENERATION_TOOL,
     )
 }
+
+/// The variable table as Markdown (for the README), one row a variable.
+pub fn markdown_table<M: Model>() -> String {
+    let mut s = String::from(
+        "| name | causality | variability | start | unit | range | description |\n|---|---|---|---|---|---|---|\n",
+    );
+    for v in M::variables() {
+        let (lo, hi) = v.range_text();
+        let range = match (lo, hi) {
+            (Some(lo), Some(hi)) => format!("[{lo}, {hi}]"),
+            _ => String::new(),
+        };
+        s.push_str(&format!(
+            "| `{}` | {} | {} | {} | {} | {} | {} |\n",
+            v.name,
+            v.causality.as_str(),
+            v.variability.as_str(),
+            v.start_text().unwrap_or_default(),
+            v.unit_name().unwrap_or(""),
+            range,
+            v.description.replace('|', "\\|")
+        ));
+    }
+    s
+}

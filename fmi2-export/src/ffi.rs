@@ -59,8 +59,10 @@ fn with<M: Model>(
         }
         Err(p) => {
             inst.fail();
-            inst.log
-                .error(&format!("{fname}: internal error (panic): {}", panic_text(&*p)));
+            inst.log.error(&format!(
+                "{fname}: internal error (panic): {}",
+                panic_text(&*p)
+            ));
             ERROR
         }
     }
@@ -243,8 +245,16 @@ macro_rules! simple {
     };
 }
 
-simple!(enter_initialization_mode, "fmi2EnterInitializationMode", enter_initialization_mode);
-simple!(exit_initialization_mode, "fmi2ExitInitializationMode", exit_initialization_mode);
+simple!(
+    enter_initialization_mode,
+    "fmi2EnterInitializationMode",
+    enter_initialization_mode
+);
+simple!(
+    exit_initialization_mode,
+    "fmi2ExitInitializationMode",
+    exit_initialization_mode
+);
 simple!(terminate, "fmi2Terminate", terminate);
 simple!(reset, "fmi2Reset", reset);
 
@@ -390,7 +400,10 @@ pub unsafe fn set_string<M: Model>(
 }
 
 /// A snapshot behind an fmi2FMUstate pointer, checked to be one of ours.
-unsafe fn snapshot_ref<'a, M: Model>(s: fmi2FMUstate, fname: &str) -> CallResult<&'a mut Snapshot<M>> {
+unsafe fn snapshot_ref<'a, M: Model>(
+    s: fmi2FMUstate,
+    fname: &str,
+) -> CallResult<&'a mut Snapshot<M>> {
     if s.is_null() {
         return Err(format!("{fname}: FMUstate is NULL"));
     }
@@ -518,7 +531,10 @@ pub unsafe fn deserialize_fmu_state<M: Model>(
 /// FMI 2.0 pointers.
 pub unsafe fn get_directional_derivative<M: Model>(c: fmi2Component) -> fmi2Status {
     with::<M>(c, "fmi2GetDirectionalDerivative", |inst| {
-        inst.check(Call::GetDirectionalDerivative, "fmi2GetDirectionalDerivative")?;
+        inst.check(
+            Call::GetDirectionalDerivative,
+            "fmi2GetDirectionalDerivative",
+        )?;
         Err(format!(
             "fmi2GetDirectionalDerivative: {} does not provide directional derivatives \
              (providesDirectionalDerivative=false)",
@@ -534,9 +550,11 @@ pub unsafe fn get_directional_derivative<M: Model>(c: fmi2Component) -> fmi2Stat
 pub unsafe fn set_real_input_derivatives<M: Model>(c: fmi2Component) -> fmi2Status {
     with::<M>(c, "fmi2SetRealInputDerivatives", |inst| {
         inst.check(Call::SetRealInputDerivatives, "fmi2SetRealInputDerivatives")?;
-        Err("fmi2SetRealInputDerivatives: this FMU cannot interpolate inputs \
+        Err(
+            "fmi2SetRealInputDerivatives: this FMU cannot interpolate inputs \
              (canInterpolateInputs=false)"
-            .into())
+                .into(),
+        )
     })
 }
 
@@ -546,10 +564,15 @@ pub unsafe fn set_real_input_derivatives<M: Model>(c: fmi2Component) -> fmi2Stat
 /// `c` from fmi2Instantiate.
 pub unsafe fn get_real_output_derivatives<M: Model>(c: fmi2Component) -> fmi2Status {
     with::<M>(c, "fmi2GetRealOutputDerivatives", |inst| {
-        inst.check(Call::GetRealOutputDerivatives, "fmi2GetRealOutputDerivatives")?;
-        Err("fmi2GetRealOutputDerivatives: this FMU provides no output derivatives \
+        inst.check(
+            Call::GetRealOutputDerivatives,
+            "fmi2GetRealOutputDerivatives",
+        )?;
+        Err(
+            "fmi2GetRealOutputDerivatives: this FMU provides no output derivatives \
              (maxOutputDerivativeOrder=0)"
-            .into())
+                .into(),
+        )
     })
 }
 
@@ -567,7 +590,10 @@ pub unsafe fn do_step<M: Model>(
             inst.log.log(
                 Level::Discard,
                 "logStatusDiscard",
-                &format!("fmi2DoStep: the model asks to terminate at t = {}", inst.time()),
+                &format!(
+                    "fmi2DoStep: the model asks to terminate at t = {}",
+                    inst.time()
+                ),
             );
             Ok(DISCARD)
         }
@@ -781,7 +807,10 @@ macro_rules! export_fmu {
                 get_fmu_state::<M>(c, s)
             }
             #[no_mangle]
-            pub unsafe extern "C" fn fmi2SetFMUstate(c: fmi2Component, s: fmi2FMUstate) -> fmi2Status {
+            pub unsafe extern "C" fn fmi2SetFMUstate(
+                c: fmi2Component,
+                s: fmi2FMUstate,
+            ) -> fmi2Status {
                 set_fmu_state::<M>(c, s)
             }
             #[no_mangle]
@@ -884,7 +913,12 @@ macro_rules! export_fmu {
                 k: fmi2StatusKind,
                 v: *mut fmi2Integer,
             ) -> fmi2Status {
-                get_status::<M>(c, "fmi2GetIntegerStatus", k, v.as_mut().map(StatusValue::Integer))
+                get_status::<M>(
+                    c,
+                    "fmi2GetIntegerStatus",
+                    k,
+                    v.as_mut().map(StatusValue::Integer),
+                )
             }
             #[no_mangle]
             pub unsafe extern "C" fn fmi2GetBooleanStatus(
@@ -892,7 +926,12 @@ macro_rules! export_fmu {
                 k: fmi2StatusKind,
                 v: *mut fmi2Boolean,
             ) -> fmi2Status {
-                get_status::<M>(c, "fmi2GetBooleanStatus", k, v.as_mut().map(StatusValue::Boolean))
+                get_status::<M>(
+                    c,
+                    "fmi2GetBooleanStatus",
+                    k,
+                    v.as_mut().map(StatusValue::Boolean),
+                )
             }
             #[no_mangle]
             pub unsafe extern "C" fn fmi2GetStringStatus(
@@ -900,7 +939,12 @@ macro_rules! export_fmu {
                 k: fmi2StatusKind,
                 v: *mut fmi2String,
             ) -> fmi2Status {
-                get_status::<M>(c, "fmi2GetStringStatus", k, v.as_mut().map(StatusValue::String))
+                get_status::<M>(
+                    c,
+                    "fmi2GetStringStatus",
+                    k,
+                    v.as_mut().map(StatusValue::String),
+                )
             }
         }
     };

@@ -116,10 +116,12 @@ impl<M: Model> Instance<M> {
     pub fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> CallResult {
         self.check(Call::SetupExperiment, "fmi2SetupExperiment")?;
         if !start.is_finite() {
-            return Err(format!("fmi2SetupExperiment: startTime {start} is not finite"));
+            return Err(format!(
+                "fmi2SetupExperiment: startTime {start} is not finite"
+            ));
         }
         if let Some(stop) = stop {
-            if !(stop >= start) {
+            if stop.is_nan() || stop < start {
                 return Err(format!(
                     "fmi2SetupExperiment: stopTime {stop} is before startTime {start}"
                 ));
@@ -210,7 +212,10 @@ impl<M: Model> Instance<M> {
     pub fn get_integer(&mut self, vrs: &[u32], out: &mut [i32]) -> CallResult {
         self.before_get("fmi2GetInteger")?;
         for (vr, o) in vrs.iter().zip(out.iter_mut()) {
-            match &self.lookup(BaseType::Integer, *vr, "fmi2GetInteger")?.access {
+            match &self
+                .lookup(BaseType::Integer, *vr, "fmi2GetInteger")?
+                .access
+            {
                 Access::Integer { get, .. } => *o = get(&self.model),
                 _ => unreachable!("index is per base type"),
             }
@@ -221,7 +226,10 @@ impl<M: Model> Instance<M> {
     pub fn get_boolean(&mut self, vrs: &[u32], out: &mut [bool]) -> CallResult {
         self.before_get("fmi2GetBoolean")?;
         for (vr, o) in vrs.iter().zip(out.iter_mut()) {
-            match &self.lookup(BaseType::Boolean, *vr, "fmi2GetBoolean")?.access {
+            match &self
+                .lookup(BaseType::Boolean, *vr, "fmi2GetBoolean")?
+                .access
+            {
                 Access::Boolean { get, .. } => *o = get(&self.model),
                 _ => unreachable!("index is per base type"),
             }
@@ -272,11 +280,21 @@ impl<M: Model> Instance<M> {
         for (vr, &x) in vrs.iter().zip(values) {
             let v = self.lookup(BaseType::Real, *vr, "fmi2SetReal")?;
             self.settable_now(v, "fmi2SetReal")?;
-            let Access::Real { min, max, set, unit, .. } = &v.access else {
+            let Access::Real {
+                min,
+                max,
+                set,
+                unit,
+                ..
+            } = &v.access
+            else {
                 unreachable!("index is per base type")
             };
             if !x.is_finite() {
-                return Err(format!("fmi2SetReal: {} = {x} refused: not a finite number", v.name));
+                return Err(format!(
+                    "fmi2SetReal: {} = {x} refused: not a finite number",
+                    v.name
+                ));
             }
             let unit = unit.unwrap_or("");
             if min.is_some_and(|lo| x < lo) || max.is_some_and(|hi| x > hi) {
@@ -361,7 +379,7 @@ impl<M: Model> Instance<M> {
     /// fmi2DoStep: checks the communication point and the step size, then steps.
     pub fn do_step(&mut self, t: f64, h: f64) -> CallResult<StepOutcome> {
         self.check(Call::DoStep, "fmi2DoStep")?;
-        if !(h > 0.0) || !h.is_finite() {
+        if h.is_nan() || h <= 0.0 || !h.is_finite() {
             self.state = State::Error;
             return Err(format!(
                 "fmi2DoStep: communication step size must be > 0 and finite, got {h}"
@@ -424,7 +442,8 @@ impl<M: Model> Instance<M> {
         out.extend_from_slice(SERIAL_MAGIC);
         out.extend_from_slice(&(self.guid.len() as u32).to_le_bytes());
         out.extend_from_slice(self.guid.as_bytes());
-        let body = postcard::to_stdvec(s).map_err(|e| format!("cannot serialize the state: {e}"))?;
+        let body =
+            postcard::to_stdvec(s).map_err(|e| format!("cannot serialize the state: {e}"))?;
         out.extend_from_slice(&body);
         Ok(out)
     }

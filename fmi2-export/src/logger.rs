@@ -53,11 +53,16 @@ impl Logger {
             env,
             instance_name: to_cstring(instance_name),
             logging_on,
-            enabled: vec![true; LOG_CATEGORIES.len()],
+            // Every category but the per-call trace (and logAll, which includes it).
+            enabled: LOG_CATEGORIES
+                .iter()
+                .map(|c| !matches!(c.name, "logCalls" | "logAll"))
+                .collect(),
         }
     }
 
-    /// fmi2SetDebugLogging: with no categories, switch all of them; else the named ones.
+    /// fmi2SetDebugLogging: with no categories, switch logging and every category
+    /// (logCalls included); else the named ones.
     pub fn set_debug_logging(&mut self, on: bool, categories: &[String]) -> Result<(), String> {
         if categories.is_empty() {
             self.logging_on = on;
@@ -90,7 +95,7 @@ impl Logger {
     /// Send a message if its level and category say so.
     pub fn log(&self, level: Level, category: &str, message: &str) {
         let always = matches!(level, Level::Error | Level::Fatal);
-        if !always && !(self.logging_on && self.category_on(category)) {
+        if !(always || self.logging_on && self.category_on(category)) {
             return;
         }
         let Some(cb) = self.callback else { return };

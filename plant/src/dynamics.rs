@@ -41,7 +41,10 @@ fn coeffs(p: &Inertial) -> Coeffs {
             + 4.0 * l3 * l3 * mc)
             / 8.0,
         a2: (4.0 * ibeyy - 4.0 * ibezz + 4.0 * icyy - 4.0 * iczz + l1 * l1 * (4.0 * ma + mc)) / 8.0,
-        a3: (4.0 * iayy - 4.0 * iazz + 4.0 * idfyy - 4.0 * idfzz - l2 * l2 * ma - 4.0 * l3 * l3 * mc)
+        a3: (4.0 * iayy - 4.0 * iazz + 4.0 * idfyy
+            - 4.0 * idfzz
+            - l2 * l2 * ma
+            - 4.0 * l3 * l3 * mc)
             / 8.0,
         b: l1 * (l2 * ma + l3 * mc),
         m22: (4.0 * (ibexx + icxx + l1 * l1 * ma) + l1 * l1 * mc) / 4.0,
@@ -169,8 +172,14 @@ mod tests {
                 let mut qm = q;
                 qp[i] += h;
                 qm[i] -= h;
-                let fd = (mass_matrix(&P, &[0.0; 3], &qp) - mass_matrix(&P, &[0.0; 3], &qm)) / (2.0 * h);
-                assert!((fd - d[i]).abs().max() < 1e-9, "dM/dq{}: {fd} vs {}", i + 1, d[i]);
+                let fd =
+                    (mass_matrix(&P, &[0.0; 3], &qp) - mass_matrix(&P, &[0.0; 3], &qm)) / (2.0 * h);
+                assert!(
+                    (fd - d[i]).abs().max() < 1e-9,
+                    "dM/dq{}: {fd} vs {}",
+                    i + 1,
+                    d[i]
+                );
             }
         }
     }
@@ -196,7 +205,8 @@ mod tests {
                 let mut qm = q;
                 qp[i] += h;
                 qm[i] -= h;
-                let fd = (potential_energy(&P, 9.81, &qp) - potential_energy(&P, 9.81, &qm)) / (2.0 * h);
+                let fd =
+                    (potential_energy(&P, 9.81, &qp) - potential_energy(&P, 9.81, &qm)) / (2.0 * h);
                 assert!((fd - n[i]).abs() < 1e-8);
             }
         }

@@ -228,7 +228,8 @@ impl PhantomFmu {
 impl Model for PhantomFmu {
     const MODEL_IDENTIFIER: &'static str = "phantom_plant";
     const MODEL_NAME: &'static str = "PHANToM Premium 1.5A";
-    const DESCRIPTION: &'static str = "3-DOF nonlinear rigid-body model of the PHANToM Premium 1.5A \
+    const DESCRIPTION: &'static str =
+        "3-DOF nonlinear rigid-body model of the PHANToM Premium 1.5A \
         (Cavusoglu, Feygin, Tendick 2002) with reflected rotor inertia, torque saturation, \
         viscous and Coulomb friction, hard stops and quadrature encoders; RK4 with sub-steps.";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
@@ -308,7 +309,10 @@ mod tests {
                 assert!(xml.contains(&format!("<Unit name=\"{u}\"")), "{u}");
             }
         }
-        assert_eq!(xml.matches("<ScalarVariable").count(), PhantomFmu::variables().len());
+        assert_eq!(
+            xml.matches("<ScalarVariable").count(),
+            PhantomFmu::variables().len()
+        );
     }
 
     #[test]

@@ -60,7 +60,12 @@ impl Phantom {
     }
 
     /// Joint accelerations for state (q, qd) under applied motor torque `tau`.
-    pub fn acceleration(&self, q: &Vector3<f64>, qd: &Vector3<f64>, tau: &Vector3<f64>) -> Vector3<f64> {
+    pub fn acceleration(
+        &self,
+        q: &Vector3<f64>,
+        qd: &Vector3<f64>,
+        tau: &Vector3<f64>,
+    ) -> Vector3<f64> {
         let p = &self.params;
         let rotor = p.actuation.reflected_inertia();
         let m = dynamics::mass_matrix(&p.inertial, &rotor, q);
@@ -166,11 +171,19 @@ mod tests {
             r.step(H, &Vector3::zeros());
             let s = r.state;
             let rotor = r.params.actuation.reflected_inertia();
-            ke_max = ke_max.max(dynamics::kinetic_energy(&r.params.inertial, &rotor, &s.q, &s.qd));
+            ke_max = ke_max.max(dynamics::kinetic_energy(
+                &r.params.inertial,
+                &rotor,
+                &s.q,
+                &s.qd,
+            ));
             err_max = err_max.max((r.energy() - e0).abs());
         }
         assert!(ke_max > 1e-4, "gravity must move the robot (KE {ke_max} J)");
-        assert!(err_max < 1e-6 * ke_max, "energy error {err_max} J, KE up to {ke_max} J");
+        assert!(
+            err_max < 1e-6 * ke_max,
+            "energy error {err_max} J, KE up to {ke_max} J"
+        );
     }
 
     #[test]
@@ -188,7 +201,10 @@ mod tests {
         }
         // From rest, q(t) = q0 + a t^2 / 2 + O(t^3).
         let a = (r.state.q - q0) * 2.0 / (t * t);
-        assert!((a - expected).norm() < 1e-2 * expected.norm(), "{a} vs {expected}");
+        assert!(
+            (a - expected).norm() < 1e-2 * expected.norm(),
+            "{a} vs {expected}"
+        );
         assert_eq!(a[0], 0.0);
         // The counterweight wins on joint 2: the upper arm rises (N2 < 0).
         assert!(expected[1] > 0.0);
@@ -247,7 +263,11 @@ mod tests {
 
     #[test]
     fn encoder_quantizes_to_its_resolution() {
-        let r = Phantom::new(PhantomParams::DEFAULT, Vector3::new(0.1, -0.2, 0.3), Vector3::zeros());
+        let r = Phantom::new(
+            PhantomParams::DEFAULT,
+            Vector3::new(0.1, -0.2, 0.3),
+            Vector3::zeros(),
+        );
         let res = PhantomParams::DEFAULT.actuation.encoder_resolution();
         let e = r.encoder_angles();
         for i in 0..3 {

@@ -97,10 +97,16 @@ mod tests {
 
     #[test]
     fn inverse_undoes_forward() {
-        for q in samples().into_iter().filter(|q| (q[1] - q[2]).abs() < FRAC_PI_2) {
+        for q in samples()
+            .into_iter()
+            .filter(|q| (q[1] - q[2]).abs() < FRAC_PI_2)
+        {
             let p = forward(L1, L2, &q);
             let qi = inverse(L1, L2, &p).expect("reachable");
-            assert!((forward(L1, L2, &qi) - p).norm() < 1e-12, "q = {q:?} -> {qi:?}");
+            assert!(
+                (forward(L1, L2, &qi) - p).norm() < 1e-12,
+                "q = {q:?} -> {qi:?}"
+            );
             assert!((qi - q).norm() < 1e-9, "branch: q = {q:?} -> {qi:?}");
         }
         assert!(inverse(L1, L2, &Vector3::new(0.0, 0.0, 1.0)).is_none());

@@ -211,7 +211,7 @@ impl PhantomParams {
     pub fn validate(&self) -> Result<(), String> {
         for i in 0..3 {
             let (lo, hi) = (self.stops.q_min[i], self.stops.q_max[i]);
-            if !(lo < hi) {
+            if lo.is_nan() || hi.is_nan() || lo >= hi {
                 return Err(format!(
                     "joint {}: q_min = {lo} rad must be below q_max = {hi} rad",
                     i + 1
@@ -244,8 +244,8 @@ mod tests {
     #[test]
     fn default_torque_limit_is_the_continuous_motor_torque() {
         let a = Actuation::PHANTOM_1_5A.joint_continuous_torque();
-        for i in 0..3 {
-            assert!((a[i] - PhantomParams::DEFAULT.tau_max[i]).abs() < 1e-12);
+        for (a, m) in a.iter().zip(PhantomParams::DEFAULT.tau_max) {
+            assert!((a - m).abs() < 1e-12);
         }
         assert!((a[0] - 0.38).abs() < 0.01 && (a[1] - 0.32).abs() < 0.01);
     }

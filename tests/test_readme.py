@@ -1,0 +1,23 @@
+"""The README's variable table is the FMU's own (one source of truth)."""
+
+import re
+import subprocess
+
+from conftest import ARMC, ROOT
+
+
+def test_readme_table_matches_the_fmu():
+    table = subprocess.run(
+        [str(ARMC), "describe", "phantom_plant", "--markdown"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    readme = (ROOT / "README.md").read_text()
+    m = re.search(
+        r"<!-- BEGIN phantom_plant variables -->\n(.*?)<!-- END phantom_plant variables -->",
+        readme,
+        re.S,
+    )
+    assert m, "README lacks the phantom_plant variable block"
+    assert m.group(1) == table, "regenerate with `armc describe phantom_plant --markdown`"
