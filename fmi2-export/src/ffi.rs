@@ -269,7 +269,7 @@ pub unsafe fn get_real<M: Model>(
     with::<M>(c, "fmi2GetReal", |inst| {
         let vr = slice(vr, n, "fmi2GetReal: vr[]")?;
         let out = slice_mut(value, n, "fmi2GetReal: value[]")?;
-        inst.get_real(vr, out)?;
+        inst.get(vr, out)?;
         Ok(OK)
     })
 }
@@ -285,7 +285,7 @@ pub unsafe fn get_integer<M: Model>(
     with::<M>(c, "fmi2GetInteger", |inst| {
         let vr = slice(vr, n, "fmi2GetInteger: vr[]")?;
         let out = slice_mut(value, n, "fmi2GetInteger: value[]")?;
-        inst.get_integer(vr, out)?;
+        inst.get(vr, out)?;
         Ok(OK)
     })
 }
@@ -302,7 +302,7 @@ pub unsafe fn get_boolean<M: Model>(
         let vr = slice(vr, n, "fmi2GetBoolean: vr[]")?;
         let out = slice_mut(value, n, "fmi2GetBoolean: value[]")?;
         let mut b = vec![false; n];
-        inst.get_boolean(vr, &mut b)?;
+        inst.get(vr, &mut b)?;
         for (o, b) in out.iter_mut().zip(b) {
             *o = b as fmi2Boolean;
         }
@@ -340,7 +340,7 @@ pub unsafe fn set_real<M: Model>(
     with::<M>(c, "fmi2SetReal", |inst| {
         let vr = slice(vr, n, "fmi2SetReal: vr[]")?;
         let v = slice(value, n, "fmi2SetReal: value[]")?;
-        inst.set_real(vr, v)?;
+        inst.set(vr, v)?;
         Ok(OK)
     })
 }
@@ -356,7 +356,7 @@ pub unsafe fn set_integer<M: Model>(
     with::<M>(c, "fmi2SetInteger", |inst| {
         let vr = slice(vr, n, "fmi2SetInteger: vr[]")?;
         let v = slice(value, n, "fmi2SetInteger: value[]")?;
-        inst.set_integer(vr, v)?;
+        inst.set(vr, v)?;
         Ok(OK)
     })
 }
@@ -375,7 +375,7 @@ pub unsafe fn set_boolean<M: Model>(
             .iter()
             .map(|&b| b != 0)
             .collect();
-        inst.set_boolean(vr, &v)?;
+        inst.set(vr, &v)?;
         Ok(OK)
     })
 }

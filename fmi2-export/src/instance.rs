@@ -198,41 +198,12 @@ impl<M: Model> Instance<M> {
         Ok(())
     }
 
-    pub fn get_real(&mut self, vrs: &[u32], out: &mut [f64]) -> CallResult {
-        self.before_get("fmi2GetReal")?;
+    /// fmi2GetReal, fmi2GetInteger, fmi2GetBoolean.
+    pub fn get<T: Scalar>(&mut self, vrs: &[u32], out: &mut [T]) -> CallResult {
+        self.before_get(T::GET)?;
         for (vr, o) in vrs.iter().zip(out.iter_mut()) {
-            match &self.lookup(BaseType::Real, *vr, "fmi2GetReal")?.access {
-                Access::Real { get, .. } => *o = get(&self.model),
-                _ => unreachable!("index is per base type"),
-            }
-        }
-        Ok(())
-    }
-
-    pub fn get_integer(&mut self, vrs: &[u32], out: &mut [i32]) -> CallResult {
-        self.before_get("fmi2GetInteger")?;
-        for (vr, o) in vrs.iter().zip(out.iter_mut()) {
-            match &self
-                .lookup(BaseType::Integer, *vr, "fmi2GetInteger")?
-                .access
-            {
-                Access::Integer { get, .. } => *o = get(&self.model),
-                _ => unreachable!("index is per base type"),
-            }
-        }
-        Ok(())
-    }
-
-    pub fn get_boolean(&mut self, vrs: &[u32], out: &mut [bool]) -> CallResult {
-        self.before_get("fmi2GetBoolean")?;
-        for (vr, o) in vrs.iter().zip(out.iter_mut()) {
-            match &self
-                .lookup(BaseType::Boolean, *vr, "fmi2GetBoolean")?
-                .access
-            {
-                Access::Boolean { get, .. } => *o = get(&self.model),
-                _ => unreachable!("index is per base type"),
-            }
+            let v = self.lookup(T::TYPE, *vr, T::GET)?;
+            *o = T::getter(&v.access)(&self.model);
         }
         Ok(())
     }
@@ -242,12 +213,11 @@ impl<M: Model> Instance<M> {
         self.before_get("fmi2GetString")?;
         let mut strings = Vec::with_capacity(vrs.len());
         for vr in vrs {
-            match &self.lookup(BaseType::String, *vr, "fmi2GetString")?.access {
-                Access::String { get, .. } => {
-                    strings.push(crate::logger::to_cstring(get(&self.model)))
-                }
-                _ => unreachable!("index is per base type"),
-            }
+            let v = self.lookup(BaseType::String, *vr, "fmi2GetString")?;
+            let Access::String { get, .. } = &v.access else {
+                unreachable!("the index is per base type")
+            };
+            strings.push(crate::logger::to_cstring(get(&self.model)));
         }
         self.strings = strings;
         Ok(&self.strings)
@@ -273,39 +243,17 @@ impl<M: Model> Instance<M> {
         }
     }
 
-    /// Set Reals: every value is checked first, and none is applied if one is refused.
-    pub fn set_real(&mut self, vrs: &[u32], values: &[f64]) -> CallResult {
-        self.check(Call::SetReal, "fmi2SetReal")?;
+    /// fmi2SetReal, fmi2SetInteger, fmi2SetBoolean: every value is checked first, and
+    /// none is applied if one is refused.
+    pub fn set<T: Scalar>(&mut self, vrs: &[u32], values: &[T]) -> CallResult {
+        self.check(T::CALL, T::SET)?;
         let mut setters = Vec::with_capacity(vrs.len());
         for (vr, &x) in vrs.iter().zip(values) {
-            let v = self.lookup(BaseType::Real, *vr, "fmi2SetReal")?;
-            self.settable_now(v, "fmi2SetReal")?;
-            let Access::Real {
-                min,
-                max,
-                set,
-                unit,
-                ..
-            } = &v.access
-            else {
-                unreachable!("index is per base type")
-            };
-            if !x.is_finite() {
-                return Err(format!(
-                    "fmi2SetReal: {} = {x} refused: not a finite number",
-                    v.name
-                ));
-            }
-            let unit = unit.unwrap_or("");
-            if min.is_some_and(|lo| x < lo) || max.is_some_and(|hi| x > hi) {
-                return Err(format!(
-                    "fmi2SetReal: {} = {x} {unit} refused: outside [{}, {}]",
-                    v.name,
-                    min.map_or("-inf".into(), crate::variable::format_real),
-                    max.map_or("inf".into(), crate::variable::format_real),
-                ));
-            }
-            setters.push((set.expect("settable variables have a setter"), x));
+            let v = self.lookup(T::TYPE, *vr, T::SET)?;
+            self.settable_now(v, T::SET)?;
+            T::validate(&v.access, x).map_err(|why| format!("{}: {} = {why}", T::SET, v.name))?;
+            let set = T::setter(&v.access).expect("settable variables have a setter");
+            setters.push((set, x));
         }
         for (set, x) in setters {
             set(&mut self.model, x);
@@ -314,60 +262,17 @@ impl<M: Model> Instance<M> {
         Ok(())
     }
 
-    pub fn set_integer(&mut self, vrs: &[u32], values: &[i32]) -> CallResult {
-        self.check(Call::SetOther, "fmi2SetInteger")?;
-        let mut setters = Vec::with_capacity(vrs.len());
-        for (vr, &x) in vrs.iter().zip(values) {
-            let v = self.lookup(BaseType::Integer, *vr, "fmi2SetInteger")?;
-            self.settable_now(v, "fmi2SetInteger")?;
-            let Access::Integer { min, max, set, .. } = &v.access else {
-                unreachable!("index is per base type")
-            };
-            if min.is_some_and(|lo| x < lo) || max.is_some_and(|hi| x > hi) {
-                return Err(format!(
-                    "fmi2SetInteger: {} = {x} refused: outside [{}, {}]",
-                    v.name,
-                    min.map_or("-inf".into(), |v| v.to_string()),
-                    max.map_or("inf".into(), |v| v.to_string()),
-                ));
-            }
-            setters.push((set.expect("settable variables have a setter"), x));
-        }
-        for (set, x) in setters {
-            set(&mut self.model, x);
-        }
-        self.dirty = true;
-        Ok(())
-    }
-
-    pub fn set_boolean(&mut self, vrs: &[u32], values: &[bool]) -> CallResult {
-        self.check(Call::SetOther, "fmi2SetBoolean")?;
-        let mut setters = Vec::with_capacity(vrs.len());
-        for (vr, &x) in vrs.iter().zip(values) {
-            let v = self.lookup(BaseType::Boolean, *vr, "fmi2SetBoolean")?;
-            self.settable_now(v, "fmi2SetBoolean")?;
-            let Access::Boolean { set, .. } = &v.access else {
-                unreachable!("index is per base type")
-            };
-            setters.push((set.expect("settable variables have a setter"), x));
-        }
-        for (set, x) in setters {
-            set(&mut self.model, x);
-        }
-        self.dirty = true;
-        Ok(())
-    }
-
+    /// fmi2SetString, with the same all-or-nothing rule.
     pub fn set_string(&mut self, vrs: &[u32], values: &[String]) -> CallResult {
         self.check(Call::SetOther, "fmi2SetString")?;
         let mut setters = Vec::with_capacity(vrs.len());
         for (vr, x) in vrs.iter().zip(values) {
             let v = self.lookup(BaseType::String, *vr, "fmi2SetString")?;
             self.settable_now(v, "fmi2SetString")?;
-            let Access::String { set, .. } = &v.access else {
-                unreachable!("index is per base type")
+            let Access::String { set: Some(set), .. } = &v.access else {
+                unreachable!("settable String variables have a setter")
             };
-            setters.push((set.expect("settable variables have a setter"), x));
+            setters.push((set, x));
         }
         for (set, x) in setters {
             set(&mut self.model, x);
@@ -503,4 +408,108 @@ fn fresh_model<M: Model>(ctx: &Context) -> CallResult<M> {
         }
     }
     Ok(m)
+}
+
+/// How one numeric FMI base type is read, written and checked: the one generic path
+/// behind fmi2Get/fmi2Set for Real, Integer and Boolean.
+pub trait Scalar: Copy + 'static {
+    const TYPE: BaseType;
+    const GET: &'static str;
+    const SET: &'static str;
+    const CALL: Call;
+    fn getter<M>(a: &Access<M>) -> fn(&M) -> Self;
+    fn setter<M>(a: &Access<M>) -> Option<fn(&mut M, Self)>;
+    /// Whether `x` may be assigned; on refusal, "value refused: why".
+    fn validate<M>(a: &Access<M>, x: Self) -> Result<(), String>;
+}
+
+fn out_of_range<T: PartialOrd + std::fmt::Display>(
+    x: T,
+    min: Option<T>,
+    max: Option<T>,
+    unit: &str,
+    text: impl Fn(T) -> String,
+) -> Result<(), String> {
+    if min.as_ref().is_some_and(|lo| x < *lo) || max.as_ref().is_some_and(|hi| x > *hi) {
+        let lo = min.map_or("-inf".into(), &text);
+        let hi = max.map_or("inf".into(), &text);
+        return Err(format!("{x}{unit} refused: outside [{lo}, {hi}]"));
+    }
+    Ok(())
+}
+
+impl Scalar for f64 {
+    const TYPE: BaseType = BaseType::Real;
+    const GET: &'static str = "fmi2GetReal";
+    const SET: &'static str = "fmi2SetReal";
+    const CALL: Call = Call::SetReal;
+    fn getter<M>(a: &Access<M>) -> fn(&M) -> f64 {
+        match a {
+            Access::Real { get, .. } => *get,
+            _ => unreachable!("the index is per base type"),
+        }
+    }
+    fn setter<M>(a: &Access<M>) -> Option<fn(&mut M, f64)> {
+        match a {
+            Access::Real { set, .. } => *set,
+            _ => unreachable!("the index is per base type"),
+        }
+    }
+    fn validate<M>(a: &Access<M>, x: f64) -> Result<(), String> {
+        let Access::Real { min, max, unit, .. } = a else {
+            unreachable!("the index is per base type")
+        };
+        if !x.is_finite() {
+            return Err(format!("{x} refused: not a finite number"));
+        }
+        let unit = unit.map(|u| format!(" {u}")).unwrap_or_default();
+        out_of_range(x, *min, *max, &unit, crate::variable::format_real)
+    }
+}
+
+impl Scalar for i32 {
+    const TYPE: BaseType = BaseType::Integer;
+    const GET: &'static str = "fmi2GetInteger";
+    const SET: &'static str = "fmi2SetInteger";
+    const CALL: Call = Call::SetOther;
+    fn getter<M>(a: &Access<M>) -> fn(&M) -> i32 {
+        match a {
+            Access::Integer { get, .. } => *get,
+            _ => unreachable!("the index is per base type"),
+        }
+    }
+    fn setter<M>(a: &Access<M>) -> Option<fn(&mut M, i32)> {
+        match a {
+            Access::Integer { set, .. } => *set,
+            _ => unreachable!("the index is per base type"),
+        }
+    }
+    fn validate<M>(a: &Access<M>, x: i32) -> Result<(), String> {
+        let Access::Integer { min, max, .. } = a else {
+            unreachable!("the index is per base type")
+        };
+        out_of_range(x, *min, *max, "", |v| v.to_string())
+    }
+}
+
+impl Scalar for bool {
+    const TYPE: BaseType = BaseType::Boolean;
+    const GET: &'static str = "fmi2GetBoolean";
+    const SET: &'static str = "fmi2SetBoolean";
+    const CALL: Call = Call::SetOther;
+    fn getter<M>(a: &Access<M>) -> fn(&M) -> bool {
+        match a {
+            Access::Boolean { get, .. } => *get,
+            _ => unreachable!("the index is per base type"),
+        }
+    }
+    fn setter<M>(a: &Access<M>) -> Option<fn(&mut M, bool)> {
+        match a {
+            Access::Boolean { set, .. } => *set,
+            _ => unreachable!("the index is per base type"),
+        }
+    }
+    fn validate<M>(_: &Access<M>, _: bool) -> Result<(), String> {
+        Ok(())
+    }
 }

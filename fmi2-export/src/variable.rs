@@ -129,6 +129,27 @@ pub struct Variable<M> {
 }
 
 impl<M> Variable<M> {
+    /// Any variable; the constructors below are the legal FMI 2.0 combinations.
+    pub const fn new(
+        name: &'static str,
+        vr: u32,
+        description: &'static str,
+        causality: Causality,
+        variability: Variability,
+        initial: Option<Initial>,
+        access: Access<M>,
+    ) -> Self {
+        Variable {
+            name,
+            vr,
+            description,
+            causality,
+            variability,
+            initial,
+            access,
+        }
+    }
+
     /// A continuous Real input with its start value (inputs need one in FMI 2.0).
     pub const fn real_input(
         name: &'static str,
@@ -138,14 +159,14 @@ impl<M> Variable<M> {
         get: fn(&M) -> f64,
         set: fn(&mut M, f64),
     ) -> Self {
-        Variable {
+        Self::new(
             name,
             vr,
             description,
-            causality: Causality::Input,
-            variability: Variability::Continuous,
-            initial: None,
-            access: Access::Real {
+            Causality::Input,
+            Variability::Continuous,
+            None,
+            Access::Real {
                 start: Some(start),
                 min: None,
                 max: None,
@@ -153,7 +174,7 @@ impl<M> Variable<M> {
                 get,
                 set: Some(set),
             },
-        }
+        )
     }
 
     /// A continuous Real output computed by the model (initial = calculated, no start).
@@ -163,14 +184,14 @@ impl<M> Variable<M> {
         description: &'static str,
         get: fn(&M) -> f64,
     ) -> Self {
-        Variable {
+        Self::new(
             name,
             vr,
             description,
-            causality: Causality::Output,
-            variability: Variability::Continuous,
-            initial: Some(Initial::Calculated),
-            access: Access::Real {
+            Causality::Output,
+            Variability::Continuous,
+            Some(Initial::Calculated),
+            Access::Real {
                 start: None,
                 min: None,
                 max: None,
@@ -178,7 +199,7 @@ impl<M> Variable<M> {
                 get,
                 set: None,
             },
-        }
+        )
     }
 
     /// A fixed Real parameter (settable until exitInitializationMode).
@@ -190,14 +211,14 @@ impl<M> Variable<M> {
         get: fn(&M) -> f64,
         set: fn(&mut M, f64),
     ) -> Self {
-        Variable {
+        Self::new(
             name,
             vr,
             description,
-            causality: Causality::Parameter,
-            variability: Variability::Fixed,
-            initial: Some(Initial::Exact),
-            access: Access::Real {
+            Causality::Parameter,
+            Variability::Fixed,
+            Some(Initial::Exact),
+            Access::Real {
                 start: Some(start),
                 min: None,
                 max: None,
@@ -205,7 +226,7 @@ impl<M> Variable<M> {
                 get,
                 set: Some(set),
             },
-        }
+        )
     }
 
     /// A fixed Integer parameter.
@@ -217,21 +238,21 @@ impl<M> Variable<M> {
         get: fn(&M) -> i32,
         set: fn(&mut M, i32),
     ) -> Self {
-        Variable {
+        Self::new(
             name,
             vr,
             description,
-            causality: Causality::Parameter,
-            variability: Variability::Fixed,
-            initial: Some(Initial::Exact),
-            access: Access::Integer {
+            Causality::Parameter,
+            Variability::Fixed,
+            Some(Initial::Exact),
+            Access::Integer {
                 start: Some(start),
                 min: None,
                 max: None,
                 get,
                 set: Some(set),
             },
-        }
+        )
     }
 
     /// A discrete Integer output (a counter or status code).
@@ -241,21 +262,21 @@ impl<M> Variable<M> {
         description: &'static str,
         get: fn(&M) -> i32,
     ) -> Self {
-        Variable {
+        Self::new(
             name,
             vr,
             description,
-            causality: Causality::Output,
-            variability: Variability::Discrete,
-            initial: Some(Initial::Calculated),
-            access: Access::Integer {
+            Causality::Output,
+            Variability::Discrete,
+            Some(Initial::Calculated),
+            Access::Integer {
                 start: None,
                 min: None,
                 max: None,
                 get,
                 set: None,
             },
-        }
+        )
     }
 
     /// A fixed Boolean parameter.
@@ -267,19 +288,19 @@ impl<M> Variable<M> {
         get: fn(&M) -> bool,
         set: fn(&mut M, bool),
     ) -> Self {
-        Variable {
+        Self::new(
             name,
             vr,
             description,
-            causality: Causality::Parameter,
-            variability: Variability::Fixed,
-            initial: Some(Initial::Exact),
-            access: Access::Boolean {
+            Causality::Parameter,
+            Variability::Fixed,
+            Some(Initial::Exact),
+            Access::Boolean {
                 start: Some(start),
                 get,
                 set: Some(set),
             },
-        }
+        )
     }
 
     /// A fixed String parameter (a file path, a mode name).
@@ -291,19 +312,19 @@ impl<M> Variable<M> {
         get: fn(&M) -> &str,
         set: fn(&mut M, &str),
     ) -> Self {
-        Variable {
+        Self::new(
             name,
             vr,
             description,
-            causality: Causality::Parameter,
-            variability: Variability::Fixed,
-            initial: Some(Initial::Exact),
-            access: Access::String {
+            Causality::Parameter,
+            Variability::Fixed,
+            Some(Initial::Exact),
+            Access::String {
                 start: Some(start),
                 get,
                 set: Some(set),
             },
-        }
+        )
     }
 
     /// Make a parameter tunable: settable while stepping, between doSteps.
