@@ -4,4 +4,5 @@
 //! ([`fmus`]), and the Rust co-simulation masters that drive them ([`plant_sim`]).
 
 pub mod fmus;
+pub mod generate;
 pub mod plant_sim;

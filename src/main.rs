@@ -1,7 +1,7 @@
 //! `armc`: the command-line tool of the project.
 
 use anyhow::{Context as _, Result};
-use armc::{fmus, plant_sim};
+use armc::{fmus, generate, plant_sim};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -27,6 +27,8 @@ enum Cmd {
         #[arg(long)]
         no_build: bool,
     },
+    /// Write a seeded heart-motion record (t,x,y,z CSV, beat marks, settings)
+    Generate(generate::GenerateArgs),
     /// Print the modelDescription.xml of an FMU (phantom_plant)
     Describe {
         #[arg(default_value = "phantom_plant")]
@@ -71,6 +73,15 @@ fn main() -> Result<()> {
                     b.path.display()
                 );
             }
+        }
+        Cmd::Generate(a) => {
+            let (n, beats) = generate::run(&a)?;
+            println!(
+                "wrote {} ({n} samples, {beats} beats), {} and {}",
+                a.out.display(),
+                generate::beats_path(&a.out).display(),
+                a.out.with_extension("json").display()
+            );
         }
         Cmd::Describe { model, markdown } => match model.as_str() {
             "phantom_plant" => {

@@ -1,1 +1,11 @@
-//! placeholder
+//! The heart-motion predictor of armc: data ([`heart`]), the RLS filter ([`rls`]), the
+//! iterated horizon ([`horizon`]), the predictor family ([`predictor`]), decimation and
+//! interpolation ([`multirate`]) and their evaluation ([`eval`]). No FMI in here; the
+//! controller FMU (issue 4) wraps it.
+
+pub mod eval;
+pub mod heart;
+pub mod horizon;
+pub mod multirate;
+pub mod predictor;
+pub mod rls;

@@ -1,0 +1,187 @@
+//! Offline evaluation of a predictor on a record: the error of the predicted position
+//! against the recorded one, per lead time.
+//!
+//! The metric is the paper's: the Euclidean norm of the 3-D error, in mm, as RMS and
+//! mean over every decimated instant after a warm-up. The predictor runs on the
+//! decimated signal; its horizon is read back at each lead time (s) by interpolation
+//! and compared with the recorded sample at that time (dropouts are skipped).
+
+use crate::heart::HeartData;
+use crate::multirate::{Multirate, MultirateSettings};
+use crate::predictor::Predictor;
+
+/// How weights are obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// One pass, adapting as it goes (what runs in the controller).
+    Online,
+    /// The paper's Figures 5 to 7: fit once over the whole record (give the predictor
+    /// lambda = 1 for least squares), then predict the record again with frozen weights.
+    Batch,
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Online => "online",
+            Mode::Batch => "batch",
+        }
+    }
+}
+
+/// What to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalSpec {
+    /// Lead times, s (> 0).
+    pub leads: Vec<f64>,
+    /// Initial stretch excluded from the statistics, s. Default 5.
+    pub warmup: f64,
+    pub multirate: MultirateSettings,
+    pub mode: Mode,
+}
+
+/// Error at one lead time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LeadError {
+    /// s
+    pub lead: f64,
+    /// RMS of |e|, mm.
+    pub rms: f64,
+    /// Mean of |e|, mm.
+    pub mean: f64,
+    /// Number of predictions compared.
+    pub count: usize,
+}
+
+/// The result for one predictor.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    pub name: String,
+    pub mode: Mode,
+    pub errors: Vec<LeadError>,
+}
+
+impl Evaluation {
+    pub fn at(&self, lead: f64) -> Option<&LeadError> {
+        self.errors.iter().find(|e| (e.lead - lead).abs() < 1e-9)
+    }
+}
+
+/// One pass over the record; statistics when `score`.
+fn pass(data: &HeartData, m: &mut Multirate, spec: &EvalSpec, score: bool) -> Vec<LeadError> {
+    let fs = data.sample_rate;
+    let n = data.len();
+    let offsets: Vec<usize> = spec
+        .leads
+        .iter()
+        .map(|l| (l * fs).round() as usize)
+        .collect();
+    let mut sq = vec![0.0; spec.leads.len()];
+    let mut abs = vec![0.0; spec.leads.len()];
+    let mut count = vec![0usize; spec.leads.len()];
+    let mut out = vec![[0.0; 3]; spec.leads.len()];
+    let warm = (spec.warmup * fs) as usize;
+    for i in 0..n {
+        if !m.observe(data.t[i], data.p[i]) || !score || i < warm {
+            continue;
+        }
+        m.horizon_at(&spec.leads, &mut out);
+        for (k, o) in out.iter().enumerate() {
+            let j = i + offsets[k];
+            if j >= n {
+                continue;
+            }
+            let y = data.p[j];
+            if y[0].is_nan() {
+                continue;
+            }
+            let e2: f64 = (0..3).map(|a| (o[a] - y[a]).powi(2)).sum();
+            sq[k] += e2;
+            abs[k] += e2.sqrt();
+            count[k] += 1;
+        }
+    }
+    spec.leads
+        .iter()
+        .enumerate()
+        .map(|(k, &lead)| LeadError {
+            lead,
+            rms: (sq[k] / count[k].max(1) as f64).sqrt(),
+            mean: abs[k] / count[k].max(1) as f64,
+            count: count[k],
+        })
+        .collect()
+}
+
+/// Evaluate the predictor `make(low_rate)` on `data`.
+pub fn evaluate(
+    data: &HeartData,
+    make: &dyn Fn(f64) -> Box<dyn Predictor>,
+    spec: &EvalSpec,
+) -> Evaluation {
+    let low_rate = data.sample_rate / spec.multirate.factor as f64;
+    let mut m = Multirate::new(make(low_rate), data.sample_rate, &spec.multirate);
+    let name = m.inner.name();
+    let errors = match spec.mode {
+        Mode::Online => pass(data, &mut m, spec, true),
+        Mode::Batch => {
+            pass(data, &mut m, spec, false);
+            m.inner.freeze(true);
+            let mut again = Multirate::new(make(low_rate), data.sample_rate, &spec.multirate);
+            // Same fitted weights, a fresh window: move the fitted predictor over.
+            std::mem::swap(&mut again.inner, &mut m.inner);
+            pass(data, &mut again, spec, true)
+        }
+    };
+    Evaluation {
+        name,
+        mode: spec.mode,
+        errors,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::heart::generate::{generate, HeartParams};
+    use crate::predictor::{LastValue, RlsPredictor, Structure};
+    use crate::rls::RlsSettings;
+
+    #[test]
+    fn rls_beats_holding_the_last_value_and_error_grows_with_lead() {
+        let g = generate(&HeartParams {
+            duration: 20.0,
+            ..Default::default()
+        })
+        .unwrap();
+        let spec = EvalSpec {
+            leads: vec![0.0075, 0.0225, 0.0525],
+            warmup: 5.0,
+            multirate: MultirateSettings::default(),
+            mode: Mode::Online,
+        };
+        let rls = evaluate(
+            &g.data,
+            &|_| {
+                Box::new(RlsPredictor::new(
+                    Structure::Correlated,
+                    25,
+                    RlsSettings::default(),
+                ))
+            },
+            &spec,
+        );
+        let hold = evaluate(&g.data, &|_| Box::new(LastValue::default()), &spec);
+        for (r, h) in rls.errors.iter().zip(&hold.errors) {
+            assert!(
+                r.rms < 0.5 * h.rms,
+                "lead {}: rls {} vs hold {}",
+                r.lead,
+                r.rms,
+                h.rms
+            );
+            assert!(r.count > 1900);
+        }
+        assert!(rls.errors[0].rms < rls.errors[1].rms && rls.errors[1].rms < rls.errors[2].rms);
+    }
+}

@@ -1,0 +1,251 @@
+//! Heart-motion records: `t,x,y,z` CSV files (s and mm) at any constant sample rate,
+//! and the generator of the default data set.
+
+pub mod generate;
+
+use std::fmt;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// A record of POI positions at a constant sample rate. NaN marks a sensor dropout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeartData {
+    pub t: Vec<f64>,
+    /// Positions, mm.
+    pub p: Vec<[f64; 3]>,
+    /// Sample rate, Hz, from `t`.
+    pub sample_rate: f64,
+}
+
+/// Why a record could not be read: file, line and field where that applies.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DataError {
+    pub file: PathBuf,
+    pub line: Option<u64>,
+    pub field: Option<&'static str>,
+    pub message: String,
+}
+
+impl fmt::Display for DataError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some(l) = self.line {
+            write!(f, ":{l}")?;
+        }
+        if let Some(field) = self.field {
+            write!(f, ": field {field}")?;
+        }
+        write!(f, ": {}", self.message)
+    }
+}
+
+impl std::error::Error for DataError {}
+
+const FIELDS: [&str; 4] = ["t", "x", "y", "z"];
+
+impl HeartData {
+    /// A record from times and positions; the sample rate must be constant.
+    pub fn new(t: Vec<f64>, p: Vec<[f64; 3]>) -> Result<Self, String> {
+        if t.len() != p.len() {
+            return Err("times and positions differ in length".into());
+        }
+        if t.len() < 2 {
+            return Err("a record needs at least two samples".into());
+        }
+        let dt = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+        if !(dt > 0.0) {
+            return Err("time must increase".into());
+        }
+        for (i, &ti) in t.iter().enumerate() {
+            let expected = t[0] + i as f64 * dt;
+            if (ti - expected).abs() > 1e-3 * dt {
+                return Err(format!(
+                    "sample {} at t = {ti} s: the sample rate is not constant (expected t = {expected} s)",
+                    i + 1
+                ));
+            }
+        }
+        Ok(HeartData {
+            t,
+            p,
+            sample_rate: 1.0 / dt,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+
+    /// Duration covered, s.
+    pub fn duration(&self) -> f64 {
+        self.t[self.t.len() - 1] - self.t[0]
+    }
+
+    /// Read a `t,x,y,z` CSV. Empty or `nan` positions are dropouts; times must be
+    /// numbers at a constant rate.
+    pub fn read_csv(path: &Path) -> Result<Self, DataError> {
+        let err = |line: Option<u64>, field: Option<&'static str>, message: String| DataError {
+            file: path.to_path_buf(),
+            line,
+            field,
+            message,
+        };
+        let mut rdr = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .trim(csv::Trim::All)
+            .flexible(true)
+            .from_path(path)
+            .map_err(|e| err(None, None, format!("cannot open: {e}")))?;
+        let header = rdr
+            .headers()
+            .map_err(|e| err(Some(1), None, format!("cannot read the header: {e}")))?
+            .clone();
+        let names: Vec<&str> = header.iter().collect();
+        if names != FIELDS {
+            return Err(err(
+                Some(1),
+                None,
+                format!("the header must be t,x,y,z, found {}", names.join(",")),
+            ));
+        }
+        let mut t = Vec::new();
+        let mut p = Vec::new();
+        for rec in rdr.records() {
+            let rec = rec.map_err(|e| {
+                let line = e.position().map(|p| p.line());
+                err(line, None, format!("{e}"))
+            })?;
+            let line = rec.position().map(|p| p.line());
+            if rec.len() != 4 {
+                return Err(err(
+                    line,
+                    None,
+                    format!("expected 4 fields (t,x,y,z), found {}", rec.len()),
+                ));
+            }
+            let mut v = [0.0; 4];
+            for (i, field) in FIELDS.iter().enumerate() {
+                let s = &rec[i];
+                v[i] = if i > 0 && (s.is_empty() || s.eq_ignore_ascii_case("nan")) {
+                    f64::NAN
+                } else {
+                    let x: f64 = s.parse().map_err(|_| {
+                        err(line, Some(field), format!("cannot read {s:?} as a number"))
+                    })?;
+                    if !x.is_finite() {
+                        return Err(err(line, Some(field), format!("{s:?} is not finite")));
+                    }
+                    x
+                };
+            }
+            if let Some(&last) = t.last() {
+                if v[0] <= last {
+                    return Err(err(
+                        line,
+                        Some("t"),
+                        format!("time {} does not increase (previous {last})", v[0]),
+                    ));
+                }
+            }
+            t.push(v[0]);
+            p.push([v[1], v[2], v[3]]);
+        }
+        HeartData::new(t, p).map_err(|m| err(None, Some("t"), m))
+    }
+
+    /// Write as `t,x,y,z` CSV (dropouts as `nan`).
+    pub fn write_csv(&self, w: &mut dyn Write) -> std::io::Result<()> {
+        writeln!(w, "t,x,y,z")?;
+        for (t, p) in self.t.iter().zip(&self.p) {
+            let f = |v: f64| {
+                if v.is_nan() {
+                    "nan".to_string()
+                } else {
+                    format!("{v:.5}")
+                }
+            };
+            writeln!(w, "{t:.6},{},{},{}", f(p[0]), f(p[1]), f(p[2]))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(name: &str, text: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("armc-heart-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn reads_any_constant_rate_and_dropouts() {
+        let p = write("ok.csv", "t,x,y,z\n0,1,2,3\n0.01,nan,,3\n0.02, 1.5 ,2,3\n");
+        let d = HeartData::read_csv(&p).unwrap();
+        assert_eq!(d.len(), 3);
+        assert!((d.sample_rate - 100.0).abs() < 1e-9);
+        assert!(d.p[1][0].is_nan() && d.p[1][1].is_nan());
+        assert_eq!(d.p[2][0], 1.5);
+    }
+
+    #[test]
+    fn errors_name_file_line_and_field() {
+        let cases = [
+            ("h.csv", "a,b,c,d\n0,1,2,3\n", ":1:", "header"),
+            (
+                "f.csv",
+                "t,x,y,z\n0,1,2,3\n0.1,1,abc,3\n",
+                ":3: field y",
+                "\"abc\"",
+            ),
+            ("n.csv", "t,x,y,z\n0,1,2,3\n0.1,1,2\n", ":3:", "4 fields"),
+            (
+                "t.csv",
+                "t,x,y,z\n0,1,2,3\n0,1,2,3\n",
+                ":3: field t",
+                "does not increase",
+            ),
+            (
+                "r.csv",
+                "t,x,y,z\n0,1,2,3\n0.1,1,2,3\n0.3,1,2,3\n",
+                "field t",
+                "not constant",
+            ),
+            ("e.csv", "t,x,y,z\n", "field t", "two samples"),
+        ];
+        for (name, text, at, what) in cases {
+            let p = write(name, text);
+            let e = HeartData::read_csv(&p).unwrap_err().to_string();
+            assert!(
+                e.contains(name) && e.contains(at) && e.contains(what),
+                "{e}"
+            );
+        }
+        let e = HeartData::read_csv(Path::new("/no/such/file.csv")).unwrap_err();
+        assert!(e.to_string().contains("cannot open"));
+    }
+
+    #[test]
+    fn write_then_read_round_trips() {
+        let d = HeartData::new(
+            vec![0.0, 0.5, 1.0],
+            vec![[1.0, 2.0, 3.0], [f64::NAN; 3], [0.25, -1.0, 2.5]],
+        )
+        .unwrap();
+        let mut buf = Vec::new();
+        d.write_csv(&mut buf).unwrap();
+        let p = write("rt.csv", std::str::from_utf8(&buf).unwrap());
+        let r = HeartData::read_csv(&p).unwrap();
+        assert_eq!(r.t, d.t);
+        assert_eq!(r.p[2], d.p[2]);
+        assert!(r.p[1][2].is_nan());
+    }
+}

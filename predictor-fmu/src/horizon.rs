@@ -1,0 +1,162 @@
+//! The observation window and the iterated horizon (the paper's eq. 4 and Fig. 4).
+//!
+//! The prediction of y_{n+k} is C Phi^k X_n; instead of matrix powers the one-step
+//! predictor is iterated K times on the stacked state, each estimate treated as an
+//! observation: O(M) work per step (9M multiplications for the correlated model).
+
+/// The last M observations, readable newest-first as one contiguous slice: a ring
+/// buffer written twice (at `head` and `head + M`), so no shifting is ever needed.
+#[derive(Debug, Clone)]
+pub struct Window {
+    m: usize,
+    buf: Vec<[f64; 3]>,
+    head: usize,
+    filled: usize,
+}
+
+impl Window {
+    pub fn new(m: usize) -> Self {
+        assert!(m > 0);
+        Window {
+            m,
+            buf: vec![[0.0; 3]; 2 * m],
+            head: 0,
+            filled: 0,
+        }
+    }
+
+    pub fn order(&self) -> usize {
+        self.m
+    }
+
+    pub fn push(&mut self, y: [f64; 3]) {
+        self.head = (self.head + self.m - 1) % self.m;
+        self.buf[self.head] = y;
+        self.buf[self.head + self.m] = y;
+        self.filled = (self.filled + 1).min(self.m);
+    }
+
+    pub fn is_full(&self) -> bool {
+        self.filled == self.m
+    }
+
+    /// y_n, y_{n-1}, ..., y_{n-M+1}.
+    pub fn newest_first(&self) -> &[[f64; 3]] {
+        &self.buf[self.head..self.head + self.m]
+    }
+
+    /// The newest observation, if any.
+    pub fn newest(&self) -> Option<[f64; 3]> {
+        (self.filled > 0).then(|| self.buf[self.head])
+    }
+}
+
+/// A one-step linear predictor y_{n+1} = sum_i A_i y_{n+1-i}, i = 1..M.
+#[derive(Debug, Clone, Copy)]
+pub enum VarModel<'a> {
+    /// Correlated: weights W (3M x 3, row-major), row 3(i-1)+c, column j is A_i[j][c].
+    Correlated(&'a [f64]),
+    /// Independent: one weight vector of M per axis.
+    Independent([&'a [f64]; 3]),
+}
+
+impl VarModel<'_> {
+    /// The one-step prediction from `past(i)` = y_{n+1-i}, i = 1..=m.
+    #[inline]
+    pub fn one_step(&self, m: usize, past: impl Fn(usize) -> [f64; 3]) -> [f64; 3] {
+        let mut y = [0.0; 3];
+        match self {
+            VarModel::Correlated(w) => {
+                for i in 1..=m {
+                    let x = past(i);
+                    let r = &w[9 * (i - 1)..9 * i];
+                    for c in 0..3 {
+                        for (j, yj) in y.iter_mut().enumerate() {
+                            *yj += r[3 * c + j] * x[c];
+                        }
+                    }
+                }
+            }
+            VarModel::Independent(w) => {
+                for i in 1..=m {
+                    let x = past(i);
+                    for a in 0..3 {
+                        y[a] += w[a][i - 1] * x[a];
+                    }
+                }
+            }
+        }
+        y
+    }
+}
+
+/// Iterate `model` from `window` (newest first, length M) to fill `out` with the
+/// predictions of the next `out.len()` samples. `scratch` is reused between calls.
+pub fn iterate(
+    model: VarModel<'_>,
+    window: &[[f64; 3]],
+    out: &mut [[f64; 3]],
+    scratch: &mut Vec<[f64; 3]>,
+) {
+    let m = window.len();
+    scratch.clear();
+    scratch.extend(window.iter().rev()); // oldest first
+    for k in 0..out.len() {
+        let top = m + k; // index the next value goes to
+        let y = model.one_step(m, |i| scratch[top - i]);
+        scratch.push(y);
+        out[k] = y;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    #[test]
+    fn window_is_newest_first_and_contiguous() {
+        let mut w = Window::new(3);
+        for i in 0..5 {
+            w.push([i as f64; 3]);
+        }
+        let v: Vec<f64> = w.newest_first().iter().map(|y| y[0]).collect();
+        assert_eq!(v, vec![4.0, 3.0, 2.0]);
+        assert!(w.is_full());
+    }
+
+    #[test]
+    fn iterated_horizon_equals_c_phi_k_x() {
+        let m = 4;
+        // Some stable-ish correlated weights.
+        let w: Vec<f64> = (0..9 * m)
+            .map(|i| ((i * 37 % 17) as f64 - 8.0) * 0.02)
+            .collect();
+        let window: Vec<[f64; 3]> = (0..m)
+            .map(|i| [1.0 + i as f64, -0.5 * i as f64, 0.3])
+            .collect();
+        let mut out = vec![[0.0; 3]; 6];
+        let mut scratch = Vec::new();
+        iterate(VarModel::Correlated(&w), &window, &mut out, &mut scratch);
+        // Phi in companion form (eq. 3) on the stacked state X = [y_n; ...; y_{n-M+1}].
+        let n = 3 * m;
+        let mut phi = DMatrix::<f64>::zeros(n, n);
+        for i in 0..m {
+            for j in 0..3 {
+                for c in 0..3 {
+                    phi[(j, 3 * i + c)] = w[9 * i + 3 * c + j];
+                }
+            }
+        }
+        for r in 3..n {
+            phi[(r, r - 3)] = 1.0;
+        }
+        let x = DVector::from_iterator(n, window.iter().flat_map(|y| y.iter().copied()));
+        for (k, o) in out.iter().enumerate() {
+            let xk = phi.pow((k + 1) as u32) * &x;
+            for j in 0..3 {
+                assert!((xk[j] - o[j]).abs() < 1e-12, "k = {}", k + 1);
+            }
+        }
+    }
+}

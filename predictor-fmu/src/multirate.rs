@@ -1,0 +1,308 @@
+//! Running a predictor on a decimated signal and giving its horizon back at any time.
+//!
+//! The 2 kHz input is low-pass filtered (a linear-phase windowed-sinc FIR, so it does
+//! not alias) and kept every D-th sample. The FIR delays the signal by (L-1)/2 input
+//! samples; the delay is known, so each decimated sample carries the time it stands
+//! for, and a horizon requested at wall-clock lead times is read from the predicted
+//! low-rate sequence (with the last filtered samples before it) by cubic
+//! (Catmull-Rom) interpolation at those times.
+
+use crate::predictor::Predictor;
+use std::f64::consts::PI;
+
+/// Decimation and anti-aliasing settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MultirateSettings {
+    /// Decimation factor D >= 1. Default 15 (2 kHz to 133 Hz, the paper's optimum).
+    pub factor: usize,
+    /// FIR length as a multiple of D (L = taps_per_factor x D + 1). Default 2.
+    pub taps_per_factor: usize,
+    /// Cut-off as a fraction of the decimated Nyquist frequency. Default 0.8.
+    pub cutoff: f64,
+}
+
+impl Default for MultirateSettings {
+    fn default() -> Self {
+        MultirateSettings {
+            factor: 15,
+            taps_per_factor: 8,
+            cutoff: 0.8,
+        }
+    }
+}
+
+/// A decimating FIR filter for 3-D samples.
+#[derive(Debug, Clone)]
+pub struct Decimator {
+    factor: usize,
+    taps: Vec<f64>,
+    ring: Vec<[f64; 3]>,
+    pos: usize,
+    count: usize,
+}
+
+impl Decimator {
+    pub fn new(s: &MultirateSettings) -> Self {
+        let d = s.factor.max(1);
+        let taps = if d == 1 {
+            vec![1.0]
+        } else {
+            design_lowpass(s.taps_per_factor.max(1) * d + 1, s.cutoff * 0.5 / d as f64)
+        };
+        Decimator {
+            factor: d,
+            ring: vec![[f64::NAN; 3]; taps.len()],
+            taps,
+            pos: 0,
+            count: 0,
+        }
+    }
+
+    /// Delay of the filter, in input samples.
+    pub fn delay(&self) -> f64 {
+        (self.taps.len() - 1) as f64 / 2.0
+    }
+
+    pub fn factor(&self) -> usize {
+        self.factor
+    }
+
+    pub fn taps(&self) -> &[f64] {
+        &self.taps
+    }
+
+    /// Push an input sample (NaN for a dropout). Every D-th call returns the filtered
+    /// sample: Some(None) if too much of the window was missing, Some(Some(y)) else.
+    pub fn push(&mut self, y: [f64; 3]) -> Option<Option<[f64; 3]>> {
+        self.ring[self.pos] = y;
+        self.pos = (self.pos + 1) % self.ring.len();
+        self.count += 1;
+        if self.count % self.factor != 0 {
+            return None;
+        }
+        // Convolve; missing samples are skipped and the gain renormalised, refused if
+        // less than half the filter's weight is present.
+        let l = self.taps.len();
+        let mut acc = [0.0; 3];
+        let mut wsum = 0.0;
+        for (k, tap) in self.taps.iter().enumerate() {
+            let x = self.ring[(self.pos + l - 1 - k) % l];
+            if x[0].is_nan() || x[1].is_nan() || x[2].is_nan() {
+                continue;
+            }
+            wsum += tap;
+            for a in 0..3 {
+                acc[a] += tap * x[a];
+            }
+        }
+        Some(if wsum > 0.5 {
+            Some(acc.map(|v| v / wsum))
+        } else {
+            None
+        })
+    }
+}
+
+/// A Blackman-windowed sinc low-pass of `len` taps with cut-off `fc` (cycles per
+/// sample), unit DC gain.
+pub fn design_lowpass(len: usize, fc: f64) -> Vec<f64> {
+    let m = (len - 1) as f64;
+    let mut h: Vec<f64> = (0..len)
+        .map(|i| {
+            let x = i as f64 - m / 2.0;
+            let sinc = if x == 0.0 {
+                2.0 * fc
+            } else {
+                (2.0 * PI * fc * x).sin() / (PI * x)
+            };
+            let w = 0.42 - 0.5 * (2.0 * PI * i as f64 / m).cos()
+                + 0.08 * (4.0 * PI * i as f64 / m).cos();
+            sinc * w
+        })
+        .collect();
+    let s: f64 = h.iter().sum();
+    h.iter_mut().for_each(|v| *v /= s);
+    h
+}
+
+/// Cubic interpolation through p0..p3 at u in [0, 1] between p1 and p2 (Catmull-Rom).
+fn catmull_rom(p0: f64, p1: f64, p2: f64, p3: f64, u: f64) -> f64 {
+    0.5 * ((2.0 * p1)
+        + (-p0 + p2) * u
+        + (2.0 * p0 - 5.0 * p1 + 4.0 * p2 - p3) * u * u
+        + (-p0 + 3.0 * p1 - 3.0 * p2 + p3) * u * u * u)
+}
+
+/// A predictor run on the decimated signal, queried at the input rate.
+pub struct Multirate {
+    pub inner: Box<dyn Predictor>,
+    dec: Decimator,
+    /// Input sample period, s.
+    dt: f64,
+    /// Time of the newest input sample, s.
+    now: f64,
+    /// Time the newest decimated sample stands for, s.
+    t_low: f64,
+    /// The last decimated samples (oldest first): enough to interpolate back over the
+    /// filter delay.
+    recent: Vec<[f64; 3]>,
+    keep: usize,
+    seq: Vec<[f64; 3]>,
+}
+
+impl Multirate {
+    /// `inner` runs at input_rate / factor.
+    pub fn new(inner: Box<dyn Predictor>, input_rate: f64, s: &MultirateSettings) -> Self {
+        let dec = Decimator::new(s);
+        let keep = (dec.delay() / dec.factor() as f64).ceil() as usize + 3;
+        Multirate {
+            inner,
+            keep,
+            dec,
+            dt: 1.0 / input_rate,
+            now: f64::NAN,
+            t_low: f64::NAN,
+            recent: Vec::with_capacity(keep),
+            seq: Vec::new(),
+        }
+    }
+
+    pub fn low_rate_period(&self) -> f64 {
+        self.dt * self.dec.factor() as f64
+    }
+
+    /// Feed an input sample at time `t` (NaN components for a dropout). Returns true
+    /// when a decimated sample reached the predictor.
+    pub fn observe(&mut self, t: f64, y: [f64; 3]) -> bool {
+        self.now = t;
+        match self.dec.push(y) {
+            None => false,
+            Some(low) => {
+                self.inner.observe(low);
+                self.t_low = t - self.dec.delay() * self.dt;
+                let kept = low.or_else(|| self.recent.last().copied());
+                if let Some(v) = kept {
+                    if self.recent.len() == self.keep {
+                        self.recent.remove(0);
+                    }
+                    self.recent.push(v);
+                }
+                true
+            }
+        }
+    }
+
+    /// Positions at `now + lead` for each lead (s). Needs at least one decimated sample.
+    pub fn horizon_at(&mut self, leads: &[f64], out: &mut [[f64; 3]]) {
+        let t_low = self.low_rate_period();
+        let max_lead = leads.iter().cloned().fold(0.0, f64::max);
+        let ahead = self.now + max_lead - self.t_low;
+        let k = (ahead / t_low).ceil().max(0.0) as usize + 2;
+        let mut pred = std::mem::take(&mut self.seq);
+        pred.resize(k, [0.0; 3]);
+        self.inner.predict(&mut pred);
+        // Sequence: recent[..] (ending at t_low) then the predictions.
+        let r = self.recent.len();
+        let at = |j: isize| -> [f64; 3] {
+            // j = 0 is the newest decimated sample, j > 0 predictions, j < 0 history.
+            if j <= 0 {
+                let idx = r as isize - 1 + j;
+                self.recent[idx.clamp(0, r as isize - 1) as usize]
+            } else {
+                pred[(j as usize - 1).min(k - 1)]
+            }
+        };
+        for (o, &lead) in out.iter_mut().zip(leads) {
+            let x = (self.now + lead - self.t_low) / t_low;
+            let j = x.floor() as isize;
+            let u = x - j as f64;
+            let (p0, p1, p2, p3) = (at(j - 1), at(j), at(j + 1), at(j + 2));
+            *o = [0, 1, 2].map(|a| catmull_rom(p0[a], p1[a], p2[a], p3[a], u));
+        }
+        self.seq = pred;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Extrapolates the last two samples linearly: exact on a ramp.
+    struct Linear(Vec<[f64; 3]>);
+    impl Predictor for Linear {
+        fn name(&self) -> String {
+            "linear".into()
+        }
+        fn observe(&mut self, y: Option<[f64; 3]>) {
+            self.0.extend(y);
+        }
+        fn predict(&mut self, out: &mut [[f64; 3]]) {
+            let n = self.0.len();
+            let (a, b) = (self.0[n - 2], self.0[n - 1]);
+            for (k, o) in out.iter_mut().enumerate() {
+                *o = [0, 1, 2].map(|i| b[i] + (k + 1) as f64 * (b[i] - a[i]));
+            }
+        }
+    }
+
+    fn amplitude_after(freq: f64, s: MultirateSettings) -> f64 {
+        let fs = 2000.0;
+        let mut d = Decimator::new(&s);
+        let mut out = Vec::new();
+        for k in 0..40_000 {
+            let v = (2.0 * PI * freq * k as f64 / fs).sin();
+            if let Some(Some(y)) = d.push([v, 0.0, 0.0]) {
+                out.push(y[0]);
+            }
+        }
+        let tail = &out[out.len() / 2..];
+        tail.iter().fold(0.0f64, |m, v| m.max(v.abs()))
+    }
+
+    #[test]
+    fn decimation_keeps_the_band_and_does_not_alias_a_tone() {
+        // 133 Hz after decimation: Nyquist 66.7 Hz. Heart content (< 25 Hz) passes...
+        let s = MultirateSettings::default();
+        assert!(amplitude_after(10.0, s) > 0.97);
+        assert!(amplitude_after(25.0, s) > 0.85);
+        // ... a tone at 120 Hz would alias to 13 Hz, into the heart band; it must not.
+        let alias = amplitude_after(120.0, s);
+        assert!(alias < 0.02, "aliased amplitude {alias}"); // 34 dB down
+        assert!(amplitude_after(300.0, s) < 0.01);
+    }
+
+    #[test]
+    fn horizon_interpolates_the_delayed_low_rate_signal() {
+        // A ramp through the linear-phase filter is the ramp delayed: the past part of
+        // the horizon (before the newest decimated sample) gives it back exactly.
+        let fs = 2000.0;
+        let mut m = Multirate::new(
+            Box::new(Linear(Vec::new())),
+            fs,
+            &MultirateSettings::default(),
+        );
+        for k in 0..4000 {
+            let t = k as f64 / fs;
+            m.observe(t, [t, 0.0, 0.0]);
+        }
+        let now = 3999.0 / fs;
+        // The newest decimated sample came at input 3989 and stands for `delay` before.
+        let t_low = (3989.0 - m.dec.delay()) / fs;
+        let leads = [t_low - now, t_low - now - 0.004, 0.0, 0.05];
+        let mut out = [[0.0; 3]; 4];
+        m.horizon_at(&leads, &mut out);
+        for (o, l) in out.iter().zip(leads) {
+            assert!((o[0] - (now + l)).abs() < 1e-9, "lead {l}: {o:?}");
+        }
+    }
+
+    #[test]
+    fn factor_one_is_the_identity() {
+        let mut d = Decimator::new(&MultirateSettings {
+            factor: 1,
+            ..Default::default()
+        });
+        assert_eq!(d.push([1.0, 2.0, 3.0]), Some(Some([1.0, 2.0, 3.0])));
+        assert_eq!(d.delay(), 0.0);
+    }
+}

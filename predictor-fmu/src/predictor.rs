@@ -1,0 +1,533 @@
+//! The predictors behind one trait: the RLS VAR predictor (correlated or independent)
+//! and the baselines it is measured against.
+//!
+//! Every predictor works at its own sample rate (the decimated one, see
+//! [`crate::multirate`]): it observes one sample at a time (None for a sensor dropout,
+//! when it coasts on its own one-step prediction) and predicts the next K samples.
+
+use crate::horizon::{iterate, VarModel, Window};
+use crate::rls::{Rls, RlsSettings};
+
+/// A one-sample-at-a-time predictor of the 3-D POI position (mm).
+pub trait Predictor: Send {
+    /// A short name for tables.
+    fn name(&self) -> String;
+    /// Take the newest sample; None is a dropout.
+    fn observe(&mut self, y: Option<[f64; 3]>);
+    /// Predict the next `out.len()` samples.
+    fn predict(&mut self, out: &mut [[f64; 3]]);
+    /// Stop adapting (for the batch evaluation: fit once, then predict).
+    fn freeze(&mut self, _frozen: bool) {}
+}
+
+/// How the three axes are modelled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Structure {
+    /// One VAR model with 3x3 weight matrices: one 3M x 3M inverse correlation matrix.
+    Correlated,
+    /// Three scalar AR models of order M.
+    Independent,
+}
+
+impl Structure {
+    /// Multiplications per update, relative: the paper's "complexity" is 3M for a
+    /// correlated and M for an independent predictor of order M.
+    pub fn complexity(self, order: usize) -> usize {
+        match self {
+            Structure::Correlated => 3 * order,
+            Structure::Independent => order,
+        }
+    }
+}
+
+/// The RLS VAR predictor of the paper (eq. 1 to 7).
+#[derive(Debug, Clone)]
+pub struct RlsPredictor {
+    structure: Structure,
+    window: Window,
+    rls: Vec<Rls>,
+    phi: Vec<f64>,
+    err: [f64; 3],
+    scratch: Vec<[f64; 3]>,
+    frozen: bool,
+}
+
+impl RlsPredictor {
+    pub fn new(structure: Structure, order: usize, settings: RlsSettings) -> Self {
+        let rls = match structure {
+            Structure::Correlated => vec![Rls::new(3 * order, 3, settings)],
+            Structure::Independent => (0..3).map(|_| Rls::new(order, 1, settings)).collect(),
+        };
+        RlsPredictor {
+            structure,
+            window: Window::new(order),
+            rls,
+            phi: vec![0.0; 3 * order],
+            err: [0.0; 3],
+            scratch: Vec::with_capacity(4 * order + 64),
+            frozen: false,
+        }
+    }
+
+    pub fn order(&self) -> usize {
+        self.window.order()
+    }
+
+    fn model(&self) -> VarModel<'_> {
+        match self.structure {
+            Structure::Correlated => VarModel::Correlated(self.rls[0].weights()),
+            Structure::Independent => VarModel::Independent([
+                self.rls[0].weights(),
+                self.rls[1].weights(),
+                self.rls[2].weights(),
+            ]),
+        }
+    }
+
+    /// The weights as the paper's A_i (3x3, row j output, column c input), i = 1..=M.
+    pub fn coefficient_matrices(&self) -> Vec<[[f64; 3]; 3]> {
+        let m = self.order();
+        (0..m)
+            .map(|i| {
+                let mut a = [[0.0; 3]; 3];
+                for (j, row) in a.iter_mut().enumerate() {
+                    for (c, v) in row.iter_mut().enumerate() {
+                        *v = match self.structure {
+                            Structure::Correlated => self.rls[0].weights()[9 * i + 3 * c + j],
+                            Structure::Independent if j == c => self.rls[j].weights()[i],
+                            Structure::Independent => 0.0,
+                        };
+                    }
+                }
+                a
+            })
+            .collect()
+    }
+
+    /// The one-step prediction from the current window.
+    fn one_step(&self) -> [f64; 3] {
+        let w = self.window.newest_first();
+        self.model().one_step(self.order(), |i| w[i - 1])
+    }
+
+    /// Adapt the weights to `y` observed after the current window.
+    fn adapt(&mut self, y: [f64; 3]) {
+        let w = self.window.newest_first();
+        let m = w.len();
+        match self.structure {
+            Structure::Correlated => {
+                for (i, x) in w.iter().enumerate() {
+                    self.phi[3 * i..3 * i + 3].copy_from_slice(x);
+                }
+                self.rls[0].update(&self.phi, &y, &mut self.err);
+            }
+            Structure::Independent => {
+                for a in 0..3 {
+                    for (i, x) in w.iter().enumerate() {
+                        self.phi[i] = x[a];
+                    }
+                    let (phi, rls) = (&self.phi[..m], &mut self.rls[a]);
+                    rls.update(phi, &[y[a]], &mut self.err[a..a + 1]);
+                }
+            }
+        }
+    }
+}
+
+impl Predictor for RlsPredictor {
+    fn name(&self) -> String {
+        match self.structure {
+            Structure::Correlated => format!("rls-correlated-{}", self.order()),
+            Structure::Independent => format!("rls-independent-{}", self.order()),
+        }
+    }
+
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        let y = match y {
+            Some(y) => {
+                if self.window.is_full() && !self.frozen {
+                    self.adapt(y);
+                }
+                y
+            }
+            // Dropout: coast on the model, do not adapt to our own guess.
+            None if self.window.is_full() => self.one_step(),
+            None => match self.window.newest() {
+                Some(last) => last,
+                None => return,
+            },
+        };
+        self.window.push(y);
+    }
+
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        if !self.window.is_full() {
+            let last = self.window.newest().unwrap_or([0.0; 3]);
+            out.iter_mut().for_each(|o| *o = last);
+            return;
+        }
+        let mut scratch = std::mem::take(&mut self.scratch);
+        iterate(self.model(), self.window.newest_first(), out, &mut scratch);
+        self.scratch = scratch;
+    }
+
+    fn freeze(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+}
+
+/// The last observation, held over the horizon: what a controller without prediction
+/// tracks.
+#[derive(Debug, Clone, Default)]
+pub struct LastValue {
+    last: Option<[f64; 3]>,
+}
+
+impl Predictor for LastValue {
+    fn name(&self) -> String {
+        "last-value".into()
+    }
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        if let Some(y) = y {
+            self.last = Some(y);
+        }
+    }
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        let v = self.last.unwrap_or([0.0; 3]);
+        out.iter_mut().for_each(|o| *o = v);
+    }
+}
+
+/// Normalized LMS on the same per-axis AR structure: the cheap adaptive baseline.
+#[derive(Debug, Clone)]
+pub struct Nlms {
+    window: Window,
+    w: [Vec<f64>; 3],
+    mu: f64,
+    scratch: Vec<[f64; 3]>,
+    frozen: bool,
+}
+
+impl Nlms {
+    /// Order M, step size mu in (0, 2). The weights start as "hold the last value".
+    pub fn new(order: usize, mu: f64) -> Self {
+        let mut w0 = vec![0.0; order];
+        w0[0] = 1.0;
+        Nlms {
+            window: Window::new(order),
+            w: [w0.clone(), w0.clone(), w0],
+            mu,
+            scratch: Vec::new(),
+            frozen: false,
+        }
+    }
+}
+
+impl Predictor for Nlms {
+    fn name(&self) -> String {
+        format!("nlms-{}", self.window.order())
+    }
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        let model_step = |s: &Self| {
+            let w = s.window.newest_first();
+            VarModel::Independent([&s.w[0], &s.w[1], &s.w[2]]).one_step(w.len(), |i| w[i - 1])
+        };
+        let y = match y {
+            Some(y) => {
+                if self.window.is_full() && !self.frozen {
+                    let pred = model_step(self);
+                    let win = self.window.newest_first();
+                    for a in 0..3 {
+                        let norm: f64 = 1e-9 + win.iter().map(|x| x[a] * x[a]).sum::<f64>();
+                        let g = self.mu * (y[a] - pred[a]) / norm;
+                        for (wi, x) in self.w[a].iter_mut().zip(win) {
+                            *wi += g * x[a];
+                        }
+                    }
+                }
+                y
+            }
+            None if self.window.is_full() => model_step(self),
+            None => match self.window.newest() {
+                Some(l) => l,
+                None => return,
+            },
+        };
+        self.window.push(y);
+    }
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        if !self.window.is_full() {
+            let last = self.window.newest().unwrap_or([0.0; 3]);
+            out.iter_mut().for_each(|o| *o = last);
+            return;
+        }
+        let model = VarModel::Independent([&self.w[0], &self.w[1], &self.w[2]]);
+        iterate(model, self.window.newest_first(), out, &mut self.scratch);
+    }
+    fn freeze(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+}
+
+/// The previous heart cycle as the prediction (Rotella 2004; Bebek and Cavusoglu 2007
+/// synchronize it by ECG R-waves). Here the period is estimated from the signal's
+/// autocorrelation over the last few seconds, and the previous cycle's shape is added
+/// to the current position: y_{n+k} = y_n + (y_{n+k-T} - y_{n-T}).
+#[derive(Debug, Clone)]
+pub struct PreviousCycle {
+    rate: f64,
+    hist: Vec<[f64; 3]>,
+    period: usize,
+    since_estimate: usize,
+}
+
+impl PreviousCycle {
+    /// For samples at `rate` Hz; periods between 0.25 s and 2 s are considered.
+    pub fn new(rate: f64) -> Self {
+        PreviousCycle {
+            rate,
+            hist: Vec::new(),
+            period: (0.5 * rate).round().max(1.0) as usize,
+            since_estimate: 0,
+        }
+    }
+
+    fn capacity(&self) -> usize {
+        (6.0 * self.rate) as usize
+    }
+
+    /// The lag in [0.25 s, 2 s] with the largest normalized autocorrelation of the
+    /// de-trended last 4 s (sum over the axes).
+    fn estimate_period(&mut self) {
+        let n = self.hist.len();
+        let win = ((4.0 * self.rate) as usize).min(n);
+        let (lo, hi) = ((0.25 * self.rate) as usize, (2.0 * self.rate) as usize);
+        if win < 2 * hi.max(2) {
+            return;
+        }
+        let x = &self.hist[n - win..];
+        // Differences remove most of the slow respiratory drift.
+        let d: Vec<f64> = x
+            .windows(2)
+            .map(|p| (0..3).map(|a| p[1][a] - p[0][a]).sum())
+            .collect();
+        let r: Vec<f64> = (lo.max(1)..=hi)
+            .map(|lag| {
+                let m = d.len() - lag;
+                let (mut s, mut e1, mut e2) = (0.0, 0.0, 0.0);
+                for i in 0..m {
+                    s += d[i] * d[i + lag];
+                    e1 += d[i] * d[i];
+                    e2 += d[i + lag] * d[i + lag];
+                }
+                s / (e1 * e2).sqrt().max(1e-12)
+            })
+            .collect();
+        // Multiples of the period correlate as well: take the first local maximum
+        // within 90% of the best.
+        let best = r.iter().cloned().fold(f64::MIN, f64::max);
+        if let Some(i) = (0..r.len()).find(|&i| {
+            r[i] >= 0.9 * best
+                && (i == 0 || r[i] >= r[i - 1])
+                && (i + 1 == r.len() || r[i] >= r[i + 1])
+        }) {
+            self.period = lo.max(1) + i;
+        }
+    }
+}
+
+impl Predictor for PreviousCycle {
+    fn name(&self) -> String {
+        "previous-cycle".into()
+    }
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        let y = match (y, self.hist.last()) {
+            (Some(y), _) => y,
+            (None, Some(&l)) => l,
+            (None, None) => return,
+        };
+        self.hist.push(y);
+        let cap = self.capacity();
+        if self.hist.len() > 2 * cap {
+            self.hist.drain(..self.hist.len() - cap);
+        }
+        self.since_estimate += 1;
+        if self.since_estimate as f64 >= 0.5 * self.rate {
+            self.since_estimate = 0;
+            self.estimate_period();
+        }
+    }
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        let n = self.hist.len();
+        let t = self.period;
+        let Some(&now) = self.hist.last() else {
+            out.iter_mut().for_each(|o| *o = [0.0; 3]);
+            return;
+        };
+        if n <= t {
+            out.iter_mut().for_each(|o| *o = now);
+            return;
+        }
+        let base = self.hist[n - 1 - t];
+        for (k, o) in out.iter_mut().enumerate() {
+            // y_{n+k+1-T}, wrapping into the cycle before when the horizon exceeds it.
+            let mut idx = n as isize + k as isize - t as isize;
+            while idx >= n as isize {
+                idx -= t as isize;
+            }
+            let past = self.hist[idx.max(0) as usize];
+            *o = [0, 1, 2].map(|a| now[a] + past[a] - base[a]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+
+    /// A stable VAR(2) with cross-coupling, driven by seeded white noise.
+    fn var2(n: usize, cross: bool) -> (Vec<[f64; 3]>, [[[f64; 3]; 3]; 2]) {
+        let c = if cross { 0.2 } else { 0.0 };
+        let a1 = [[1.2, c, 0.0], [0.0, 1.1, c], [c, 0.0, 0.9]];
+        let a2 = [[-0.5, 0.0, 0.0], [0.0, -0.4, 0.0], [0.0, 0.0, -0.3]];
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let nd = Normal::new(0.0, 1.0).unwrap();
+        let mut y = vec![[0.0; 3]; 2];
+        for k in 2..n {
+            let mut v = [0.0; 3];
+            for j in 0..3 {
+                for c in 0..3 {
+                    v[j] += a1[j][c] * y[k - 1][c] + a2[j][c] * y[k - 2][c];
+                }
+                v[j] += nd.sample(&mut rng);
+            }
+            y.push(v);
+        }
+        (y, [a1, a2])
+    }
+
+    fn settings() -> RlsSettings {
+        RlsSettings {
+            lambda: 1.0,
+            delta: 1e-3,
+            max_trace_factor: 1.0,
+        }
+    }
+
+    #[test]
+    fn recovers_the_coefficients_of_a_known_var_process() {
+        let (y, a) = var2(20_000, true);
+        let mut p = RlsPredictor::new(Structure::Correlated, 2, settings());
+        for s in &y {
+            p.observe(Some(*s));
+        }
+        let est = p.coefficient_matrices();
+        for i in 0..2 {
+            for j in 0..3 {
+                for c in 0..3 {
+                    assert!(
+                        (est[i][j][c] - a[i][j][c]).abs() < 0.03,
+                        "A{}[{j}][{c}] = {}",
+                        i + 1,
+                        est[i][j][c]
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn correlated_equals_independent_without_cross_terms() {
+        // With uncorrelated axes and no cross-coupling the correlated filter's cross
+        // weights go to zero and both predict alike.
+        let (y, _) = var2(20_000, false);
+        let mut c = RlsPredictor::new(Structure::Correlated, 2, settings());
+        let mut i = RlsPredictor::new(Structure::Independent, 2, settings());
+        for s in &y {
+            c.observe(Some(*s));
+            i.observe(Some(*s));
+        }
+        let (ac, ai) = (c.coefficient_matrices(), i.coefficient_matrices());
+        for k in 0..2 {
+            for j in 0..3 {
+                for m in 0..3 {
+                    assert!((ac[k][j][m] - ai[k][j][m]).abs() < 0.02);
+                }
+            }
+        }
+        let (mut hc, mut hi) = (vec![[0.0; 3]; 5], vec![[0.0; 3]; 5]);
+        c.predict(&mut hc);
+        i.predict(&mut hi);
+        for (a, b) in hc.iter().zip(&hi) {
+            for j in 0..3 {
+                assert!((a[j] - b[j]).abs() < 0.1, "{a:?} {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn independent_is_exactly_three_scalar_filters() {
+        // Same arithmetic as a correlated filter on one axis with the others zero.
+        let (y, _) = var2(500, true);
+        let mut ind = RlsPredictor::new(Structure::Independent, 3, RlsSettings::default());
+        let mut single = RlsPredictor::new(Structure::Independent, 3, RlsSettings::default());
+        for s in &y {
+            ind.observe(Some(*s));
+            single.observe(Some([s[0], 0.0, 0.0]));
+        }
+        assert_eq!(
+            ind.coefficient_matrices()[1][0][0],
+            single.coefficient_matrices()[1][0][0]
+        );
+    }
+
+    #[test]
+    fn dropouts_coast_on_the_model() {
+        let f = |k: usize| [(0.1 * k as f64).sin(), (0.07 * k as f64).cos(), 0.0];
+        let mut p = RlsPredictor::new(Structure::Correlated, 4, settings());
+        for k in 0..2000 {
+            p.observe(Some(f(k)));
+        }
+        for k in 2000..2010 {
+            p.observe(None);
+            let _ = k;
+        }
+        // A pure sinusoid is predicted exactly by an AR(2): coasting follows it.
+        let mut h = vec![[0.0; 3]; 1];
+        p.predict(&mut h);
+        assert!(
+            (h[0][0] - f(2010)[0]).abs() < 1e-3,
+            "{:?} vs {:?}",
+            h[0],
+            f(2010)
+        );
+        p.observe(Some(f(2010)));
+    }
+
+    #[test]
+    fn previous_cycle_finds_the_period() {
+        let rate = 100.0;
+        let f = |k: usize| {
+            let t = k as f64 / rate;
+            let s = (2.0 * std::f64::consts::PI * 1.6 * t).sin()
+                + 0.4 * (2.0 * std::f64::consts::PI * 3.2 * t).cos();
+            [s, 0.5 * s, 0.0]
+        };
+        let mut p = PreviousCycle::new(rate);
+        for k in 0..1000 {
+            p.observe(Some(f(k)));
+        }
+        let period = (rate / 1.6).round() as usize;
+        assert!(
+            (p.period as isize - period as isize).abs() <= 1,
+            "{}",
+            p.period
+        );
+        let mut h = vec![[0.0; 3]; 10];
+        p.predict(&mut h);
+        assert!((h[9][0] - f(1009)[0]).abs() < 0.1);
+    }
+}

@@ -1,0 +1,243 @@
+//! Exponentially weighted recursive least squares with a shared regressor.
+//!
+//! One `Rls` solves min_W sum_k lambda^(n-k) |y_k - W^T phi_k|^2 for `outputs`
+//! simultaneous outputs that share the regressor phi (Haykin, Adaptive Filter Theory,
+//! ch. 9, vector form as in the paper's eq. 5 and 6). The correlated VAR predictor is one
+//! `Rls` with phi = [y_{n-1}; ...; y_{n-M}] (3M) and 3 outputs; the independent one is
+//! three `Rls` of M regressors and 1 output.
+//!
+//! The update keeps P exactly symmetric (the upper triangle is computed and mirrored),
+//! allocates nothing, and stops forgetting while trace(P) exceeds its initial value, so
+//! P cannot wind up when the input does not excite every direction.
+
+/// Settings of an RLS filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RlsSettings {
+    /// Forgetting factor lambda in (0, 1]. Default 0.999 (memory about 1000 samples).
+    pub lambda: f64,
+    /// Initialization P(0) = I / delta (Haykin's delta), delta > 0. Default 0.01.
+    pub delta: f64,
+    /// Anti-windup: no forgetting while trace(P) > this factor x trace(P(0)). Default 1.
+    pub max_trace_factor: f64,
+}
+
+impl Default for RlsSettings {
+    fn default() -> Self {
+        RlsSettings {
+            lambda: 0.999,
+            delta: 0.01,
+            max_trace_factor: 1.0,
+        }
+    }
+}
+
+impl RlsSettings {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.lambda > 0.0 && self.lambda <= 1.0) {
+            return Err(format!("lambda = {} must be in (0, 1]", self.lambda));
+        }
+        if !(self.delta > 0.0 && self.delta.is_finite()) {
+            return Err(format!("delta = {} must be > 0", self.delta));
+        }
+        if !(self.max_trace_factor >= 1.0) {
+            return Err("max_trace_factor must be >= 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// An RLS filter with `n` regressors and `outputs` outputs.
+#[derive(Debug, Clone)]
+pub struct Rls {
+    n: usize,
+    outputs: usize,
+    /// Weights, n x outputs, row-major.
+    w: Vec<f64>,
+    /// Inverse correlation matrix, n x n, row-major, symmetric.
+    p: Vec<f64>,
+    u: Vec<f64>,
+    settings: RlsSettings,
+    max_trace: f64,
+    trace: f64,
+}
+
+impl Rls {
+    pub fn new(n: usize, outputs: usize, settings: RlsSettings) -> Self {
+        assert!(n > 0 && outputs > 0);
+        let mut p = vec![0.0; n * n];
+        for i in 0..n {
+            p[i * n + i] = 1.0 / settings.delta;
+        }
+        let trace = n as f64 / settings.delta;
+        Rls {
+            n,
+            outputs,
+            w: vec![0.0; n * outputs],
+            p,
+            u: vec![0.0; n],
+            settings,
+            max_trace: trace * settings.max_trace_factor,
+            trace,
+        }
+    }
+
+    pub fn regressors(&self) -> usize {
+        self.n
+    }
+
+    pub fn outputs(&self) -> usize {
+        self.outputs
+    }
+
+    /// Weights, row i = regressor i, column j = output j.
+    pub fn weights(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// The inverse correlation matrix P (row-major).
+    pub fn p(&self) -> &[f64] {
+        &self.p
+    }
+
+    /// y = W^T phi.
+    pub fn predict(&self, phi: &[f64], y: &mut [f64]) {
+        debug_assert_eq!(phi.len(), self.n);
+        let o = self.outputs;
+        y[..o].iter_mut().for_each(|v| *v = 0.0);
+        for (i, &x) in phi.iter().enumerate() {
+            let row = &self.w[i * o..(i + 1) * o];
+            for (yj, wj) in y[..o].iter_mut().zip(row) {
+                *yj += wj * x;
+            }
+        }
+    }
+
+    /// One update with regressor `phi` and desired output `y`; returns nothing, writes
+    /// the a-priori error y - W^T phi into `err`.
+    pub fn update(&mut self, phi: &[f64], y: &[f64], err: &mut [f64]) {
+        let n = self.n;
+        let o = self.outputs;
+        debug_assert_eq!(phi.len(), n);
+        // u = P phi
+        for i in 0..n {
+            let row = &self.p[i * n..(i + 1) * n];
+            let mut s = 0.0;
+            for (a, b) in row.iter().zip(phi) {
+                s += a * b;
+            }
+            self.u[i] = s;
+        }
+        let mut alpha = self.settings.lambda;
+        for (a, b) in self.u.iter().zip(phi) {
+            alpha += a * b;
+        }
+        let inv_alpha = 1.0 / alpha;
+        // a-priori error and weight update W += (u / alpha) e^T
+        self.predict(phi, err);
+        for j in 0..o {
+            err[j] = y[j] - err[j];
+        }
+        for i in 0..n {
+            let k = self.u[i] * inv_alpha;
+            let row = &mut self.w[i * o..(i + 1) * o];
+            for (wj, ej) in row.iter_mut().zip(&err[..o]) {
+                *wj += k * ej;
+            }
+        }
+        // P = (P - u u^T / alpha) / lambda, upper triangle mirrored: exactly symmetric.
+        let forget = if self.trace > self.max_trace {
+            1.0
+        } else {
+            1.0 / self.settings.lambda
+        };
+        let mut trace = 0.0;
+        for i in 0..n {
+            let ki = self.u[i] * inv_alpha;
+            for j in i..n {
+                let v = (self.p[i * n + j] - ki * self.u[j]) * forget;
+                self.p[i * n + j] = v;
+                self.p[j * n + i] = v;
+            }
+            trace += self.p[i * n + i];
+        }
+        self.trace = trace;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn matches_exponentially_weighted_batch_least_squares() {
+        let (n, o, len) = (6, 2, 400);
+        let lambda = 0.98;
+        let delta = 1e-6; // a vanishing prior, so RLS equals the batch solution
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let phis: Vec<Vec<f64>> = (0..len)
+            .map(|_| (0..n).map(|_| rng.random::<f64>() - 0.5).collect())
+            .collect();
+        let ys: Vec<Vec<f64>> = (0..len)
+            .map(|_| (0..o).map(|_| rng.random::<f64>() - 0.5).collect())
+            .collect();
+        let mut r = Rls::new(
+            n,
+            o,
+            RlsSettings {
+                lambda,
+                delta,
+                max_trace_factor: 1.0,
+            },
+        );
+        let mut e = vec![0.0; o];
+        for (phi, y) in phis.iter().zip(&ys) {
+            r.update(phi, y, &mut e);
+        }
+        // Batch: (sum lambda^(N-k) phi phi^T) W = sum lambda^(N-k) phi y^T
+        let mut a = DMatrix::<f64>::zeros(n, n);
+        let mut b = DMatrix::<f64>::zeros(n, o);
+        for (k, (phi, y)) in phis.iter().zip(&ys).enumerate() {
+            let wgt = lambda.powi((len - 1 - k) as i32);
+            let p = DVector::from_column_slice(phi);
+            a += &p * p.transpose() * wgt;
+            b += &p * DVector::from_column_slice(y).transpose() * wgt;
+        }
+        let w = a.lu().solve(&b).unwrap();
+        for i in 0..n {
+            for j in 0..o {
+                assert!((w[(i, j)] - r.weights()[i * o + j]).abs() < 1e-6, "{i},{j}");
+            }
+        }
+    }
+
+    #[test]
+    fn p_stays_exactly_symmetric_and_bounded_without_excitation() {
+        let mut r = Rls::new(
+            4,
+            1,
+            RlsSettings {
+                lambda: 0.95,
+                ..Default::default()
+            },
+        );
+        let mut e = [0.0];
+        // Only the first regressor is ever excited: without protection the other
+        // directions of P would grow as lambda^-n.
+        for _ in 0..10_000 {
+            r.update(&[1.0, 0.0, 0.0, 0.0], &[2.0], &mut e);
+        }
+        let p = r.p();
+        for i in 0..4 {
+            for j in 0..4 {
+                assert_eq!(p[i * 4 + j], p[j * 4 + i]);
+            }
+        }
+        let trace: f64 = (0..4).map(|i| p[i * 4 + i]).sum();
+        assert!(trace <= 4.0 / 0.01 / 0.95 + 1e-9, "{trace}");
+        // The weight still converges (the bias left is the delta prior: 2 n / (n + delta)).
+        assert!((r.weights()[0] - 2.0).abs() < 1e-5, "{:?}", r.weights());
+    }
+}

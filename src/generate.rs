@@ -1,0 +1,138 @@
+//! `armc generate`: write a heart-motion record (`t,x,y,z`), its beat marks and the
+//! settings that made it.
+
+use anyhow::{bail, Context as _, Result};
+use predictor::heart::generate::{generate, HeartParams, RateChange};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Command-line options of `armc generate`.
+#[derive(clap::Args, Debug)]
+pub struct GenerateArgs {
+    /// Output CSV (t,x,y,z in s and mm); FILE.beats.csv and FILE.json are written beside it
+    #[arg(long, default_value = "models/heart_default.csv")]
+    pub out: PathBuf,
+    /// Settings as JSON (the FILE.json of an earlier run); flags below override it
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Seed of every random draw
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Record length, s [1, 3600]
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Sample rate, Hz
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Mean heart rate, bpm [30, 240]
+    #[arg(long)]
+    pub bpm: Option<f64>,
+    /// Heart-rate step, AT_S:BPM (repeatable)
+    #[arg(long, value_name = "AT:BPM")]
+    pub rate_step: Vec<String>,
+    /// Heart-rate ramp, FROM_S:TO_S:BPM (repeatable)
+    #[arg(long, value_name = "FROM:TO:BPM")]
+    pub rate_ramp: Vec<String>,
+    /// Probability that a beat is premature [0, 0.5]
+    #[arg(long)]
+    pub arrhythmia: Option<f64>,
+    /// Sensor dropouts per minute (NaN samples)
+    #[arg(long)]
+    pub dropouts: Option<f64>,
+    /// Sensor noise SD, mm [0, 1]
+    #[arg(long)]
+    pub noise: Option<f64>,
+}
+
+fn numbers(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
+    let v: Vec<f64> = s
+        .split(':')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("{what} {s:?}: not numbers"))?;
+    if v.len() != n {
+        bail!("{what} {s:?}: expected {n} numbers separated by ':'");
+    }
+    Ok(v)
+}
+
+/// The settings a run uses: defaults, then the config file, then the flags.
+pub fn params(a: &GenerateArgs) -> Result<HeartParams> {
+    let mut p = match &a.config {
+        Some(f) => {
+            let text =
+                std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a settings file", f.display()))?
+        }
+        None => HeartParams::default(),
+    };
+    if let Some(v) = a.seed {
+        p.seed = v;
+    }
+    if let Some(v) = a.duration {
+        p.duration = v;
+    }
+    if let Some(v) = a.rate {
+        p.sample_rate = v;
+    }
+    if let Some(v) = a.bpm {
+        p.heart_rate_bpm = v;
+    }
+    if let Some(v) = a.arrhythmia {
+        p.arrhythmia_probability = v;
+    }
+    if let Some(v) = a.dropouts {
+        p.dropouts_per_minute = v;
+    }
+    if let Some(v) = a.noise {
+        p.noise_sd = v;
+    }
+    for s in &a.rate_step {
+        let v = numbers(s, 2, "--rate-step")?;
+        p.rate_changes.push(RateChange::Step {
+            at: v[0],
+            bpm: v[1],
+        });
+    }
+    for s in &a.rate_ramp {
+        let v = numbers(s, 3, "--rate-ramp")?;
+        p.rate_changes.push(RateChange::Ramp {
+            from: v[0],
+            to: v[1],
+            bpm: v[2],
+        });
+    }
+    p.validate().map_err(anyhow::Error::msg)?;
+    Ok(p)
+}
+
+/// FILE.beats.csv beside FILE.csv.
+pub fn beats_path(csv: &Path) -> PathBuf {
+    csv.with_extension("beats.csv")
+}
+
+/// Generate and write; returns (samples, beats).
+pub fn run(a: &GenerateArgs) -> Result<(usize, usize)> {
+    let p = params(a)?;
+    let g = generate(&p).map_err(anyhow::Error::msg)?;
+    if let Some(dir) = a.out.parent() {
+        std::fs::create_dir_all(dir).ok();
+    }
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?,
+    );
+    g.data.write_csv(&mut f)?;
+    f.flush()?;
+    let mut b = std::io::BufWriter::new(std::fs::File::create(beats_path(&a.out))?);
+    writeln!(b, "t,premature")?;
+    for (t, pre) in g.beats.iter().zip(&g.premature) {
+        writeln!(b, "{t:.6},{}", *pre as u8)?;
+    }
+    b.flush()?;
+    std::fs::write(
+        a.out.with_extension("json"),
+        serde_json::to_string_pretty(&p)? + "\n",
+    )?;
+    Ok((g.data.len(), g.beats.len()))
+}
