@@ -3,6 +3,9 @@
 //! The library side of the `armc` command: which FMUs exist and how they are bundled
 //! ([`fmus`]), and the Rust co-simulation masters that drive them ([`plant_sim`]).
 
+pub mod figures;
 pub mod fmus;
 pub mod generate;
 pub mod plant_sim;
+pub mod predict;
+pub mod report;

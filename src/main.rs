@@ -1,7 +1,7 @@
 //! `armc`: the command-line tool of the project.
 
 use anyhow::{Context as _, Result};
-use armc::{fmus, generate, plant_sim};
+use armc::{figures, fmus, generate, plant_sim, predict};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -29,6 +29,10 @@ enum Cmd {
     },
     /// Write a seeded heart-motion record (t,x,y,z CSV, beat marks, settings)
     Generate(generate::GenerateArgs),
+    /// Evaluate heart-motion predictors on a t,x,y,z record: error per lead time
+    Predict(predict::PredictArgs),
+    /// The paper's Figures 1, 5, 6, 7 on a record: table (text, CSV, JSON) and SVG plot
+    Figure(figures::FigureArgs),
     /// Print the modelDescription.xml of an FMU (phantom_plant)
     Describe {
         #[arg(default_value = "phantom_plant")]
@@ -83,6 +87,8 @@ fn main() -> Result<()> {
                 a.out.with_extension("json").display()
             );
         }
+        Cmd::Predict(a) => predict::run(&a)?,
+        Cmd::Figure(a) => figures::run(&a)?,
         Cmd::Describe { model, markdown } => match model.as_str() {
             "phantom_plant" => {
                 type M = plant::fmu::PhantomFmu;

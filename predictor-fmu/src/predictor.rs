@@ -381,6 +381,70 @@ impl Predictor for PreviousCycle {
     }
 }
 
+/// The predictors by name, for the command line and the controller's parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    RlsCorrelated,
+    RlsIndependent,
+    LastValue,
+    Nlms,
+    PreviousCycle,
+}
+
+impl Kind {
+    pub const ALL: [Kind; 5] = [
+        Kind::RlsCorrelated,
+        Kind::RlsIndependent,
+        Kind::Nlms,
+        Kind::PreviousCycle,
+        Kind::LastValue,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::RlsCorrelated => "rls-correlated",
+            Kind::RlsIndependent => "rls-independent",
+            Kind::LastValue => "last-value",
+            Kind::Nlms => "nlms",
+            Kind::PreviousCycle => "previous-cycle",
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<Kind, String> {
+        Kind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Kind::ALL.iter().map(|k| k.name()).collect();
+                format!("unknown predictor {s:?}; known: {}", names.join(", "))
+            })
+    }
+
+    /// A predictor of this kind. `order` is M (the RLS and NLMS memory), `rate` the
+    /// sample rate it runs at (Hz).
+    pub fn make(self, order: usize, settings: RlsSettings, rate: f64) -> Box<dyn Predictor> {
+        match self {
+            Kind::RlsCorrelated => {
+                Box::new(RlsPredictor::new(Structure::Correlated, order, settings))
+            }
+            Kind::RlsIndependent => {
+                Box::new(RlsPredictor::new(Structure::Independent, order, settings))
+            }
+            Kind::LastValue => Box::new(LastValue::default()),
+            Kind::Nlms => Box::new(Nlms::new(order, 0.5)),
+            Kind::PreviousCycle => Box::new(PreviousCycle::new(rate)),
+        }
+    }
+
+    /// Whether the kind's order matters.
+    pub fn has_order(self) -> bool {
+        matches!(
+            self,
+            Kind::RlsCorrelated | Kind::RlsIndependent | Kind::Nlms
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

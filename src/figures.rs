@@ -1,0 +1,349 @@
+//! `armc figure N`: the paper's Figures 1, 5, 6 and 7 on a record, as a table
+//! (terminal, CSV, JSON) and an SVG plot in `--out`.
+
+use crate::predict::PredictorArgs;
+use crate::report::{line_plot, Series, Table};
+use anyhow::{bail, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use predictor::eval::{Evaluation, Mode};
+use predictor::heart::HeartData;
+use predictor::multirate::Multirate;
+use predictor::predictor::Kind;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+#[derive(clap::Args, Debug)]
+pub struct FigureArgs {
+    /// Which figure: 1 (horizons over the data), 5 (error against complexity),
+    /// 6 (error against lead time), 7 (error against downsampling factor)
+    pub figure: u32,
+    #[command(flatten)]
+    pub common: PredictorArgs,
+    /// Lead time of Figures 5 and 7, ms (default: 7 samples at 133 Hz)
+    #[arg(long, default_value_t = 52.5)]
+    pub lead_ms: f64,
+    /// Output folder for figN.csv, figN.json and figN.svg
+    #[arg(long, default_value = "out/figures")]
+    pub out: PathBuf,
+}
+
+/// One evaluation to run.
+struct Job {
+    kind: Kind,
+    order: usize,
+    factor: usize,
+    mode: Mode,
+}
+
+/// Run the jobs on every core with a progress bar; results in job order.
+fn run_all(
+    a: &PredictorArgs,
+    data: &HeartData,
+    jobs: &[Job],
+    leads: &(dyn Fn(&Job) -> Vec<f64> + Sync),
+) -> Result<Vec<Evaluation>> {
+    let bar = ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} evaluations {elapsed}")
+            .expect("template"),
+    );
+    let next = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<Evaluation>>>> =
+        Mutex::new((0..jobs.len()).map(|_| None).collect());
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(jobs.len().max(1));
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(j) = jobs.get(i) else { break };
+                let r = a.run(data, j.kind, j.order, j.factor, &leads(j), j.mode);
+                results.lock().expect("no poisoned lock")[i] = Some(r);
+                bar.inc(1);
+            });
+        }
+    });
+    bar.finish_and_clear();
+    results
+        .into_inner()
+        .expect("no poisoned lock")
+        .into_iter()
+        .map(|r| r.expect("every job ran"))
+        .collect()
+}
+
+fn save(out: &Path, n: u32, t: &Table, plot: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    std::fs::create_dir_all(out)?;
+    t.write_csv(&out.join(format!("fig{n}.csv")))?;
+    t.write_json(&out.join(format!("fig{n}.json")))?;
+    let svg = out.join(format!("fig{n}.svg"));
+    plot(&svg)?;
+    print!("{}", t.to_text());
+    println!("wrote {}/fig{n}.csv, .json, .svg", out.display());
+    Ok(())
+}
+
+fn series(t: &Table, x: &str, y: &str, name: &str) -> Series {
+    Series {
+        name: name.into(),
+        points: t.column(x).into_iter().zip(t.column(y)).collect(),
+        dotted: false,
+    }
+}
+
+/// Figure 5: error at a fixed lead time and one step ahead against complexity
+/// (correlated order x 3 = independent order), both fits.
+fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
+    let c = &a.common;
+    let low = data.sample_rate / c.factor as f64;
+    let (lead, one) = (a.lead_ms * 1e-3, 1.0 / low);
+    let complexities: Vec<usize> = (1..=25).map(|k| 3 * k).collect();
+    let mut jobs = Vec::new();
+    for &cx in &complexities {
+        for mode in [Mode::Batch, Mode::Online] {
+            jobs.push(Job {
+                kind: Kind::RlsCorrelated,
+                order: cx / 3,
+                factor: c.factor,
+                mode,
+            });
+            jobs.push(Job {
+                kind: Kind::RlsIndependent,
+                order: cx,
+                factor: c.factor,
+                mode,
+            });
+        }
+    }
+    let r = run_all(c, data, &jobs, &|_| vec![one, lead])?;
+    let mut t = Table::new(
+        &format!(
+            "Figure 5: RMS error (mm) against complexity, lead {:.1} ms and one step ({:.1} ms), D = {}",
+            a.lead_ms,
+            one * 1e3,
+            c.factor
+        ),
+        &[
+            "complexity",
+            "corr_batch",
+            "indep_batch",
+            "corr_batch_1step",
+            "indep_batch_1step",
+            "corr_online",
+            "indep_online",
+        ],
+    );
+    for (i, &cx) in complexities.iter().enumerate() {
+        let q = &r[4 * i..4 * i + 4]; // corr batch, indep batch, corr online, indep online
+        t.rows.push(vec![
+            cx as f64,
+            q[0].errors[1].rms,
+            q[1].errors[1].rms,
+            q[0].errors[0].rms,
+            q[1].errors[0].rms,
+            q[2].errors[1].rms,
+            q[3].errors[1].rms,
+        ]);
+    }
+    save(&a.out, 5, &t, |p| {
+        line_plot(
+            p,
+            &format!("Error at {:.1} ms against complexity", a.lead_ms),
+            "complexity (correlated: 3 x order; independent: order)",
+            "RMS error norm (mm)",
+            &[
+                series(&t, "complexity", "corr_batch", "correlated, batch LS"),
+                series(&t, "complexity", "indep_batch", "independent, batch LS"),
+                series(&t, "complexity", "corr_online", "correlated, on-line RLS"),
+                series(&t, "complexity", "indep_online", "independent, on-line RLS"),
+                series(&t, "complexity", "corr_batch_1step", "correlated, one step"),
+                series(
+                    &t,
+                    "complexity",
+                    "indep_batch_1step",
+                    "independent, one step",
+                ),
+            ],
+        )
+    })
+}
+
+/// Figure 6: error against lead time for several complexities (correlated).
+fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
+    let c = &a.common;
+    let low = data.sample_rate / c.factor as f64;
+    let leads: Vec<f64> = (1..=20).map(|k| k as f64 / low).collect();
+    let orders = [2usize, 5, 10, 15, 25];
+    let mut jobs = Vec::new();
+    for &o in &orders {
+        jobs.push(Job {
+            kind: Kind::RlsCorrelated,
+            order: o,
+            factor: c.factor,
+            mode: c.mode(),
+        });
+    }
+    let r = run_all(c, data, &jobs, &|_| leads.clone())?;
+    let mut cols = vec!["lead_ms".to_string()];
+    cols.extend(orders.iter().map(|o| format!("complexity_{}", 3 * o)));
+    let colrefs: Vec<&str> = cols.iter().map(|s| s.as_str()).collect();
+    let mut t = Table::new(
+        &format!(
+            "Figure 6: RMS error (mm) of the correlated predictor against lead time, D = {}, {} fit",
+            c.factor,
+            c.mode().name()
+        ),
+        &colrefs,
+    );
+    for (i, l) in leads.iter().enumerate() {
+        let mut row = vec![l * 1e3];
+        row.extend(r.iter().map(|e| e.errors[i].rms));
+        t.rows.push(row);
+    }
+    save(&a.out, 6, &t, |p| {
+        let s: Vec<Series> = cols[1..]
+            .iter()
+            .map(|c| series(&t, "lead_ms", c, &c.replace('_', " ")))
+            .collect();
+        line_plot(
+            p,
+            "Error against lead time (correlated RLS)",
+            "lead time (ms)",
+            "RMS error norm (mm)",
+            &s,
+        )
+    })
+}
+
+/// Figure 7: error at a fixed lead time against the downsampling factor.
+fn figure7(a: &FigureArgs, data: &HeartData) -> Result<()> {
+    let c = &a.common;
+    let lead = a.lead_ms * 1e-3;
+    let factors: Vec<usize> = (1..=40).collect();
+    let mut jobs = Vec::new();
+    for &d in &factors {
+        for mode in [Mode::Batch, Mode::Online] {
+            jobs.push(Job {
+                kind: Kind::RlsCorrelated,
+                order: 25,
+                factor: d,
+                mode,
+            });
+        }
+    }
+    let r = run_all(c, data, &jobs, &|_| vec![lead])?;
+    let mut t = Table::new(
+        &format!(
+            "Figure 7: RMS error (mm) at {:.1} ms against downsampling factor, correlated order 25",
+            a.lead_ms
+        ),
+        &["factor", "rate_hz", "batch", "online"],
+    );
+    for (i, &d) in factors.iter().enumerate() {
+        t.rows.push(vec![
+            d as f64,
+            data.sample_rate / d as f64,
+            r[2 * i].errors[0].rms,
+            r[2 * i + 1].errors[0].rms,
+        ]);
+    }
+    save(&a.out, 7, &t, |p| {
+        line_plot(
+            p,
+            &format!("Error at {:.1} ms against downsampling factor", a.lead_ms),
+            "downsampling factor D (2 kHz / D)",
+            "RMS error norm (mm)",
+            &[
+                series(&t, "factor", "batch", "batch LS"),
+                series(&t, "factor", "online", "on-line RLS"),
+            ],
+        )
+    })
+}
+
+/// Figure 1: a stretch of the y axis with the horizon predicted at a few instants.
+fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
+    let c = &a.common;
+    let fs = data.sample_rate;
+    let (t0, t1) = (20.0, 22.0);
+    let order = 12;
+    let settings = c.settings(Mode::Online)?;
+    let low = fs / c.factor as f64;
+    let mut m = Multirate::new(
+        Kind::RlsCorrelated.make(order, settings, low),
+        fs,
+        &c.multirate(c.factor)?,
+    );
+    let horizon: Vec<f64> = (0..=40).map(|k| k as f64 * 0.0025).collect(); // 0 to 100 ms
+    let mut out = vec![[0.0; 3]; horizon.len()];
+    let mut t = Table::new(
+        "Figure 1: y (mm) of the record and of horizons predicted every 0.25 s (correlated, order 12)",
+        &["t", "y", "instant", "y_predicted"],
+    );
+    let mut lines = vec![Series {
+        name: "data (y)".into(),
+        points: Vec::new(),
+        dotted: true,
+    }];
+    let mut next_instant = t0;
+    for i in 0..data.len() {
+        let ti = data.t[i];
+        let fresh = m.observe(ti, data.p[i]);
+        if (t0..=t1).contains(&ti) {
+            if i % 10 == 0 && data.p[i][1].is_finite() {
+                t.rows.push(vec![ti, data.p[i][1], f64::NAN, f64::NAN]);
+                lines[0].points.push((ti, data.p[i][1]));
+            }
+            if fresh && ti >= next_instant {
+                next_instant += 0.25;
+                m.horizon_at(&horizon, &mut out);
+                let pts: Vec<(f64, f64)> = horizon
+                    .iter()
+                    .zip(&out)
+                    .map(|(l, o)| (ti + l, o[1]))
+                    .collect();
+                for &(tp, yp) in &pts {
+                    t.rows.push(vec![tp, f64::NAN, ti, yp]);
+                }
+                lines.push(Series {
+                    name: format!("horizon at {ti:.2} s"),
+                    points: pts,
+                    dotted: false,
+                });
+            }
+        }
+        if ti > t1 {
+            break;
+        }
+    }
+    std::fs::create_dir_all(&a.out)?;
+    t.write_csv(&a.out.join("fig1.csv"))?;
+    t.write_json(&a.out.join("fig1.json"))?;
+    line_plot(
+        &a.out.join("fig1.svg"),
+        "Heart motion (y) and predicted horizons (100 ms)",
+        "t (s)",
+        "y (mm)",
+        &lines,
+    )?;
+    println!(
+        "Figure 1: {} horizons over {t0} to {t1} s; wrote {}/fig1.csv, .json, .svg",
+        lines.len() - 1,
+        a.out.display()
+    );
+    Ok(())
+}
+
+pub fn run(a: &FigureArgs) -> Result<()> {
+    let data = a.common.load()?;
+    match a.figure {
+        1 => figure1(a, &data),
+        5 => figure5(a, &data),
+        6 => figure6(a, &data),
+        7 => figure7(a, &data),
+        n => bail!("no figure {n}: the paper's evaluated figures are 1, 5, 6 and 7"),
+    }
+}

@@ -1,0 +1,206 @@
+//! `armc predict`: evaluate predictors on a `t,x,y,z` record, error per lead time.
+
+use anyhow::{bail, Context as _, Result};
+use predictor::eval::{evaluate, EvalSpec, Evaluation, Mode};
+use predictor::heart::HeartData;
+use predictor::multirate::MultirateSettings;
+use predictor::predictor::Kind;
+use predictor::rls::RlsSettings;
+use std::path::PathBuf;
+
+/// Options shared by `predict` and the figure commands.
+#[derive(clap::Args, Debug, Clone)]
+pub struct PredictorArgs {
+    /// Heart-motion record, CSV t,x,y,z (s, mm), any constant rate
+    #[arg(long, default_value = "models/heart_default.csv")]
+    pub data: PathBuf,
+    /// RLS forgetting factor lambda, (0, 1]
+    #[arg(long, default_value_t = 0.999)]
+    pub lambda: f64,
+    /// RLS initialization P(0) = I / delta, > 0
+    #[arg(long, default_value_t = 0.01)]
+    pub delta: f64,
+    /// Decimation factor D >= 1 (15: 2 kHz to 133 Hz)
+    #[arg(long, default_value_t = 15)]
+    pub factor: usize,
+    /// Anti-aliasing FIR length in multiples of D (taps = k D + 1), 1 to 16
+    #[arg(long, default_value_t = 4)]
+    pub aa_taps: usize,
+    /// Seconds at the start left out of the statistics
+    #[arg(long, default_value_t = 5.0)]
+    pub warmup: f64,
+    /// Fit once over the whole record with lambda = 1, then predict it with frozen
+    /// weights (the paper's Figures 5 to 7), instead of adapting on line
+    #[arg(long)]
+    pub batch: bool,
+}
+
+impl PredictorArgs {
+    pub fn settings(&self, mode: Mode) -> Result<RlsSettings> {
+        let s = RlsSettings {
+            lambda: if mode == Mode::Batch {
+                1.0
+            } else {
+                self.lambda
+            },
+            delta: self.delta,
+            max_trace_factor: 1.0,
+        };
+        s.validate().map_err(anyhow::Error::msg)?;
+        Ok(s)
+    }
+
+    pub fn multirate(&self, factor: usize) -> Result<MultirateSettings> {
+        if factor == 0 || factor > 1000 {
+            bail!("--factor {factor}: must be in [1, 1000]");
+        }
+        if !(1..=16).contains(&self.aa_taps) {
+            bail!("--aa-taps {}: must be in [1, 16]", self.aa_taps);
+        }
+        Ok(MultirateSettings {
+            factor,
+            taps_per_factor: self.aa_taps,
+            ..MultirateSettings::default()
+        })
+    }
+
+    pub fn mode(&self) -> Mode {
+        if self.batch {
+            Mode::Batch
+        } else {
+            Mode::Online
+        }
+    }
+
+    pub fn load(&self) -> Result<HeartData> {
+        let d = HeartData::read_csv(&self.data)?;
+        if d.duration() <= self.warmup {
+            bail!(
+                "{}: {} s of data, not more than the {} s warm-up",
+                self.data.display(),
+                d.duration(),
+                self.warmup
+            );
+        }
+        Ok(d)
+    }
+
+    /// Evaluate `kind` of `order` at decimation `factor` on `data`.
+    pub fn run(
+        &self,
+        data: &HeartData,
+        kind: Kind,
+        order: usize,
+        factor: usize,
+        leads: &[f64],
+        mode: Mode,
+    ) -> Result<Evaluation> {
+        let settings = self.settings(mode)?;
+        let spec = EvalSpec {
+            leads: leads.to_vec(),
+            warmup: self.warmup,
+            multirate: self.multirate(factor)?,
+            mode,
+        };
+        Ok(evaluate(
+            data,
+            &|rate| kind.make(order, settings, rate),
+            &spec,
+        ))
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PredictArgs {
+    #[command(flatten)]
+    pub common: PredictorArgs,
+    /// Predictors, comma separated: rls-correlated, rls-independent, nlms, previous-cycle, last-value
+    #[arg(
+        long,
+        default_value = "rls-correlated,rls-independent,nlms,previous-cycle,last-value"
+    )]
+    pub predictor: String,
+    /// Order M of the RLS and NLMS predictors (1 to 200)
+    #[arg(long, default_value_t = 25)]
+    pub order: usize,
+    /// Horizon in samples of the decimated rate (1 to 500); lead times k D / rate
+    #[arg(long, default_value_t = 7)]
+    pub horizon: usize,
+    /// Print JSON instead of a table
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: &PredictArgs) -> Result<()> {
+    let c = &a.common;
+    if !(1..=200).contains(&a.order) {
+        bail!("--order {}: must be in [1, 200]", a.order);
+    }
+    if !(1..=500).contains(&a.horizon) {
+        bail!("--horizon {}: must be in [1, 500]", a.horizon);
+    }
+    let kinds: Vec<Kind> = a
+        .predictor
+        .split(',')
+        .map(|s| Kind::parse(s.trim()))
+        .collect::<Result<_, _>>()
+        .map_err(anyhow::Error::msg)
+        .context("--predictor")?;
+    let data = c.load()?;
+    let low = data.sample_rate / c.factor as f64;
+    let leads: Vec<f64> = (1..=a.horizon).map(|k| k as f64 / low).collect();
+    let mode = c.mode();
+    let mut results = Vec::new();
+    for k in &kinds {
+        results.push((k, c.run(&data, *k, a.order, c.factor, &leads, mode)?));
+    }
+    if a.json {
+        let preds: Vec<serde_json::Value> = results
+            .iter()
+            .map(|(k, e)| {
+                serde_json::json!({
+                    "predictor": k.name(),
+                    "order": if k.has_order() { serde_json::json!(a.order) } else { serde_json::Value::Null },
+                    "lead_ms": e.errors.iter().map(|x| x.lead * 1e3).collect::<Vec<_>>(),
+                    "rms_mm": e.errors.iter().map(|x| x.rms).collect::<Vec<_>>(),
+                    "mean_mm": e.errors.iter().map(|x| x.mean).collect::<Vec<_>>(),
+                    "count": e.errors.iter().map(|x| x.count).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let out = serde_json::json!({
+            "data": c.data.display().to_string(),
+            "sample_rate_hz": data.sample_rate,
+            "factor": c.factor,
+            "predictor_rate_hz": low,
+            "mode": mode.name(),
+            "lambda": c.settings(mode)?.lambda,
+            "warmup_s": c.warmup,
+            "predictors": preds,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {:.0} Hz, predictors at {:.1} Hz (D = {}), {} weights, order {}; error norm, mm (RMS / mean)",
+        c.data.display(),
+        data.sample_rate,
+        low,
+        c.factor,
+        mode.name(),
+        a.order
+    );
+    print!("{:>9}", "lead ms");
+    for (k, _) in &results {
+        print!(" {:>21}", k.name());
+    }
+    println!();
+    for (i, lead) in leads.iter().enumerate() {
+        print!("{:>9.2}", lead * 1e3);
+        for (_, e) in &results {
+            print!(" {:>10.4} / {:<8.4}", e.errors[i].rms, e.errors[i].mean);
+        }
+        println!();
+    }
+    Ok(())
+}

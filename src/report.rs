@@ -1,0 +1,178 @@
+//! Tables (terminal, CSV, JSON) and line plots (SVG) for the evaluation commands.
+
+use anyhow::{Context as _, Result};
+use plotters::prelude::*;
+use std::io::Write;
+use std::path::Path;
+
+/// A table of numbers with named columns.
+#[derive(Debug, Clone)]
+pub struct Table {
+    pub title: String,
+    pub columns: Vec<String>,
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl Table {
+    pub fn new(title: &str, columns: &[&str]) -> Self {
+        Table {
+            title: title.into(),
+            columns: columns.iter().map(|c| c.to_string()).collect(),
+            rows: Vec::new(),
+        }
+    }
+
+    pub fn column(&self, name: &str) -> Vec<f64> {
+        let i = self
+            .columns
+            .iter()
+            .position(|c| c == name)
+            .expect("known column");
+        self.rows.iter().map(|r| r[i]).collect()
+    }
+
+    /// Aligned text for the terminal (and the README).
+    pub fn to_text(&self) -> String {
+        let w: Vec<usize> = self.columns.iter().map(|c| c.len().max(9)).collect();
+        let mut s = format!("{}\n", self.title);
+        for (c, w) in self.columns.iter().zip(&w) {
+            s.push_str(&format!("{c:>w$} ", w = w));
+        }
+        s.push('\n');
+        for r in &self.rows {
+            for (v, w) in r.iter().zip(&w) {
+                let t = if v.fract() == 0.0 && v.abs() < 1e6 {
+                    format!("{v}")
+                } else {
+                    format!("{v:.4}")
+                };
+                s.push_str(&format!("{t:>w$} ", w = w));
+            }
+            s.push('\n');
+        }
+        s
+    }
+
+    pub fn write_csv(&self, path: &Path) -> Result<()> {
+        let mut f =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        writeln!(f, "{}", self.columns.join(","))?;
+        for r in &self.rows {
+            let v: Vec<String> = r.iter().map(|x| format!("{x}")).collect();
+            writeln!(f, "{}", v.join(","))?;
+        }
+        Ok(())
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        let rows: Vec<serde_json::Value> = self
+            .rows
+            .iter()
+            .map(|r| {
+                let m: serde_json::Map<String, serde_json::Value> = self
+                    .columns
+                    .iter()
+                    .cloned()
+                    .zip(r.iter().map(|&v| serde_json::json!(v)))
+                    .collect();
+                serde_json::Value::Object(m)
+            })
+            .collect();
+        serde_json::json!({ "title": self.title, "columns": self.columns, "rows": rows })
+    }
+
+    pub fn write_json(&self, path: &Path) -> Result<()> {
+        std::fs::write(path, serde_json::to_string_pretty(&self.to_json())? + "\n")
+            .with_context(|| format!("writing {}", path.display()))
+    }
+}
+
+/// One line of a plot.
+pub struct Series {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+    /// Dashed (drawn as points) rather than solid.
+    pub dotted: bool,
+}
+
+/// A line plot as SVG.
+pub fn line_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<()> {
+    let pts = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|p| p.0.is_finite() && p.1.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, y) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if x0 >= x1 {
+        x1 = x0 + 1.0;
+    }
+    let pad = 0.05 * (y1 - y0).max(1e-9);
+    let (y0, y1) = (
+        if y0 >= 0.0 {
+            0.0f64.max(y0 - pad)
+        } else {
+            y0 - pad
+        },
+        y1 + pad,
+    );
+    let root = SVGBackend::new(path, (800, 480)).into_drawing_area();
+    let e = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("plot {}: {e:?}", path.display());
+    root.fill(&WHITE).map_err(e)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .draw()
+        .map_err(e)?;
+    for (i, s) in series.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        let data: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .copied()
+            .filter(|p| p.1.is_finite())
+            .collect();
+        if s.dotted {
+            chart
+                .draw_series(data.iter().map(|&p| Circle::new(p, 2, color.filled())))
+                .map_err(e)?
+                .label(s.name.clone())
+                .legend(move |(x, y)| Circle::new((x + 10, y), 3, color.filled()));
+        } else {
+            chart
+                .draw_series(LineSeries::new(data, color.stroke_width(2)))
+                .map_err(e)?
+                .label(s.name.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+        }
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
