@@ -101,11 +101,11 @@ pub fn iterate(
     let m = window.len();
     scratch.clear();
     scratch.extend(window.iter().rev()); // oldest first
-    for k in 0..out.len() {
+    for (k, o) in out.iter_mut().enumerate() {
         let top = m + k; // index the next value goes to
         let y = model.one_step(m, |i| scratch[top - i]);
         scratch.push(y);
-        out[k] = y;
+        *o = y;
     }
 }
 

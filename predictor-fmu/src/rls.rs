@@ -33,13 +33,13 @@ impl Default for RlsSettings {
 
 impl RlsSettings {
     pub fn validate(&self) -> Result<(), String> {
-        if !(self.lambda > 0.0 && self.lambda <= 1.0) {
+        if self.lambda.is_nan() || self.lambda <= 0.0 || self.lambda > 1.0 {
             return Err(format!("lambda = {} must be in (0, 1]", self.lambda));
         }
-        if !(self.delta > 0.0 && self.delta.is_finite()) {
+        if self.delta.is_nan() || self.delta <= 0.0 || self.delta.is_infinite() {
             return Err(format!("delta = {} must be > 0", self.delta));
         }
-        if !(self.max_trace_factor >= 1.0) {
+        if self.max_trace_factor.is_nan() || self.max_trace_factor < 1.0 {
             return Err("max_trace_factor must be >= 1".into());
         }
         Ok(())
@@ -112,56 +112,140 @@ impl Rls {
         }
     }
 
-    /// One update with regressor `phi` and desired output `y`; returns nothing, writes
-    /// the a-priori error y - W^T phi into `err`.
+    /// One update with regressor `phi` and desired output `y`; writes the a-priori
+    /// error y - W^T phi into `err`.
+    ///
+    /// Cost: two passes over P (n^2 multiply-adds each), written as row-wise axpys so
+    /// they vectorize; no allocation.
     pub fn update(&mut self, phi: &[f64], y: &[f64], err: &mut [f64]) {
         let n = self.n;
         let o = self.outputs;
         debug_assert_eq!(phi.len(), n);
-        // u = P phi
-        for i in 0..n {
-            let row = &self.p[i * n..(i + 1) * n];
-            let mut s = 0.0;
-            for (a, b) in row.iter().zip(phi) {
-                s += a * b;
-            }
-            self.u[i] = s;
-        }
-        let mut alpha = self.settings.lambda;
-        for (a, b) in self.u.iter().zip(phi) {
-            alpha += a * b;
-        }
-        let inv_alpha = 1.0 / alpha;
-        // a-priori error and weight update W += (u / alpha) e^T
+        // u = P phi, as a sum of rows (P is symmetric): no serial reduction chain.
+        kernels::sym_mat_vec(&self.p, phi, &mut self.u);
+        let alpha = self.settings.lambda + dot(&self.u, phi);
+        // g = u / sqrt(alpha): P - g g^T is exactly symmetric (g_i g_j = g_j g_i).
+        let s = alpha.sqrt().recip();
+        self.u.iter_mut().for_each(|v| *v *= s);
+        // a-priori error and weight update W += (u / alpha) e^T = g (s e)^T
         self.predict(phi, err);
         for j in 0..o {
             err[j] = y[j] - err[j];
         }
-        for i in 0..n {
-            let k = self.u[i] * inv_alpha;
-            let row = &mut self.w[i * o..(i + 1) * o];
+        for (row, &g) in self.w.chunks_exact_mut(o).zip(&self.u) {
+            let k = g * s;
             for (wj, ej) in row.iter_mut().zip(&err[..o]) {
                 *wj += k * ej;
             }
         }
-        // P = (P - u u^T / alpha) / lambda, upper triangle mirrored: exactly symmetric.
+        // P = (P - g g^T) / lambda, without forgetting while P is too large (windup).
         let forget = if self.trace > self.max_trace {
             1.0
         } else {
             1.0 / self.settings.lambda
         };
-        let mut trace = 0.0;
-        for i in 0..n {
-            let ki = self.u[i] * inv_alpha;
-            for j in i..n {
-                let v = (self.p[i * n + j] - ki * self.u[j]) * forget;
-                self.p[i * n + j] = v;
-                self.p[j * n + i] = v;
-            }
-            trace += self.p[i * n + i];
-        }
-        self.trace = trace;
+        self.trace = kernels::sym_rank_one(&mut self.p, &self.u, forget);
     }
+}
+
+/// The two O(n^2) passes over P. Compiled twice: for the baseline x86-64 target and
+/// with AVX2 + FMA, chosen at run time (the FMUs must run on any x86-64).
+mod kernels {
+    /// u = P x, P symmetric n x n (row-major), as a sum of scaled rows.
+    #[inline(always)]
+    fn mat_vec<const FMA: bool>(p: &[f64], x: &[f64], u: &mut [f64]) {
+        let n = x.len();
+        u.iter_mut().for_each(|v| *v = 0.0);
+        for (row, &xj) in p.chunks_exact(n).zip(x) {
+            for (ui, pij) in u.iter_mut().zip(row) {
+                *ui = if FMA {
+                    pij.mul_add(xj, *ui)
+                } else {
+                    *ui + pij * xj
+                };
+            }
+        }
+    }
+
+    /// P = (P - g g^T) * forget; returns trace(P).
+    #[inline(always)]
+    fn rank_one<const FMA: bool>(p: &mut [f64], g: &[f64], forget: f64) -> f64 {
+        let n = g.len();
+        let mut trace = 0.0;
+        for (i, row) in p.chunks_exact_mut(n).enumerate() {
+            let gi = -g[i];
+            for (pij, gj) in row.iter_mut().zip(g) {
+                *pij = if FMA {
+                    gi.mul_add(*gj, *pij) * forget
+                } else {
+                    (*pij + gi * gj) * forget
+                };
+            }
+            trace += row[i];
+        }
+        trace
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn mat_vec_avx2(p: &[f64], x: &[f64], u: &mut [f64]) {
+        mat_vec::<true>(p, x, u)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn rank_one_avx2(p: &mut [f64], g: &[f64], forget: f64) -> f64 {
+        rank_one::<true>(p, g, forget)
+    }
+
+    fn have_avx2() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
+    pub fn sym_mat_vec(p: &[f64], x: &[f64], u: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        if have_avx2() {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { mat_vec_avx2(p, x, u) };
+        }
+        mat_vec::<false>(p, x, u)
+    }
+
+    /// Symmetric exactly: each element is computed from g_i g_j = g_j g_i.
+    pub fn sym_rank_one(p: &mut [f64], g: &[f64], forget: f64) -> f64 {
+        #[cfg(target_arch = "x86_64")]
+        if have_avx2() {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { rank_one_avx2(p, g, forget) };
+        }
+        rank_one::<false>(p, g, forget)
+    }
+}
+
+/// A dot product with four accumulators (a short reduction chain).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
 }
 
 #[cfg(test)]

@@ -53,7 +53,7 @@ impl HeartData {
             return Err("a record needs at least two samples".into());
         }
         let dt = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
-        if !(dt > 0.0) {
+        if dt.is_nan() || dt <= 0.0 {
             return Err("time must increase".into());
         }
         for (i, &ti) in t.iter().enumerate() {

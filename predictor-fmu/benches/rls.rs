@@ -1,0 +1,95 @@
+//! One RLS update plus a 7-step horizon (the paper's case: order 25 correlated, 75
+//! regressors; and order 50), and the whole default 60 s record offline.
+//!
+//!     cargo bench -p predictor-fmu --bench rls
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use predictor::eval::{evaluate, EvalSpec, Mode};
+use predictor::heart::generate::{generate, HeartParams};
+use predictor::multirate::MultirateSettings;
+use predictor::predictor::{Predictor, RlsPredictor, Structure};
+use predictor::rls::RlsSettings;
+use std::hint::black_box;
+
+fn trained(structure: Structure, order: usize, samples: &[[f64; 3]]) -> RlsPredictor {
+    let mut p = RlsPredictor::new(structure, order, RlsSettings::default());
+    for s in samples {
+        p.observe(Some(*s));
+    }
+    p
+}
+
+fn update_and_horizon(c: &mut Criterion) {
+    let g = generate(&HeartParams {
+        duration: 20.0,
+        ..Default::default()
+    })
+    .unwrap();
+    // Decimated by 15 as in the paper (no filtering needed for a timing).
+    let low: Vec<[f64; 3]> = g.data.p.iter().step_by(15).copied().collect();
+    for (structure, order) in [
+        (Structure::Correlated, 25),
+        (Structure::Correlated, 50),
+        (Structure::Independent, 25),
+    ] {
+        let name = format!("{structure:?} order {order}").to_lowercase();
+        let base = trained(structure, order, &low[..1000]);
+        let mut out = [[0.0; 3]; 7];
+        let mut k = 1000;
+        c.bench_function(&format!("update + 7-step horizon, {name}"), |b| {
+            b.iter_batched_ref(
+                || base.clone(),
+                |p| {
+                    k = if k + 1 < low.len() { k + 1 } else { 1000 };
+                    p.observe(Some(black_box(low[k])));
+                    p.predict(&mut out);
+                    black_box(out[6]);
+                },
+                BatchSize::LargeInput,
+            )
+        });
+        let mut p = base.clone();
+        c.bench_function(&format!("update only, {name}"), |b| {
+            b.iter(|| {
+                k = if k + 1 < low.len() { k + 1 } else { 1000 };
+                p.observe(Some(black_box(low[k])));
+            })
+        });
+    }
+}
+
+fn whole_record(c: &mut Criterion) {
+    let g = generate(&HeartParams::default()).unwrap();
+    let mut group = c.benchmark_group("60 s record offline");
+    group.sample_size(10);
+    for factor in [15, 1] {
+        let spec = EvalSpec {
+            leads: (1..=7).map(|k| k as f64 * factor as f64 / 2000.0).collect(),
+            warmup: 5.0,
+            multirate: MultirateSettings {
+                factor,
+                ..Default::default()
+            },
+            mode: Mode::Online,
+        };
+        group.bench_function(format!("correlated order 25, D = {factor}"), |b| {
+            b.iter(|| {
+                evaluate(
+                    &g.data,
+                    &|_| {
+                        Box::new(RlsPredictor::new(
+                            Structure::Correlated,
+                            25,
+                            RlsSettings::default(),
+                        )) as Box<dyn Predictor>
+                    },
+                    &spec,
+                )
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, update_and_horizon, whole_record);
+criterion_main!(benches);

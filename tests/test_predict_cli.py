@@ -1,0 +1,102 @@
+"""The heart-motion and predictor commands as a user runs them: generate, predict
+(--json), figure, and the errors a bad file gets."""
+
+import json
+import subprocess
+
+import pytest
+
+from conftest import ARMC, ROOT
+
+
+def armc(*args, check=True):
+    return subprocess.run([str(ARMC), *map(str, args)], capture_output=True, text=True, check=check)
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory):
+    out = tmp_path_factory.mktemp("heart") / "short.csv"
+    armc("generate", "--out", out, "--duration", 20, "--seed", 5)
+    return out
+
+
+def test_default_data_set_is_what_its_settings_make(tmp_path):
+    """models/heart_default.csv is reproduced bit for bit from models/heart_default.json."""
+    out = tmp_path / "again.csv"
+    armc("generate", "--config", ROOT / "models/heart_default.json", "--out", out)
+    assert out.read_bytes() == (ROOT / "models/heart_default.csv").read_bytes()
+    assert (tmp_path / "again.beats.csv").read_bytes() == (ROOT / "models/heart_default.beats.csv").read_bytes()
+
+
+def test_seed_decides_the_record(tmp_path, record):
+    other = tmp_path / "other.csv"
+    armc("generate", "--out", other, "--duration", 20, "--seed", 6)
+    assert other.read_bytes() != record.read_bytes()
+    again = tmp_path / "again.csv"
+    armc("generate", "--out", again, "--duration", 20, "--seed", 5)
+    assert again.read_bytes() == record.read_bytes()
+    lines = record.read_text().splitlines()
+    assert lines[0] == "t,x,y,z" and len(lines) == 40_002
+
+
+def test_predict_json(record):
+    r = json.loads(armc("predict", "--data", record, "--json", "--horizon", 5).stdout)
+    assert r["factor"] == 15 and r["mode"] == "online"
+    assert r["predictor_rate_hz"] == pytest.approx(2000 / 15)
+    by = {p["predictor"]: p for p in r["predictors"]}
+    assert set(by) == {"rls-correlated", "rls-independent", "nlms", "previous-cycle", "last-value"}
+    rls, hold = by["rls-correlated"], by["last-value"]
+    assert rls["lead_ms"] == pytest.approx([7.5 * k for k in range(1, 6)])
+    for a, b in zip(rls["rms_mm"], hold["rms_mm"]):
+        assert a < 0.5 * b
+    assert all(x < y for x, y in zip(rls["rms_mm"], rls["rms_mm"][1:]))
+    assert all(m <= s for m, s in zip(rls["mean_mm"], rls["rms_mm"]))
+    assert rls["count"][0] > 1900
+
+
+def test_predict_any_rate_and_batch(tmp_path):
+    """A 500 Hz record with dropouts, no decimation, batch fit."""
+    f = tmp_path / "slow.csv"
+    armc("generate", "--out", f, "--duration", 15, "--rate", 500, "--dropouts", 20)
+    r = json.loads(
+        armc("predict", "--data", f, "--json", "--factor", 1, "--batch", "--predictor", "rls-correlated").stdout
+    )
+    assert r["sample_rate_hz"] == pytest.approx(500) and r["mode"] == "batch" and r["lambda"] == 1.0
+    assert r["predictors"][0]["lead_ms"][0] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        ("t,x,y,z\n0,1,2,3\n0.1,1,oops,3\n", ":3: field y"),
+        ("t,x,z\n0,1,2\n", ":1:"),
+        ("t,x,y,z\n0,1,2,3\n0.1,1,2,3\n0.5,1,2,3\n", "not constant"),
+    ],
+)
+def test_bad_files_name_line_and_field(tmp_path, text, where):
+    f = tmp_path / "bad.csv"
+    f.write_text(text)
+    r = armc("predict", "--data", f, check=False)
+    assert r.returncode != 0
+    assert "bad.csv" in r.stderr and where in r.stderr, r.stderr
+
+
+def test_bad_options_are_refused(record):
+    for args in (["--lambda", "1.5"], ["--factor", "0"], ["--predictor", "oracle"], ["--order", "0"]):
+        r = armc("predict", "--data", record, *args, check=False)
+        assert r.returncode != 0 and r.stderr, args
+
+
+def test_figure_writes_table_and_plot(tmp_path, record):
+    out = tmp_path / "figs"
+    r = armc("figure", 6, "--data", record, "--out", out)
+    assert "Figure 6" in r.stdout
+    table = json.loads((out / "fig6.json").read_text())
+    rows = table["rows"]
+    assert len(rows) == 20
+    # Error grows with lead time for every complexity.
+    for col in table["columns"][1:]:
+        v = [row[col] for row in rows]
+        assert v[0] < v[6] < v[-1], col
+    assert (out / "fig6.svg").read_text().startswith("<svg")
+    assert (out / "fig6.csv").read_text().splitlines()[0] == ",".join(table["columns"])
