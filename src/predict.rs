@@ -5,7 +5,7 @@ use predictor::eval::{evaluate, EvalSpec, Evaluation, Mode};
 use predictor::heart::HeartData;
 use predictor::multirate::MultirateSettings;
 use predictor::predictor::Kind;
-use predictor::rls::RlsSettings;
+use predictor::rls::{Form, RlsSettings};
 use std::path::PathBuf;
 
 /// Options shared by `predict` and the figure commands.
@@ -26,6 +26,9 @@ pub struct PredictorArgs {
     /// Anti-aliasing FIR length in multiples of D (taps = k D + 1), 1 to 16
     #[arg(long, default_value_t = 4)]
     pub aa_taps: usize,
+    /// RLS form: standard (covariance) or inverse-qr (square root, robust)
+    #[arg(long, default_value = "standard", value_parser = ["standard", "inverse-qr"])]
+    pub form: String,
     /// Seconds at the start left out of the statistics
     #[arg(long, default_value_t = 5.0)]
     pub warmup: f64,
@@ -102,9 +105,14 @@ impl PredictorArgs {
             multirate: self.multirate(factor)?,
             mode,
         };
+        let form = if self.form == "inverse-qr" {
+            Form::InverseQr
+        } else {
+            Form::Standard
+        };
         Ok(evaluate(
             data,
-            &|rate| kind.make(order, settings, rate),
+            &|rate| kind.make_with(order, settings, form, rate),
             &spec,
         ))
     }

@@ -8,11 +8,11 @@ use predictor::eval::{evaluate, EvalSpec, Mode};
 use predictor::heart::generate::{generate, HeartParams};
 use predictor::multirate::MultirateSettings;
 use predictor::predictor::{Predictor, RlsPredictor, Structure};
-use predictor::rls::RlsSettings;
+use predictor::rls::{Form, RlsSettings};
 use std::hint::black_box;
 
-fn trained(structure: Structure, order: usize, samples: &[[f64; 3]]) -> RlsPredictor {
-    let mut p = RlsPredictor::new(structure, order, RlsSettings::default());
+fn trained(structure: Structure, order: usize, form: Form, samples: &[[f64; 3]]) -> RlsPredictor {
+    let mut p = RlsPredictor::with_form(structure, order, RlsSettings::default(), form);
     for s in samples {
         p.observe(Some(*s));
     }
@@ -27,13 +27,14 @@ fn update_and_horizon(c: &mut Criterion) {
     .unwrap();
     // Decimated by 15 as in the paper (no filtering needed for a timing).
     let low: Vec<[f64; 3]> = g.data.p.iter().step_by(15).copied().collect();
-    for (structure, order) in [
-        (Structure::Correlated, 25),
-        (Structure::Correlated, 50),
-        (Structure::Independent, 25),
+    for (structure, order, form) in [
+        (Structure::Correlated, 25, Form::Standard),
+        (Structure::Correlated, 50, Form::Standard),
+        (Structure::Independent, 25, Form::Standard),
+        (Structure::Correlated, 25, Form::InverseQr),
     ] {
-        let name = format!("{structure:?} order {order}").to_lowercase();
-        let base = trained(structure, order, &low[..1000]);
+        let name = format!("{structure:?} order {order}, {form:?}").to_lowercase();
+        let base = trained(structure, order, form, &low[..1000]);
         let mut out = [[0.0; 3]; 7];
         let mut k = 1000;
         c.bench_function(&format!("update + 7-step horizon, {name}"), |b| {

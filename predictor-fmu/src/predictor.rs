@@ -6,7 +6,7 @@
 //! when it coasts on its own one-step prediction) and predicts the next K samples.
 
 use crate::horizon::{iterate, VarModel, Window};
-use crate::rls::{Rls, RlsSettings};
+use crate::rls::{Filter, Form, RlsSettings};
 
 /// A one-sample-at-a-time predictor of the 3-D POI position (mm).
 pub trait Predictor: Send {
@@ -45,7 +45,7 @@ impl Structure {
 pub struct RlsPredictor {
     structure: Structure,
     window: Window,
-    rls: Vec<Rls>,
+    rls: Vec<Filter>,
     phi: Vec<f64>,
     err: [f64; 3],
     scratch: Vec<[f64; 3]>,
@@ -54,9 +54,21 @@ pub struct RlsPredictor {
 
 impl RlsPredictor {
     pub fn new(structure: Structure, order: usize, settings: RlsSettings) -> Self {
+        Self::with_form(structure, order, settings, Form::Standard)
+    }
+
+    /// The same predictor on the square-root (inverse QR) form of RLS, or the standard.
+    pub fn with_form(
+        structure: Structure,
+        order: usize,
+        settings: RlsSettings,
+        form: Form,
+    ) -> Self {
         let rls = match structure {
-            Structure::Correlated => vec![Rls::new(3 * order, 3, settings)],
-            Structure::Independent => (0..3).map(|_| Rls::new(order, 1, settings)).collect(),
+            Structure::Correlated => vec![Filter::new(form, 3 * order, 3, settings)],
+            Structure::Independent => (0..3)
+                .map(|_| Filter::new(form, order, 1, settings))
+                .collect(),
         };
         RlsPredictor {
             structure,
@@ -423,13 +435,21 @@ impl Kind {
     /// A predictor of this kind. `order` is M (the RLS and NLMS memory), `rate` the
     /// sample rate it runs at (Hz).
     pub fn make(self, order: usize, settings: RlsSettings, rate: f64) -> Box<dyn Predictor> {
+        self.make_with(order, settings, Form::Standard, rate)
+    }
+
+    /// As [`Kind::make`], choosing the RLS form (standard or inverse QR).
+    pub fn make_with(
+        self,
+        order: usize,
+        settings: RlsSettings,
+        form: Form,
+        rate: f64,
+    ) -> Box<dyn Predictor> {
+        let rls = |s| Box::new(RlsPredictor::with_form(s, order, settings, form));
         match self {
-            Kind::RlsCorrelated => {
-                Box::new(RlsPredictor::new(Structure::Correlated, order, settings))
-            }
-            Kind::RlsIndependent => {
-                Box::new(RlsPredictor::new(Structure::Independent, order, settings))
-            }
+            Kind::RlsCorrelated => rls(Structure::Correlated),
+            Kind::RlsIndependent => rls(Structure::Independent),
             Kind::LastValue => Box::new(LastValue::default()),
             Kind::Nlms => Box::new(Nlms::new(order, 0.5)),
             Kind::PreviousCycle => Box::new(PreviousCycle::new(rate)),

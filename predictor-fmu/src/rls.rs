@@ -210,6 +210,57 @@ mod kernels {
         }
     }
 
+    /// The inverse QR-RLS rotations (see [`super::InverseQrRls`]); returns x0.
+    #[inline(always)]
+    fn rotate_body(s: &mut [f64], phi: &[f64], a: &mut [f64], col0: &mut [f64], f: f64) -> f64 {
+        let n = phi.len();
+        for (aj, col) in a.iter_mut().zip(s.chunks_exact_mut(n)) {
+            let mut d = 0.0;
+            for (sij, x) in col.iter_mut().zip(phi) {
+                d += *sij * x;
+                *sij *= f;
+            }
+            *aj = d * f;
+        }
+        let mut x0: f64 = 1.0;
+        col0.iter_mut().for_each(|v| *v = 0.0);
+        for (aj, col) in a.iter().zip(s.chunks_exact_mut(n)) {
+            let r = (x0 * x0 + aj * aj).sqrt();
+            if r == 0.0 {
+                continue;
+            }
+            let (c, sn) = (x0 / r, aj / r);
+            x0 = r;
+            for (z, sij) in col0.iter_mut().zip(col.iter_mut()) {
+                let (u, v) = (*z, *sij);
+                *z = c * u + sn * v;
+                *sij = c * v - sn * u;
+            }
+        }
+        x0
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn rotate_avx2(
+        s: &mut [f64],
+        phi: &[f64],
+        a: &mut [f64],
+        col0: &mut [f64],
+        f: f64,
+    ) -> f64 {
+        rotate_body(s, phi, a, col0, f)
+    }
+
+    pub fn rotate(s: &mut [f64], phi: &[f64], a: &mut [f64], col0: &mut [f64], f: f64) -> f64 {
+        #[cfg(target_arch = "x86_64")]
+        if have_avx2() {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { rotate_avx2(s, phi, a, col0, f) };
+        }
+        rotate_body(s, phi, a, col0, f)
+    }
+
     pub fn sym_mat_vec(p: &[f64], x: &[f64], u: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
         if have_avx2() {
@@ -246,6 +297,145 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
         }
     }
     acc.iter().sum::<f64>() + tail
+}
+
+/// Which algebraic form of RLS runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Form {
+    /// The covariance form above (cheapest).
+    #[default]
+    Standard,
+    /// Inverse QR-RLS (Alexander and Ghirnikar 1993; Haykin ch. 15): propagates a square
+    /// root S of P (P = S S^T) by Givens rotations, so P stays positive definite by
+    /// construction whatever the rounding.
+    InverseQr,
+}
+
+/// Inverse QR-RLS: the same solution as [`Rls`], numerically robust.
+///
+/// Each update rotates the pre-array [1, a^T; 0, S/sqrt(lambda)] with
+/// a = S^T phi / sqrt(lambda) into [gamma^-1/2, 0; k gamma^-1/2, S(n)] by one Givens
+/// rotation per column; k is the gain. S is stored column-major so every rotation
+/// runs over contiguous memory.
+#[derive(Debug, Clone)]
+pub struct InverseQrRls {
+    n: usize,
+    outputs: usize,
+    w: Vec<f64>,
+    /// S, column-major: column j is s[j * n .. (j + 1) * n].
+    s: Vec<f64>,
+    a: Vec<f64>,
+    col0: Vec<f64>,
+    settings: RlsSettings,
+    max_trace: f64,
+    trace: f64,
+}
+
+impl InverseQrRls {
+    pub fn new(n: usize, outputs: usize, settings: RlsSettings) -> Self {
+        assert!(n > 0 && outputs > 0);
+        let mut s = vec![0.0; n * n];
+        let d = settings.delta.sqrt().recip();
+        for i in 0..n {
+            s[i * n + i] = d;
+        }
+        let trace = n as f64 / settings.delta;
+        InverseQrRls {
+            n,
+            outputs,
+            w: vec![0.0; n * outputs],
+            s,
+            a: vec![0.0; n],
+            col0: vec![0.0; n],
+            settings,
+            max_trace: trace * settings.max_trace_factor,
+            trace,
+        }
+    }
+
+    pub fn weights(&self) -> &[f64] {
+        &self.w
+    }
+
+    /// P = S S^T (row-major), for comparisons.
+    pub fn p(&self) -> Vec<f64> {
+        let n = self.n;
+        let mut p = vec![0.0; n * n];
+        for col in self.s.chunks_exact(n) {
+            for i in 0..n {
+                for j in 0..n {
+                    p[i * n + j] += col[i] * col[j];
+                }
+            }
+        }
+        p
+    }
+
+    pub fn predict(&self, phi: &[f64], y: &mut [f64]) {
+        predict_with(&self.w, self.outputs, phi, y)
+    }
+
+    pub fn update(&mut self, phi: &[f64], y: &[f64], err: &mut [f64]) {
+        debug_assert_eq!(phi.len(), self.n);
+        let o = self.outputs;
+        // No forgetting while P is too large: the same anti-windup as the standard form.
+        let f = if self.trace > self.max_trace {
+            1.0
+        } else {
+            self.settings.lambda.sqrt().recip()
+        };
+        let x0 = kernels::rotate(&mut self.s, phi, &mut self.a, &mut self.col0, f);
+        // x0 = gamma^-1/2 = sqrt(lambda + phi^T P phi)/sqrt(lambda) up to the forgetting;
+        // col0 = k gamma^-1/2, so the gain is col0 / x0.
+        predict_with(&self.w, o, phi, err);
+        for j in 0..o {
+            err[j] = y[j] - err[j];
+        }
+        for (row, z) in self.w.chunks_exact_mut(o).zip(&self.col0) {
+            let k = z / x0;
+            for (wj, ej) in row.iter_mut().zip(&err[..o]) {
+                *wj += k * ej;
+            }
+        }
+        self.trace = self.s.iter().map(|v| v * v).sum();
+    }
+}
+
+fn predict_with(w: &[f64], o: usize, phi: &[f64], y: &mut [f64]) {
+    y[..o].iter_mut().for_each(|v| *v = 0.0);
+    for (row, &x) in w.chunks_exact(o).zip(phi) {
+        for (yj, wj) in y[..o].iter_mut().zip(row) {
+            *yj += wj * x;
+        }
+    }
+}
+
+/// Either form, behind one interface.
+#[derive(Debug, Clone)]
+pub enum Filter {
+    Standard(Rls),
+    InverseQr(InverseQrRls),
+}
+
+impl Filter {
+    pub fn new(form: Form, n: usize, outputs: usize, settings: RlsSettings) -> Self {
+        match form {
+            Form::Standard => Filter::Standard(Rls::new(n, outputs, settings)),
+            Form::InverseQr => Filter::InverseQr(InverseQrRls::new(n, outputs, settings)),
+        }
+    }
+    pub fn weights(&self) -> &[f64] {
+        match self {
+            Filter::Standard(r) => r.weights(),
+            Filter::InverseQr(r) => r.weights(),
+        }
+    }
+    pub fn update(&mut self, phi: &[f64], y: &[f64], err: &mut [f64]) {
+        match self {
+            Filter::Standard(r) => r.update(phi, y, err),
+            Filter::InverseQr(r) => r.update(phi, y, err),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -323,5 +513,69 @@ mod tests {
         assert!(trace <= 4.0 / 0.01 / 0.95 + 1e-9, "{trace}");
         // The weight still converges (the bias left is the delta prior: 2 n / (n + delta)).
         assert!((r.weights()[0] - 2.0).abs() < 1e-5, "{:?}", r.weights());
+    }
+
+    #[test]
+    fn inverse_qr_agrees_with_the_standard_form() {
+        let (n, o) = (9, 3);
+        let set = RlsSettings {
+            lambda: 0.99,
+            ..Default::default()
+        };
+        let mut a = Rls::new(n, o, set);
+        let mut b = InverseQrRls::new(n, o, set);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (mut ea, mut eb) = (vec![0.0; o], vec![0.0; o]);
+        for _ in 0..3000 {
+            let phi: Vec<f64> = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
+            let y: Vec<f64> = (0..o).map(|_| rng.random::<f64>()).collect();
+            a.update(&phi, &y, &mut ea);
+            b.update(&phi, &y, &mut eb);
+        }
+        for (x, y) in a.weights().iter().zip(b.weights()) {
+            assert!((x - y).abs() < 1e-9 * (1.0 + x.abs()), "{x} vs {y}");
+        }
+        for (x, y) in a.p().iter().zip(b.p()) {
+            assert!((x - y).abs() < 1e-9 * (1.0 + x.abs()), "{x} vs {y}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod robustness {
+    use super::*;
+
+    /// A noise-free sinusoid excites 2 of 12 directions; with lambda = 0.999 and the
+    /// anti-windup off, P grows as lambda^-n in the other ten and the covariance form
+    /// loses positive definiteness (its diagonal goes NaN or negative) while the square
+    /// root form keeps S finite and keeps predicting the sinusoid.
+    #[test]
+    fn square_root_form_survives_where_the_covariance_form_breaks() {
+        let n = 12;
+        let set = RlsSettings {
+            lambda: 0.999,
+            delta: 0.01,
+            max_trace_factor: f64::INFINITY,
+        };
+        let mut a = Rls::new(n, 1, set);
+        let mut b = InverseQrRls::new(n, 1, set);
+        let x = |k: usize| (0.05 * k as f64).sin();
+        let mut e = [0.0];
+        let mut worst_b: f64 = 0.0;
+        for k in n..60_000 {
+            let phi: Vec<f64> = (0..n).map(|i| x(k - 1 - i)).collect();
+            a.update(&phi, &[x(k)], &mut e);
+            b.update(&phi, &[x(k)], &mut e);
+            if k > 1000 {
+                worst_b = worst_b.max(e[0].abs());
+            }
+        }
+        let diag_ok = (0..n).all(|i| a.p()[i * n + i] > 0.0);
+        assert!(
+            !diag_ok,
+            "the covariance form was expected to break down here"
+        );
+        assert!(b.s.iter().all(|v| v.is_finite()));
+        assert!(worst_b < 1e-4, "square-root form one-step error {worst_b}");
     }
 }
