@@ -3,6 +3,7 @@
 //! The library side of the `armc` command: which FMUs exist and how they are bundled
 //! ([`fmus`]), and the Rust co-simulation masters that drive them ([`plant_sim`]).
 
+pub mod adapt;
 pub mod figures;
 pub mod fmus;
 pub mod generate;

@@ -1,7 +1,7 @@
 //! `armc`: the command-line tool of the project.
 
 use anyhow::{Context as _, Result};
-use armc::{figures, fmus, generate, plant_sim, predict};
+use armc::{adapt, figures, fmus, generate, plant_sim, predict};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -33,6 +33,9 @@ enum Cmd {
     Predict(predict::PredictArgs),
     /// The paper's Figures 1, 5, 6, 7 on a record: table (text, CSV, JSON) and SVG plot
     Figure(figures::FigureArgs),
+    /// Recovery of each predictor after a heart-rate step and after premature beats,
+    /// with and without change detection
+    Adapt(adapt::AdaptArgs),
     /// Print the modelDescription.xml of an FMU (phantom_plant)
     Describe {
         #[arg(default_value = "phantom_plant")]
@@ -89,6 +92,7 @@ fn main() -> Result<()> {
         }
         Cmd::Predict(a) => predict::run(&a)?,
         Cmd::Figure(a) => figures::run(&a)?,
+        Cmd::Adapt(a) => adapt::run(&a)?,
         Cmd::Describe { model, markdown } => match model.as_str() {
             "phantom_plant" => {
                 type M = plant::fmu::PhantomFmu;

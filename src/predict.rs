@@ -29,6 +29,20 @@ pub struct PredictorArgs {
     /// RLS form: standard (covariance) or inverse-qr (square root, robust)
     #[arg(long, default_value = "standard", value_parser = ["standard", "inverse-qr"])]
     pub form: String,
+    /// rls-adaptive: trigger when the short-term one-step error power exceeds this
+    /// multiple of the long-term one
+    #[arg(long, default_value_t = predictor::predictor::Adaptation::default().ratio)]
+    pub detect_ratio: f64,
+    /// rls-adaptive: time constants of the short and long error averages, s
+    #[arg(long, default_value_t = 1.0)]
+    pub detect_short: f64,
+    #[arg(long, default_value_t = 10.0)]
+    pub detect_long: f64,
+    /// rls-adaptive: forgetting factor while boosted, and for how long (s)
+    #[arg(long, default_value_t = predictor::predictor::Adaptation::default().boost_lambda)]
+    pub boost_lambda: f64,
+    #[arg(long, default_value_t = 1.0)]
+    pub boost_s: f64,
     /// Seconds at the start left out of the statistics
     #[arg(long, default_value_t = 5.0)]
     pub warmup: f64,
@@ -65,6 +79,18 @@ impl PredictorArgs {
             taps_per_factor: self.aa_taps,
             ..MultirateSettings::default()
         })
+    }
+
+    /// The change-detection settings at predictor rate `rate` (Hz).
+    pub fn adaptation(&self, rate: f64) -> predictor::predictor::Adaptation {
+        predictor::predictor::Adaptation {
+            ratio: self.detect_ratio,
+            short: (self.detect_short * rate).max(1.0),
+            long: (self.detect_long * rate).max(2.0),
+            boost_lambda: self.boost_lambda,
+            boost: (self.boost_s * rate).round() as usize,
+            lead: predictor::predictor::Adaptation::at_rate(rate).lead,
+        }
     }
 
     pub fn mode(&self) -> Mode {
@@ -112,7 +138,7 @@ impl PredictorArgs {
         };
         Ok(evaluate(
             data,
-            &|rate| kind.make_with(order, settings, form, rate),
+            &|rate| kind.make_adaptive(order, settings, form, self.adaptation(rate), rate),
             &spec,
         ))
     }
@@ -122,10 +148,11 @@ impl PredictorArgs {
 pub struct PredictArgs {
     #[command(flatten)]
     pub common: PredictorArgs,
-    /// Predictors, comma separated: rls-correlated, rls-independent, nlms, previous-cycle, last-value
+    /// Predictors, comma separated: rls-correlated, rls-adaptive, rls-independent, nlms,
+    /// previous-cycle, last-value
     #[arg(
         long,
-        default_value = "rls-correlated,rls-independent,nlms,previous-cycle,last-value"
+        default_value = "rls-correlated,rls-adaptive,rls-independent,nlms,previous-cycle,last-value"
     )]
     pub predictor: String,
     /// Order M of the RLS and NLMS predictors (1 to 200)

@@ -140,6 +140,37 @@ pub fn evaluate(
     }
 }
 
+/// The error norm (mm) at one lead time at every decimated instant (t in s), on line:
+/// for studying how predictors recover after a change.
+pub fn error_trace(
+    data: &HeartData,
+    make: &dyn Fn(f64) -> Box<dyn Predictor>,
+    multirate: &MultirateSettings,
+    lead: f64,
+) -> Vec<(f64, f64)> {
+    let fs = data.sample_rate;
+    let mut m = Multirate::new(make(fs / multirate.factor as f64), fs, multirate);
+    let off = (lead * fs).round() as usize;
+    let mut out = [[0.0; 3]];
+    let mut trace = Vec::new();
+    for i in 0..data.len() {
+        if !m.observe(data.t[i], data.p[i]) || i + off >= data.len() {
+            continue;
+        }
+        let y = data.p[i + off];
+        if y[0].is_nan() {
+            continue;
+        }
+        m.horizon_at(&[lead], &mut out);
+        let e: f64 = (0..3)
+            .map(|a| (out[0][a] - y[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        trace.push((data.t[i], e));
+    }
+    trace
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,5 +214,49 @@ mod tests {
             assert!(r.count > 1900);
         }
         assert!(rls.errors[0].rms < rls.errors[1].rms && rls.errors[1].rms < rls.errors[2].rms);
+    }
+
+    #[test]
+    fn change_detection_shortens_recovery_after_a_rate_step() {
+        use crate::heart::generate::RateChange;
+        use crate::predictor::Kind;
+        let g = generate(&HeartParams {
+            duration: 40.0,
+            rate_changes: vec![RateChange::Step {
+                at: 20.0,
+                bpm: 90.0,
+            }],
+            ..Default::default()
+        })
+        .unwrap();
+        let ms = MultirateSettings::default();
+        let rms = |k: Kind, a: f64, b: f64| {
+            let tr = error_trace(
+                &g.data,
+                &|r| k.make(25, RlsSettings::default(), r),
+                &ms,
+                0.0525,
+            );
+            let v: Vec<f64> = tr
+                .iter()
+                .filter(|p| p.0 >= a && p.0 < b)
+                .map(|p| p.1)
+                .collect();
+            (v.iter().map(|e| e * e).sum::<f64>() / v.len() as f64).sqrt()
+        };
+        let (plain, adaptive) = (
+            rms(Kind::RlsCorrelated, 20.5, 26.0),
+            rms(Kind::RlsAdaptive, 20.5, 26.0),
+        );
+        assert!(
+            adaptive < 0.95 * plain,
+            "after the step: adaptive {adaptive} vs plain {plain}"
+        );
+        // And it costs nothing before the step.
+        let (p0, a0) = (
+            rms(Kind::RlsCorrelated, 10.0, 20.0),
+            rms(Kind::RlsAdaptive, 10.0, 20.0),
+        );
+        assert!(a0 < 1.05 * p0, "before: {a0} vs {p0}");
     }
 }

@@ -40,6 +40,85 @@ impl Structure {
     }
 }
 
+/// Change detection on the innovation, for adapting faster after the heart changes
+/// (the paper's open question): when the short-term mean of the error power of the
+/// `lead`-step forecast exceeds `ratio` times its long-term mean, the forgetting factor drops to
+/// `boost_lambda` for `boost` samples, so the covariance re-inflates and old data is
+/// forgotten quickly; then it returns to the nominal lambda.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Adaptation {
+    /// Trigger ratio short / long error power. Default 1.5.
+    pub ratio: f64,
+    /// Time constants of the two error-power averages, in samples. Defaults: 1 s and
+    /// 10 s at the predictor's rate (long enough that one premature beat does not fire).
+    pub short: f64,
+    pub long: f64,
+    /// Forgetting factor while boosted. Default 0.99.
+    pub boost_lambda: f64,
+    /// Boost length, samples. Default 1 s.
+    pub boost: usize,
+    /// The error watched is that of the forecast this many samples ahead (the MPC's
+    /// horizon, where a change shows first). Default 7.
+    pub lead: usize,
+}
+
+impl Default for Adaptation {
+    fn default() -> Self {
+        Adaptation::at_rate(2000.0 / 15.0)
+    }
+}
+
+impl Adaptation {
+    /// The defaults for a predictor running at `rate` Hz: averages over 1 s and 10 s,
+    /// trigger at 1.5x, lambda 0.99 for 1 s (chosen with `armc adapt`; see the README).
+    pub fn at_rate(rate: f64) -> Self {
+        Adaptation {
+            ratio: 1.5,
+            short: rate,
+            long: 10.0 * rate,
+            boost_lambda: 0.99,
+            boost: rate.round() as usize,
+            lead: 7,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Detector {
+    a: Adaptation,
+    lambda: f64,
+    short: f64,
+    long: f64,
+    seen: usize,
+    left: usize,
+    triggers: usize,
+    /// Forecasts for `lead` samples ahead, oldest first.
+    pending: std::collections::VecDeque<[f64; 3]>,
+}
+
+impl Detector {
+    /// Feed the error power; the forgetting factor to use next.
+    fn step(&mut self, e2: f64) -> f64 {
+        self.seen += 1;
+        self.short += (e2 - self.short) / self.a.short;
+        let warm = self.seen as f64 > self.a.long;
+        if self.left == 0 && warm && self.short > self.a.ratio * self.long {
+            self.left = self.a.boost;
+            self.triggers += 1;
+        }
+        // The long average ignores what the detector flagged, so it keeps the norm.
+        if self.left == 0 {
+            self.long += (e2 - self.long) / self.a.long.min(self.seen as f64);
+        }
+        if self.left > 0 {
+            self.left -= 1;
+            self.a.boost_lambda
+        } else {
+            self.lambda
+        }
+    }
+}
+
 /// The RLS VAR predictor of the paper (eq. 1 to 7).
 #[derive(Debug, Clone)]
 pub struct RlsPredictor {
@@ -50,6 +129,8 @@ pub struct RlsPredictor {
     err: [f64; 3],
     scratch: Vec<[f64; 3]>,
     frozen: bool,
+    detector: Option<Detector>,
+    lead_buf: Vec<[f64; 3]>,
 }
 
 impl RlsPredictor {
@@ -78,7 +159,29 @@ impl RlsPredictor {
             err: [0.0; 3],
             scratch: Vec::with_capacity(4 * order + 64),
             frozen: false,
+            detector: None,
+            lead_buf: Vec::new(),
         }
+    }
+
+    /// Switch on change detection with variable forgetting (see [`Adaptation`]).
+    pub fn with_adaptation(mut self, a: Adaptation, settings: RlsSettings) -> Self {
+        self.detector = Some(Detector {
+            a,
+            lambda: settings.lambda,
+            short: 0.0,
+            long: 0.0,
+            seen: 0,
+            left: 0,
+            triggers: 0,
+            pending: std::collections::VecDeque::with_capacity(a.lead + 1),
+        });
+        self
+    }
+
+    /// How often the change detector fired.
+    pub fn triggers(&self) -> usize {
+        self.detector.as_ref().map_or(0, |d| d.triggers)
     }
 
     pub fn order(&self) -> usize {
@@ -144,13 +247,55 @@ impl RlsPredictor {
             }
         }
     }
+
+    /// Change detection: score `y` against the forecast made `lead` samples ago and set
+    /// the forgetting factor for this update.
+    fn detect(&mut self, y: &[f64; 3]) {
+        let Some(d) = &mut self.detector else { return };
+        if d.pending.len() < d.a.lead {
+            return;
+        }
+        let f = d.pending.pop_front().expect("checked non-empty");
+        let e2 = (0..3).map(|a| (f[a] - y[a]).powi(2)).sum();
+        let lambda = d.step(e2);
+        self.rls.iter_mut().for_each(|r| r.set_lambda(lambda));
+    }
+
+    /// Remember the forecast for `lead` samples ahead of the newest observation.
+    fn forecast(&mut self) {
+        let Some(lead) = self.detector.as_ref().map(|d| d.a.lead) else {
+            return;
+        };
+        if !self.window.is_full() {
+            return;
+        }
+        let mut h = std::mem::take(&mut self.lead_buf);
+        h.resize(lead, [0.0; 3]);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        iterate(
+            self.model(),
+            self.window.newest_first(),
+            &mut h,
+            &mut scratch,
+        );
+        self.scratch = scratch;
+        if let Some(d) = &mut self.detector {
+            d.pending.push_back(h[lead - 1]);
+        }
+        self.lead_buf = h;
+    }
 }
 
 impl Predictor for RlsPredictor {
     fn name(&self) -> String {
-        match self.structure {
+        let base = match self.structure {
             Structure::Correlated => format!("rls-correlated-{}", self.order()),
             Structure::Independent => format!("rls-independent-{}", self.order()),
+        };
+        if self.detector.is_some() {
+            base + "-adaptive"
+        } else {
+            base
         }
     }
 
@@ -158,6 +303,7 @@ impl Predictor for RlsPredictor {
         let y = match y {
             Some(y) => {
                 if self.window.is_full() && !self.frozen {
+                    self.detect(&y);
                     self.adapt(y);
                 }
                 y
@@ -170,6 +316,9 @@ impl Predictor for RlsPredictor {
             },
         };
         self.window.push(y);
+        if !self.frozen {
+            self.forecast();
+        }
     }
 
     fn predict(&mut self, out: &mut [[f64; 3]]) {
@@ -397,6 +546,8 @@ impl Predictor for PreviousCycle {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
     RlsCorrelated,
+    /// The correlated RLS with change detection and variable forgetting.
+    RlsAdaptive,
     RlsIndependent,
     LastValue,
     Nlms,
@@ -404,8 +555,9 @@ pub enum Kind {
 }
 
 impl Kind {
-    pub const ALL: [Kind; 5] = [
+    pub const ALL: [Kind; 6] = [
         Kind::RlsCorrelated,
+        Kind::RlsAdaptive,
         Kind::RlsIndependent,
         Kind::Nlms,
         Kind::PreviousCycle,
@@ -415,6 +567,7 @@ impl Kind {
     pub fn name(self) -> &'static str {
         match self {
             Kind::RlsCorrelated => "rls-correlated",
+            Kind::RlsAdaptive => "rls-adaptive",
             Kind::RlsIndependent => "rls-independent",
             Kind::LastValue => "last-value",
             Kind::Nlms => "nlms",
@@ -446,9 +599,25 @@ impl Kind {
         form: Form,
         rate: f64,
     ) -> Box<dyn Predictor> {
+        self.make_adaptive(order, settings, form, Adaptation::at_rate(rate), rate)
+    }
+
+    /// As [`Kind::make_with`], with the change-detection settings of `rls-adaptive`.
+    pub fn make_adaptive(
+        self,
+        order: usize,
+        settings: RlsSettings,
+        form: Form,
+        adaptation: Adaptation,
+        rate: f64,
+    ) -> Box<dyn Predictor> {
         let rls = |s| Box::new(RlsPredictor::with_form(s, order, settings, form));
         match self {
             Kind::RlsCorrelated => rls(Structure::Correlated),
+            Kind::RlsAdaptive => Box::new(
+                RlsPredictor::with_form(Structure::Correlated, order, settings, form)
+                    .with_adaptation(adaptation, settings),
+            ),
             Kind::RlsIndependent => rls(Structure::Independent),
             Kind::LastValue => Box::new(LastValue::default()),
             Kind::Nlms => Box::new(Nlms::new(order, 0.5)),

@@ -89,6 +89,11 @@ impl Rls {
         self.outputs
     }
 
+    /// Change the forgetting factor from the next update on (variable forgetting).
+    pub fn set_lambda(&mut self, lambda: f64) {
+        self.settings.lambda = lambda;
+    }
+
     /// Weights, row i = regressor i, column j = output j.
     pub fn weights(&self) -> &[f64] {
         &self.w
@@ -434,6 +439,12 @@ impl Filter {
         match self {
             Filter::Standard(r) => r.update(phi, y, err),
             Filter::InverseQr(r) => r.update(phi, y, err),
+        }
+    }
+    pub fn set_lambda(&mut self, lambda: f64) {
+        match self {
+            Filter::Standard(r) => r.set_lambda(lambda),
+            Filter::InverseQr(r) => r.settings.lambda = lambda,
         }
     }
 }
