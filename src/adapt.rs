@@ -31,10 +31,11 @@ pub struct AdaptArgs {
     pub out: PathBuf,
 }
 
-const KINDS: [Kind; 6] = [
+const KINDS: [Kind; 7] = [
     Kind::RlsCorrelated,
     Kind::RlsAdaptive,
     Kind::RlsIndependent,
+    Kind::FourierEkf,
     Kind::Nlms,
     Kind::PreviousCycle,
     Kind::LastValue,

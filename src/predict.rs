@@ -148,11 +148,11 @@ impl PredictorArgs {
 pub struct PredictArgs {
     #[command(flatten)]
     pub common: PredictorArgs,
-    /// Predictors, comma separated: rls-correlated, rls-adaptive, rls-independent, nlms,
+    /// Predictors, comma separated: rls-correlated, rls-adaptive, rls-independent, fourier-ekf, nlms,
     /// previous-cycle, last-value
     #[arg(
         long,
-        default_value = "rls-correlated,rls-adaptive,rls-independent,nlms,previous-cycle,last-value"
+        default_value = "rls-correlated,rls-adaptive,rls-independent,fourier-ekf,nlms,previous-cycle,last-value"
     )]
     pub predictor: String,
     /// Order M of the RLS and NLMS predictors (1 to 200)

@@ -44,7 +44,15 @@ def test_predict_json(record):
     assert r["factor"] == 15 and r["mode"] == "online"
     assert r["predictor_rate_hz"] == pytest.approx(2000 / 15)
     by = {p["predictor"]: p for p in r["predictors"]}
-    assert set(by) == {"rls-correlated", "rls-adaptive", "rls-independent", "nlms", "previous-cycle", "last-value"}
+    assert set(by) == {
+        "rls-correlated",
+        "rls-adaptive",
+        "rls-independent",
+        "fourier-ekf",
+        "nlms",
+        "previous-cycle",
+        "last-value",
+    }
     rls, hold = by["rls-correlated"], by["last-value"]
     assert rls["lead_ms"] == pytest.approx([7.5 * k for k in range(1, 6)])
     for a, b in zip(rls["rms_mm"], hold["rms_mm"]):

@@ -4,6 +4,7 @@
 //! controller FMU (issue 4) wraps it.
 
 pub mod eval;
+pub mod fourier;
 pub mod heart;
 pub mod horizon;
 pub mod multirate;

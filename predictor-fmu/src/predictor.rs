@@ -552,13 +552,16 @@ pub enum Kind {
     LastValue,
     Nlms,
     PreviousCycle,
+    /// Adaptive Fourier series, phases and frequencies tracked by an EKF.
+    FourierEkf,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 6] = [
+    pub const ALL: [Kind; 7] = [
         Kind::RlsCorrelated,
         Kind::RlsAdaptive,
         Kind::RlsIndependent,
+        Kind::FourierEkf,
         Kind::Nlms,
         Kind::PreviousCycle,
         Kind::LastValue,
@@ -572,6 +575,7 @@ impl Kind {
             Kind::LastValue => "last-value",
             Kind::Nlms => "nlms",
             Kind::PreviousCycle => "previous-cycle",
+            Kind::FourierEkf => "fourier-ekf",
         }
     }
 
@@ -622,6 +626,10 @@ impl Kind {
             Kind::LastValue => Box::new(LastValue::default()),
             Kind::Nlms => Box::new(Nlms::new(order, 0.5)),
             Kind::PreviousCycle => Box::new(PreviousCycle::new(rate)),
+            Kind::FourierEkf => Box::new(crate::fourier::FourierEkf::new(
+                rate,
+                crate::fourier::FourierSettings::default(),
+            )),
         }
     }
 

@@ -1,0 +1,248 @@
+//! An adaptive Fourier-series predictor: heart and breathing as two quasi-periodic
+//! components whose phases, frequencies and Fourier coefficients an extended Kalman
+//! filter tracks (after Ginhoux et al., IEEE T-RO 2005, and Yuen et al., IJRR 2009).
+//!
+//! State: heart phase and frequency, breathing phase and frequency, an offset per axis,
+//! and a_k, b_k per axis for `heart_harmonics` heart and `resp_harmonics` breathing
+//! harmonics. The model is y = c + sum a_k cos(k theta) + b_k sin(k theta) for each
+//! component; phases advance at their frequencies, everything else is a random walk.
+//! The horizon is the series evaluated at the extrapolated phases.
+
+use crate::predictor::Predictor;
+use nalgebra::{DMatrix, DVector, Matrix3};
+use std::f64::consts::PI;
+
+/// Settings of the Fourier/EKF predictor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FourierSettings {
+    /// Initial heart rate, Hz. Default 2 (the paper's data; give the ECG's rate if known).
+    pub heart_hz: f64,
+    /// Initial breathing rate, Hz. Default 0.3 (a ventilator's is known).
+    pub resp_hz: f64,
+    /// Harmonics of the heartbeat. Default 8 (five significant in the paper's data; 8
+    /// predicted better on the default record).
+    pub heart_harmonics: usize,
+    /// Harmonics of breathing. Default 2.
+    pub resp_harmonics: usize,
+    /// Measurement noise SD, mm. Default 0.1.
+    pub noise: f64,
+    /// Random-walk SD of the heart frequency, Hz per sqrt(s). Default 0.5 (fast: the
+    /// beat-to-beat variability is followed as phase jitter).
+    pub heart_hz_walk: f64,
+    /// Random-walk SD of the breathing frequency, Hz per sqrt(s). Default 0.005.
+    pub resp_hz_walk: f64,
+    /// Random-walk SD of the coefficients and offsets, mm per sqrt(s). Default 0.2.
+    pub coef_walk: f64,
+}
+
+impl Default for FourierSettings {
+    fn default() -> Self {
+        FourierSettings {
+            heart_hz: 2.0,
+            resp_hz: 0.3,
+            heart_harmonics: 8,
+            resp_harmonics: 2,
+            noise: 0.1,
+            heart_hz_walk: 0.5,
+            resp_hz_walk: 0.005,
+            coef_walk: 0.2,
+        }
+    }
+}
+
+/// The predictor.
+#[derive(Debug, Clone)]
+pub struct FourierEkf {
+    s: FourierSettings,
+    dt: f64,
+    x: DVector<f64>,
+    p: DMatrix<f64>,
+    q: DVector<f64>,
+    started: bool,
+}
+
+const TH: usize = 0; // heart phase
+const WH: usize = 1; // heart angular frequency
+const TR: usize = 2; // breathing phase
+const WR: usize = 3; // breathing angular frequency
+const C0: usize = 4; // offsets x, y, z
+
+impl FourierEkf {
+    /// For samples at `rate` Hz.
+    pub fn new(rate: f64, s: FourierSettings) -> Self {
+        let nh = s.heart_harmonics;
+        let nr = s.resp_harmonics;
+        let n = C0 + 3 + 6 * (nh + nr);
+        let dt = 1.0 / rate;
+        let mut x = DVector::zeros(n);
+        x[WH] = 2.0 * PI * s.heart_hz;
+        x[WR] = 2.0 * PI * s.resp_hz;
+        let mut p0 = DVector::from_element(n, 4.0); // coefficients: (2 mm)^2
+        p0[TH] = PI * PI;
+        p0[TR] = PI * PI;
+        p0[WH] = (2.0 * PI * 0.3f64).powi(2);
+        p0[WR] = (2.0 * PI * 0.05f64).powi(2);
+        for a in 0..3 {
+            p0[C0 + a] = 25.0;
+        }
+        let mut q = DVector::from_element(n, s.coef_walk.powi(2) * dt);
+        q[TH] = 1e-8;
+        q[TR] = 1e-8;
+        q[WH] = (2.0 * PI * s.heart_hz_walk).powi(2) * dt;
+        q[WR] = (2.0 * PI * s.resp_hz_walk).powi(2) * dt;
+        FourierEkf {
+            s,
+            dt,
+            x,
+            p: DMatrix::from_diagonal(&p0),
+            q,
+            started: false,
+        }
+    }
+
+    /// Index of a_k (b_k follows) of `axis` for heart harmonic k (1-based) or breathing.
+    fn coef(&self, heart: bool, k: usize, axis: usize) -> usize {
+        let base = C0 + 3 + if heart { 0 } else { 6 * self.s.heart_harmonics };
+        base + 6 * (k - 1) + 2 * axis
+    }
+
+    /// The series at phases (th, tr), and optionally its Jacobian rows.
+    fn measure(&self, th: f64, tr: f64, jac: Option<&mut DMatrix<f64>>) -> [f64; 3] {
+        let mut y = [self.x[C0], self.x[C0 + 1], self.x[C0 + 2]];
+        let mut j = jac;
+        for (heart, count, theta, col) in [
+            (true, self.s.heart_harmonics, th, TH),
+            (false, self.s.resp_harmonics, tr, TR),
+        ] {
+            for k in 1..=count {
+                let (sn, cs) = (k as f64 * theta).sin_cos();
+                for (axis, ya) in y.iter_mut().enumerate() {
+                    let i = self.coef(heart, k, axis);
+                    let (a, b) = (self.x[i], self.x[i + 1]);
+                    *ya += a * cs + b * sn;
+                    if let Some(h) = j.as_deref_mut() {
+                        h[(axis, i)] = cs;
+                        h[(axis, i + 1)] = sn;
+                        h[(axis, col)] += k as f64 * (-a * sn + b * cs);
+                    }
+                }
+            }
+        }
+        if let Some(h) = j {
+            for axis in 0..3 {
+                h[(axis, C0 + axis)] = 1.0;
+            }
+        }
+        y
+    }
+
+    /// Time update: phases advance by their frequencies over dt.
+    fn propagate(&mut self) {
+        let dt = self.dt;
+        self.x[TH] = (self.x[TH] + self.x[WH] * dt).rem_euclid(2.0 * PI);
+        self.x[TR] = (self.x[TR] + self.x[WR] * dt).rem_euclid(2.0 * PI);
+        // P = F P F^T + Q with F = I + dt (e_TH e_WH^T + e_TR e_WR^T).
+        let n = self.p.nrows();
+        for (t, w) in [(TH, WH), (TR, WR)] {
+            for j in 0..n {
+                let v = self.p[(w, j)];
+                self.p[(t, j)] += dt * v;
+            }
+            for i in 0..n {
+                let v = self.p[(i, w)];
+                self.p[(i, t)] += dt * v;
+            }
+        }
+        for i in 0..self.q.len() {
+            self.p[(i, i)] += self.q[i];
+        }
+    }
+}
+
+impl Predictor for FourierEkf {
+    fn name(&self) -> String {
+        "fourier-ekf".into()
+    }
+
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        if !self.started {
+            let Some(y) = y else { return };
+            for (a, v) in y.iter().enumerate() {
+                self.x[C0 + a] = *v;
+            }
+            self.started = true;
+            return;
+        }
+        self.propagate();
+        let Some(y) = y else { return };
+        let n = self.x.len();
+        let mut h = DMatrix::zeros(3, n);
+        let pred = self.measure(self.x[TH], self.x[TR], Some(&mut h));
+        let ph = &self.p * h.transpose(); // n x 3
+        let s = &h * &ph + Matrix3::from_diagonal_element(self.s.noise.powi(2));
+        let Some(s_inv) = s.try_inverse() else { return };
+        let k = &ph * s_inv; // n x 3
+        let innov = DVector::from_vec((0..3).map(|a| y[a] - pred[a]).collect());
+        self.x += &k * innov;
+        // P = P - K H P, symmetrized.
+        self.p -= &k * ph.transpose();
+        let sym = (&self.p + self.p.transpose()) * 0.5;
+        self.p = sym;
+    }
+
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        for (k, o) in out.iter_mut().enumerate() {
+            let t = (k + 1) as f64 * self.dt;
+            *o = self.measure(
+                self.x[TH] + self.x[WH] * t,
+                self.x[TR] + self.x[WR] * t,
+                None,
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn locks_on_a_two_component_signal_and_tracks_its_rate() {
+        // Heart at 1.9 Hz (the filter starts at 2), breathing at 0.3 Hz.
+        let rate = 133.0;
+        let f = |t: f64| {
+            let h = (2.0 * PI * 1.9 * t).sin() + 0.5 * (2.0 * PI * 3.8 * t + 0.4).cos();
+            let r = 2.0 * (2.0 * PI * 0.3 * t).sin();
+            [h + r, 0.5 * h - r, 0.2 * h]
+        };
+        // With a slow frequency walk the filter must find the true rate; with the
+        // defaults (a fast walk, tuned for beat-to-beat variability) it must predict.
+        let slow = FourierSettings {
+            heart_hz_walk: 0.05,
+            coef_walk: 0.5,
+            ..FourierSettings::default()
+        };
+        for (s, check_rate) in [(slow, true), (FourierSettings::default(), false)] {
+            let mut p = FourierEkf::new(rate, s);
+            let n = (30.0 * rate) as usize;
+            for i in 0..n {
+                p.observe(Some(f(i as f64 / rate)));
+            }
+            let hz = p.x[WH] / (2.0 * PI);
+            if check_rate {
+                assert!((hz - 1.9).abs() < 0.02, "heart rate {hz} Hz");
+            }
+            let mut h = vec![[0.0; 3]; 7];
+            p.predict(&mut h);
+            let t = (n - 1) as f64 / rate;
+            for (k, o) in h.iter().enumerate() {
+                let truth = f(t + (k + 1) as f64 / rate);
+                let e: f64 = (0..3)
+                    .map(|a| (o[a] - truth[a]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                assert!(e < 0.05, "{s:?} lead {}: error {e}", k + 1);
+            }
+        }
+    }
+}
