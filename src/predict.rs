@@ -43,6 +43,10 @@ pub struct PredictorArgs {
     pub boost_lambda: f64,
     #[arg(long, default_value_t = 1.0)]
     pub boost_s: f64,
+    /// Beat onsets (CSV whose first column is t in s, as `generate` writes beside its
+    /// record): synchronizes previous-cycle by beat marks instead of period estimation
+    #[arg(long)]
+    pub beats: Option<PathBuf>,
     /// Seconds at the start left out of the statistics
     #[arg(long, default_value_t = 5.0)]
     pub warmup: f64,
@@ -101,6 +105,41 @@ impl PredictorArgs {
         }
     }
 
+    /// The beat onsets of `--beats`, if given.
+    pub fn load_beats(&self) -> Result<Option<Vec<f64>>> {
+        let Some(path) = &self.beats else {
+            return Ok(None);
+        };
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let mut out = Vec::new();
+        for (i, line) in text.lines().enumerate() {
+            let field = line.split(',').next().unwrap_or("").trim();
+            if i == 0 && field == "t" {
+                continue;
+            }
+            if field.is_empty() {
+                continue;
+            }
+            let t: f64 = field.parse().map_err(|_| {
+                anyhow::anyhow!(
+                    "{}:{}: field t: cannot read {field:?} as a number",
+                    path.display(),
+                    i + 1
+                )
+            })?;
+            if out.last().is_some_and(|&l| t <= l) {
+                bail!(
+                    "{}:{}: field t: beat times must increase",
+                    path.display(),
+                    i + 1
+                );
+            }
+            out.push(t);
+        }
+        Ok(Some(out))
+    }
+
     pub fn load(&self) -> Result<HeartData> {
         let d = HeartData::read_csv(&self.data)?;
         if d.duration() <= self.warmup {
@@ -136,9 +175,14 @@ impl PredictorArgs {
         } else {
             Form::Standard
         };
+        let beats = self.load_beats()?;
+        let t0 = data.t[0];
         Ok(evaluate(
             data,
-            &|rate| kind.make_adaptive(order, settings, form, self.adaptation(rate), rate),
+            &|rate| {
+                let b = beats.as_deref().map(|b| (b, t0));
+                kind.make_full(order, settings, form, self.adaptation(rate), b, rate)
+            },
             &spec,
         ))
     }

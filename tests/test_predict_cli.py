@@ -108,3 +108,26 @@ def test_figure_writes_table_and_plot(tmp_path, record):
         assert v[0] < v[6] < v[-1], col
     assert (out / "fig6.svg").read_text().startswith("<svg")
     assert (out / "fig6.csv").read_text().splitlines()[0] == ",".join(table["columns"])
+
+
+def test_beat_marks_synchronize_the_previous_cycle(record):
+    beats = record.with_suffix(".beats.csv")
+    assert beats.exists()
+    args = ["predict", "--data", record, "--json", "--predictor", "previous-cycle"]
+    plain = json.loads(armc(*args).stdout)["predictors"][0]["rms_mm"]
+    synced = json.loads(armc(*args, "--beats", beats).stdout)["predictors"][0]["rms_mm"]
+    assert synced[-1] < plain[-1]
+    bad = record.parent / "bad.beats.csv"
+    bad.write_text("t,premature\n0.5,0\nx,0\n")
+    r = armc(*args, "--beats", bad, check=False)
+    assert r.returncode != 0 and "bad.beats.csv:3: field t" in r.stderr
+
+
+def test_adapt_reports_recovery(tmp_path):
+    r = armc("adapt", "--out", tmp_path)
+    assert "Recovery after a 120 -> 90 bpm step" in r.stdout
+    step = json.loads((tmp_path / "adapt_step.json").read_text())["rows"]
+    # Rows follow the printed predictor order: correlated RLS, then with detection.
+    plain, adaptive = step[0], step[1]
+    assert adaptive["recovery_s"] < plain["recovery_s"]
+    assert (tmp_path / "adapt_step.svg").exists()

@@ -440,6 +440,10 @@ pub struct PreviousCycle {
     hist: Vec<[f64; 3]>,
     period: usize,
     since_estimate: usize,
+    /// Beat onsets (s), when known (ECG R-waves; the generator's beat marks).
+    beats: Vec<f64>,
+    /// Time of the newest sample, s.
+    t: f64,
 }
 
 impl PreviousCycle {
@@ -450,6 +454,28 @@ impl PreviousCycle {
             hist: Vec::new(),
             period: (0.5 * rate).round().max(1.0) as usize,
             since_estimate: 0,
+            beats: Vec::new(),
+            t: f64::NAN,
+        }
+    }
+
+    /// Synchronized by beat onsets (Bebek and Cavusoglu use ECG R-waves): the lag is the
+    /// last complete beat-to-beat interval before the current time. `t0` is the time
+    /// of the first sample.
+    pub fn with_beats(rate: f64, beats: Vec<f64>, t0: f64) -> Self {
+        PreviousCycle {
+            beats,
+            t: t0 - 1.0 / rate,
+            ..PreviousCycle::new(rate)
+        }
+    }
+
+    /// The lag from the beat marks: the last interval that ended by now.
+    fn period_from_beats(&mut self) {
+        let n = self.beats.partition_point(|&b| b <= self.t);
+        if n >= 2 {
+            let rr = self.beats[n - 1] - self.beats[n - 2];
+            self.period = (rr * self.rate).round().max(1.0) as usize;
         }
     }
 
@@ -499,7 +525,11 @@ impl PreviousCycle {
 
 impl Predictor for PreviousCycle {
     fn name(&self) -> String {
-        "previous-cycle".into()
+        if self.beats.is_empty() {
+            "previous-cycle".into()
+        } else {
+            "previous-cycle-beats".into()
+        }
     }
     fn observe(&mut self, y: Option<[f64; 3]>) {
         let y = match (y, self.hist.last()) {
@@ -511,6 +541,11 @@ impl Predictor for PreviousCycle {
         let cap = self.capacity();
         if self.hist.len() > 2 * cap {
             self.hist.drain(..self.hist.len() - cap);
+        }
+        self.t += 1.0 / self.rate;
+        if !self.beats.is_empty() {
+            self.period_from_beats();
+            return;
         }
         self.since_estimate += 1;
         if self.since_estimate as f64 >= 0.5 * self.rate {
@@ -615,6 +650,20 @@ impl Kind {
         adaptation: Adaptation,
         rate: f64,
     ) -> Box<dyn Predictor> {
+        self.make_full(order, settings, form, adaptation, None, rate)
+    }
+
+    /// Everything: `beats` = (beat onsets in s, time of the first sample) synchronizes
+    /// `previous-cycle` by beat marks instead of estimating the period.
+    pub fn make_full(
+        self,
+        order: usize,
+        settings: RlsSettings,
+        form: Form,
+        adaptation: Adaptation,
+        beats: Option<(&[f64], f64)>,
+        rate: f64,
+    ) -> Box<dyn Predictor> {
         let rls = |s| Box::new(RlsPredictor::with_form(s, order, settings, form));
         match self {
             Kind::RlsCorrelated => rls(Structure::Correlated),
@@ -625,7 +674,10 @@ impl Kind {
             Kind::RlsIndependent => rls(Structure::Independent),
             Kind::LastValue => Box::new(LastValue::default()),
             Kind::Nlms => Box::new(Nlms::new(order, 0.5)),
-            Kind::PreviousCycle => Box::new(PreviousCycle::new(rate)),
+            Kind::PreviousCycle => match beats {
+                Some((b, t0)) => Box::new(PreviousCycle::with_beats(rate, b.to_vec(), t0)),
+                None => Box::new(PreviousCycle::new(rate)),
+            },
             Kind::FourierEkf => Box::new(crate::fourier::FourierEkf::new(
                 rate,
                 crate::fourier::FourierSettings::default(),
@@ -637,7 +689,7 @@ impl Kind {
     pub fn has_order(self) -> bool {
         matches!(
             self,
-            Kind::RlsCorrelated | Kind::RlsIndependent | Kind::Nlms
+            Kind::RlsCorrelated | Kind::RlsAdaptive | Kind::RlsIndependent | Kind::Nlms
         )
     }
 }
@@ -790,5 +842,26 @@ mod tests {
         let mut h = vec![[0.0; 3]; 10];
         p.predict(&mut h);
         assert!((h[9][0] - f(1009)[0]).abs() < 0.1);
+    }
+
+    #[test]
+    fn previous_cycle_follows_the_beat_marks() {
+        let rate = 100.0;
+        // Beats every 0.6 s, then every 0.5 s from t = 6 s.
+        let mut beats = vec![0.0];
+        while *beats.last().unwrap() < 12.0 {
+            let b = *beats.last().unwrap();
+            beats.push(b + if b < 6.0 { 0.6 } else { 0.5 });
+        }
+        let mut p = PreviousCycle::with_beats(rate, beats, 0.0);
+        for k in 0..500 {
+            p.observe(Some([k as f64, 0.0, 0.0]));
+        }
+        assert_eq!(p.period, 60);
+        for k in 500..1000 {
+            p.observe(Some([k as f64, 0.0, 0.0]));
+        }
+        assert_eq!(p.period, 50);
+        assert_eq!(p.name(), "previous-cycle-beats");
     }
 }
