@@ -31,15 +31,8 @@ pub struct AdaptArgs {
     pub out: PathBuf,
 }
 
-const KINDS: [Kind; 7] = [
-    Kind::RlsCorrelated,
-    Kind::RlsAdaptive,
-    Kind::RlsIndependent,
-    Kind::FourierEkf,
-    Kind::Nlms,
-    Kind::PreviousCycle,
-    Kind::LastValue,
-];
+/// Every predictor, in the order of the tables.
+const KINDS: [Kind; 7] = Kind::ALL;
 
 /// RMS of the values with t in [a, b).
 fn rms_between(tr: &[(f64, f64)], a: f64, b: f64) -> f64 {

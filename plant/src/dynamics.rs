@@ -162,24 +162,25 @@ mod tests {
         }
     }
 
+    /// Central difference of `f` along joint `i` at `q`.
+    fn central<T>(f: impl Fn(&Vector3<f64>) -> T, q: &Vector3<f64>, i: usize) -> T
+    where
+        T: std::ops::Sub<Output = T> + std::ops::Div<f64, Output = T>,
+    {
+        let h = 1e-6;
+        let (mut qp, mut qm) = (*q, *q);
+        qp[i] += h;
+        qm[i] -= h;
+        (f(&qp) - f(&qm)) / (2.0 * h)
+    }
+
     #[test]
     fn partials_match_finite_differences() {
-        let h = 1e-6;
         for q in workspace().into_iter().step_by(7) {
             let d = mass_matrix_partials(&P, &q);
-            for i in 0..3 {
-                let mut qp = q;
-                let mut qm = q;
-                qp[i] += h;
-                qm[i] -= h;
-                let fd =
-                    (mass_matrix(&P, &[0.0; 3], &qp) - mass_matrix(&P, &[0.0; 3], &qm)) / (2.0 * h);
-                assert!(
-                    (fd - d[i]).abs().max() < 1e-9,
-                    "dM/dq{}: {fd} vs {}",
-                    i + 1,
-                    d[i]
-                );
+            for (i, di) in d.iter().enumerate() {
+                let fd = central(|q| mass_matrix(&P, &[0.0; 3], q), &q, i);
+                assert!((fd - di).abs().max() < 1e-9, "dM/dq{}: {fd} vs {di}", i + 1);
             }
         }
     }
@@ -197,16 +198,10 @@ mod tests {
 
     #[test]
     fn gravity_is_the_gradient_of_the_potential() {
-        let h = 1e-6;
         for q in workspace().into_iter().step_by(11) {
             let n = gravity(&P, 9.81, &q);
             for i in 0..3 {
-                let mut qp = q;
-                let mut qm = q;
-                qp[i] += h;
-                qm[i] -= h;
-                let fd =
-                    (potential_energy(&P, 9.81, &qp) - potential_energy(&P, 9.81, &qm)) / (2.0 * h);
+                let fd = central(|q| potential_energy(&P, 9.81, q), &q, i);
                 assert!((fd - n[i]).abs() < 1e-8);
             }
         }
