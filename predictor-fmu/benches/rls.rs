@@ -93,4 +93,25 @@ fn whole_record(c: &mut Criterion) {
 }
 
 criterion_group!(benches, update_and_horizon, whole_record);
-criterion_main!(benches);
+criterion_main!(benches, raw);
+
+fn raw_update(c: &mut Criterion) {
+    use predictor::rls::Rls;
+    let mut r = Rls::new(75, 3, RlsSettings::default());
+    let phis: Vec<Vec<f64>> = (0..64)
+        .map(|k| {
+            (0..75)
+                .map(|i| ((i * 7 + k * 13) % 17) as f64 * 0.1 - 0.8)
+                .collect()
+        })
+        .collect();
+    let mut e = [0.0; 3];
+    let mut k = 0;
+    c.bench_function("Rls::update alone, 75 regressors x 3 outputs", |b| {
+        b.iter(|| {
+            k = (k + 1) % 64;
+            r.update(black_box(&phis[k]), &[0.1, 0.2, 0.3], &mut e);
+        })
+    });
+}
+criterion_group!(raw, raw_update);

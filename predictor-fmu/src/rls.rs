@@ -53,7 +53,8 @@ pub struct Rls {
     outputs: usize,
     /// Weights, n x outputs, row-major.
     w: Vec<f64>,
-    /// Inverse correlation matrix, n x n, row-major, symmetric.
+    /// Inverse correlation matrix, symmetric, packed: the upper triangle row by row
+    /// (row i holds P[i][i..n]); half the memory, so it stays in L1 for M = 25.
     p: Vec<f64>,
     u: Vec<f64>,
     settings: RlsSettings,
@@ -64,9 +65,11 @@ pub struct Rls {
 impl Rls {
     pub fn new(n: usize, outputs: usize, settings: RlsSettings) -> Self {
         assert!(n > 0 && outputs > 0);
-        let mut p = vec![0.0; n * n];
+        let mut p = vec![0.0; n * (n + 1) / 2];
+        let mut off = 0;
         for i in 0..n {
-            p[i * n + i] = 1.0 / settings.delta;
+            p[off] = 1.0 / settings.delta;
+            off += n - i;
         }
         let trace = n as f64 / settings.delta;
         Rls {
@@ -99,9 +102,19 @@ impl Rls {
         &self.w
     }
 
-    /// The inverse correlation matrix P (row-major).
-    pub fn p(&self) -> &[f64] {
-        &self.p
+    /// The inverse correlation matrix P, unpacked (row-major n x n).
+    pub fn p(&self) -> Vec<f64> {
+        let n = self.n;
+        let mut full = vec![0.0; n * n];
+        let mut off = 0;
+        for i in 0..n {
+            for j in i..n {
+                full[i * n + j] = self.p[off + j - i];
+                full[j * n + i] = self.p[off + j - i];
+            }
+            off += n - i;
+        }
+        full
     }
 
     /// y = W^T phi.
@@ -156,37 +169,64 @@ impl Rls {
 /// The two O(n^2) passes over P. Compiled twice: for the baseline x86-64 target and
 /// with AVX2 + FMA, chosen at run time (the FMUs must run on any x86-64).
 mod kernels {
-    /// u = P x, P symmetric n x n (row-major), as a sum of scaled rows.
+    /// u = P x with P packed (upper triangle by rows). Row i contributes its dot
+    /// product with x[i..] to u[i] and, by symmetry, P[i][j] x[i] to u[j] for j > i.
     #[inline(always)]
     fn mat_vec<const FMA: bool>(p: &[f64], x: &[f64], u: &mut [f64]) {
         let n = x.len();
         u.iter_mut().for_each(|v| *v = 0.0);
-        for (row, &xj) in p.chunks_exact(n).zip(x) {
-            for (ui, pij) in u.iter_mut().zip(row) {
-                *ui = if FMA {
-                    pij.mul_add(xj, *ui)
-                } else {
-                    *ui + pij * xj
-                };
+        let mut off = 0;
+        for i in 0..n {
+            let row = &p[off..off + n - i];
+            off += n - i;
+            let xi = x[i];
+            let (xs, us) = (&x[i + 1..], &mut u[i + 1..]);
+            let mut acc = [0.0f64; 4];
+            let mut tail = row[0] * xi;
+            let split = (n - i - 1) / 4 * 4;
+            for ((a, b), c) in row[1 + split..]
+                .iter()
+                .zip(&xs[split..])
+                .zip(&mut us[split..])
+            {
+                tail += a * b;
+                *c += a * xi;
             }
+            let rc = row[1..1 + split].chunks_exact(4);
+            let xc = xs[..split].chunks_exact(4);
+            for ((a, b), c) in rc.zip(xc).zip(us[..split].chunks_exact_mut(4)) {
+                for k in 0..4 {
+                    if FMA {
+                        acc[k] = a[k].mul_add(b[k], acc[k]);
+                        c[k] = a[k].mul_add(xi, c[k]);
+                    } else {
+                        acc[k] += a[k] * b[k];
+                        c[k] += a[k] * xi;
+                    }
+                }
+            }
+            u[i] += (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail;
         }
     }
 
-    /// P = (P - g g^T) * forget; returns trace(P).
+    /// Packed P = (P - g g^T) * forget; returns trace(P).
     #[inline(always)]
     fn rank_one<const FMA: bool>(p: &mut [f64], g: &[f64], forget: f64) -> f64 {
         let n = g.len();
         let mut trace = 0.0;
-        for (i, row) in p.chunks_exact_mut(n).enumerate() {
+        let mut off = 0;
+        for i in 0..n {
+            let row = &mut p[off..off + n - i];
+            off += n - i;
             let gi = -g[i];
-            for (pij, gj) in row.iter_mut().zip(g) {
+            for (pij, gj) in row.iter_mut().zip(&g[i..]) {
                 *pij = if FMA {
                     gi.mul_add(*gj, *pij) * forget
                 } else {
                     (*pij + gi * gj) * forget
                 };
             }
-            trace += row[i];
+            trace += row[0];
         }
         trace
     }
