@@ -62,8 +62,16 @@ enum Cmd {
     },
 }
 
-fn main() -> Result<()> {
-    match Cli::parse().command {
+fn main() {
+    // Errors are for people: the message chain, no backtrace, a non-zero exit.
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("armc: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
         Cmd::Bundle { out, no_build } => {
             let targets = fmus::targets();
             if !no_build {
