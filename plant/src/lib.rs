@@ -4,6 +4,7 @@
 //! adapter. The controller's nominal model reuses [`dynamics`] and [`kinematics`] with
 //! its own [`params::Inertial`], so both sides run one set of equations.
 
+pub mod control;
 pub mod dynamics;
 pub mod fmu;
 pub mod integrate;
