@@ -7,6 +7,7 @@ pub mod eval;
 pub mod fourier;
 pub mod heart;
 pub mod horizon;
+pub mod mpc;
 pub mod multirate;
 pub mod predictor;
 pub mod rls;
