@@ -287,19 +287,7 @@ impl Mpc {
         let q: Vec<f64> = (0..3)
             .flat_map(|ax| f[ax].iter().map(|v| v * scale).collect::<Vec<_>>())
             .collect();
-        // A a_k + b <= tau_max and -(A a_k + b) <= tau_max.
-        let mut a = DMatrix::<f64>::zeros(6 * moves, nv);
-        let mut b = vec![0.0; 6 * moves];
-        for k in 0..moves {
-            for j in 0..3 {
-                for ax in 0..3 {
-                    a[(6 * k + j, ax * n + k)] = map.a[(j, ax)];
-                    a[(6 * k + 3 + j, ax * n + k)] = -map.a[(j, ax)];
-                }
-                b[6 * k + j] = self.s.tau_max[j] - map.b[j];
-                b[6 * k + 3 + j] = self.s.tau_max[j] + map.b[j];
-            }
-        }
+        let (a, b) = torque_limits(map, &self.s.tau_max, moves, nv, |k, ax| ax * n + k);
         let pc = dense_to_csc(&p, true);
         let ac = dense_to_csc(&a, false);
         let settings = DefaultSettingsBuilder::default()
@@ -329,16 +317,7 @@ impl Mpc {
 fn project(map: &TorqueMap, a_u: &Vector3<f64>, tau_max: &[f64; 3]) -> Option<Vector3<f64>> {
     let p = CscMatrix::new(3, 3, vec![0, 1, 2, 3], vec![0, 1, 2], vec![1.0, 1.0, 1.0]);
     let q = vec![-a_u[0], -a_u[1], -a_u[2]];
-    let mut a = DMatrix::<f64>::zeros(6, 3);
-    let mut b = vec![0.0; 6];
-    for j in 0..3 {
-        for ax in 0..3 {
-            a[(j, ax)] = map.a[(j, ax)];
-            a[(3 + j, ax)] = -map.a[(j, ax)];
-        }
-        b[j] = tau_max[j] - map.b[j];
-        b[3 + j] = tau_max[j] + map.b[j];
-    }
+    let (a, b) = torque_limits(map, tau_max, 1, 3, |_, ax| ax);
     let settings = DefaultSettingsBuilder::default()
         .verbose(false)
         .max_iter(50)
@@ -361,6 +340,30 @@ fn project(map: &TorqueMap, a_u: &Vector3<f64>, tau_max: &[f64; 3]) -> Option<Ve
         }
         _ => None,
     }
+}
+
+/// The rows A a_k + b <= tau_max and -(A a_k + b) <= tau_max for moves k < `moves`,
+/// as (matrix, right-hand side) over `vars` variables; `col(k, axis)` places a_k.
+fn torque_limits(
+    map: &TorqueMap,
+    tau_max: &[f64; 3],
+    moves: usize,
+    vars: usize,
+    col: impl Fn(usize, usize) -> usize,
+) -> (DMatrix<f64>, Vec<f64>) {
+    let mut a = DMatrix::<f64>::zeros(6 * moves, vars);
+    let mut b = vec![0.0; 6 * moves];
+    for k in 0..moves {
+        for j in 0..3 {
+            for ax in 0..3 {
+                a[(6 * k + j, col(k, ax))] = map.a[(j, ax)];
+                a[(6 * k + 3 + j, col(k, ax))] = -map.a[(j, ax)];
+            }
+            b[6 * k + j] = tau_max[j] - map.b[j];
+            b[6 * k + 3 + j] = tau_max[j] + map.b[j];
+        }
+    }
+    (a, b)
 }
 
 /// Scale `acc` towards the gravity-and-bias torque until the torque fits the limits.
@@ -422,6 +425,19 @@ mod tests {
 
     fn reference(f: impl Fn(usize, f64) -> f64, s: &MpcSettings, t0: f64) -> [Vec<f64>; 3] {
         [0, 1, 2].map(|ax| (1..=s.steps).map(|k| f(ax, t0 + s.lead(k))).collect())
+    }
+
+    /// Tight limits (0.5 N m) and a torque map that couples the axes.
+    fn tight() -> (MpcSettings, Mpc, TorqueMap) {
+        let s = MpcSettings {
+            tau_max: [0.5, 0.5, 0.5],
+            ..MpcSettings::default()
+        };
+        let map = TorqueMap {
+            a: Matrix3::new(1.0, 0.3, 0.0, 0.2, 1.0, 0.1, 0.0, 0.4, 1.0),
+            b: Vector3::new(0.1, -0.2, 0.0),
+        };
+        (s, Mpc::new(s).unwrap(), map)
     }
 
     /// Run the MPC on ideal double integrators; the tracking RMS over the last half.
@@ -497,15 +513,7 @@ mod tests {
     #[test]
     fn active_limits_are_respected_and_the_qp_beats_scaling() {
         // A far reference with tight, coupled torque limits.
-        let s = MpcSettings {
-            tau_max: [0.5, 0.5, 0.5],
-            ..MpcSettings::default()
-        };
-        let mut mpc = Mpc::new(s).unwrap();
-        let map = TorqueMap {
-            a: Matrix3::new(1.0, 0.3, 0.0, 0.2, 1.0, 0.1, 0.0, 0.4, 1.0),
-            b: Vector3::new(0.1, -0.2, 0.0),
-        };
+        let (s, mut mpc, map) = tight();
         let r = reference(|ax, _| 0.01 * (ax as f64 + 1.0), &s, 0.0);
         let (p, v) = (Vector3::zeros(), Vector3::zeros());
         let f = [0, 1, 2].map(|i| mpc.gradient(p[i], v[i], &r[i], 0.0));
@@ -582,15 +590,7 @@ mod tests {
 
     #[test]
     fn the_projection_equals_the_full_qp_with_the_first_move_constrained() {
-        let s = MpcSettings {
-            tau_max: [0.5, 0.5, 0.5],
-            ..MpcSettings::default()
-        };
-        let mut mpc = Mpc::new(s).unwrap();
-        let map = TorqueMap {
-            a: Matrix3::new(1.0, 0.3, 0.0, 0.2, 1.0, 0.1, 0.0, 0.4, 1.0),
-            b: Vector3::new(0.1, -0.2, 0.0),
-        };
+        let (s, mut mpc, map) = tight();
         let r = reference(
             |ax, t: f64| 0.01 * (ax as f64 + 1.0) * (1.0 + 5.0 * t),
             &s,
