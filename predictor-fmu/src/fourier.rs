@@ -13,7 +13,7 @@ use nalgebra::{DMatrix, DVector, Matrix3};
 use std::f64::consts::PI;
 
 /// Settings of the Fourier/EKF predictor.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FourierSettings {
     /// Initial heart rate, Hz. Default 2 (the paper's data; give the ECG's rate if known).
     pub heart_hz: f64,
@@ -51,7 +51,7 @@ impl Default for FourierSettings {
 }
 
 /// The predictor.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct FourierEkf {
     s: FourierSettings,
     dt: f64,

@@ -6,7 +6,7 @@
 
 /// The last M observations, readable newest-first as one contiguous slice: a ring
 /// buffer written twice (at `head` and `head + M`), so no shifting is ever needed.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     m: usize,
     buf: Vec<[f64; 3]>,

@@ -22,7 +22,7 @@ use nalgebra::{DMatrix, DVector, Vector3};
 use plant::control::TorqueMap;
 
 /// How the tracking error is weighted over the horizon.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Weights {
     /// w_k = 1.
     Uniform,
@@ -33,7 +33,7 @@ pub enum Weights {
 }
 
 /// MPC settings. Defaults in [`MpcSettings::default`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MpcSettings {
     /// Prediction interval, s. Default 2.5 ms. Range [0.1 ms, 50 ms].
     pub dt: f64,
@@ -117,7 +117,7 @@ impl MpcStatus {
 }
 
 /// The controller: matrices built once from the settings.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Mpc {
     s: MpcSettings,
     /// Position rows of the prediction: p = sx_p p0 + sx_v v0 + su a.

@@ -11,7 +11,7 @@ use crate::predictor::Predictor;
 use std::f64::consts::PI;
 
 /// Decimation and anti-aliasing settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MultirateSettings {
     /// Decimation factor D >= 1. Default 15 (2 kHz to 133 Hz, the paper's optimum).
     pub factor: usize,
@@ -32,7 +32,7 @@ impl Default for MultirateSettings {
 }
 
 /// A decimating FIR filter for 3-D samples.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Decimator {
     factor: usize,
     taps: Vec<f64>,
@@ -133,9 +133,12 @@ fn catmull_rom(p0: f64, p1: f64, p2: f64, p3: f64, u: f64) -> f64 {
         + (-p0 + 3.0 * p1 - 3.0 * p2 + p3) * u * u * u)
 }
 
-/// A predictor run on the decimated signal, queried at the input rate.
-pub struct Multirate {
-    pub inner: Box<dyn Predictor>,
+/// A predictor run on the decimated signal, queried at the input rate. `P` is a boxed
+/// predictor for experiments, or [`crate::predictor::AnyPredictor`] where the whole
+/// thing must be saved and restored (an FMU's state).
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
+pub struct Multirate<P = Box<dyn Predictor>> {
+    pub inner: P,
     dec: Decimator,
     /// Input sample period, s.
     dt: f64,
@@ -150,9 +153,9 @@ pub struct Multirate {
     seq: Vec<[f64; 3]>,
 }
 
-impl Multirate {
+impl<P: Predictor> Multirate<P> {
     /// `inner` runs at input_rate / factor.
-    pub fn new(inner: Box<dyn Predictor>, input_rate: f64, s: &MultirateSettings) -> Self {
+    pub fn new(inner: P, input_rate: f64, s: &MultirateSettings) -> Self {
         let dec = Decimator::new(s);
         let keep = (dec.delay() / dec.factor() as f64).ceil() as usize + 3;
         Multirate {
@@ -276,11 +279,7 @@ mod tests {
         // A ramp through the linear-phase filter is the ramp delayed: the past part of
         // the horizon (before the newest decimated sample) gives it back exactly.
         let fs = 2000.0;
-        let mut m = Multirate::new(
-            Box::new(Linear(Vec::new())),
-            fs,
-            &MultirateSettings::default(),
-        );
+        let mut m = Multirate::new(Linear(Vec::new()), fs, &MultirateSettings::default());
         for k in 0..4000 {
             let t = k as f64 / fs;
             m.observe(t, [t, 0.0, 0.0]);

@@ -21,7 +21,7 @@ pub trait Predictor: Send {
 }
 
 /// How the three axes are modelled.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Structure {
     /// One VAR model with 3x3 weight matrices: one 3M x 3M inverse correlation matrix.
     Correlated,
@@ -45,7 +45,7 @@ impl Structure {
 /// `lead`-step forecast exceeds `ratio` times its long-term mean, the forgetting factor drops to
 /// `boost_lambda` for `boost` samples, so the covariance re-inflates and old data is
 /// forgotten quickly; then it returns to the nominal lambda.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Adaptation {
     /// Trigger ratio short / long error power. Default 1.5.
     pub ratio: f64,
@@ -83,7 +83,7 @@ impl Adaptation {
     }
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Detector {
     a: Adaptation,
     lambda: f64,
@@ -120,7 +120,7 @@ impl Detector {
 }
 
 /// The RLS VAR predictor of the paper (eq. 1 to 7).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RlsPredictor {
     structure: Structure,
     window: Window,
@@ -339,7 +339,7 @@ impl Predictor for RlsPredictor {
 
 /// The last observation, held over the horizon: what a controller without prediction
 /// tracks.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct LastValue {
     last: Option<[f64; 3]>,
 }
@@ -360,7 +360,7 @@ impl Predictor for LastValue {
 }
 
 /// Normalized LMS on the same per-axis AR structure: the cheap adaptive baseline.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Nlms {
     window: Window,
     w: [Vec<f64>; 3],
@@ -434,7 +434,7 @@ impl Predictor for Nlms {
 /// synchronize it by ECG R-waves). Here the period is estimated from the signal's
 /// autocorrelation over the last few seconds, and the previous cycle's shape is added
 /// to the current position: y_{n+k} = y_n + (y_{n+k-T} - y_{n-T}).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct PreviousCycle {
     rate: f64,
     hist: Vec<[f64; 3]>,
@@ -577,6 +577,65 @@ impl Predictor for PreviousCycle {
     }
 }
 
+/// Any predictor of this module as one serializable value: what an FMU keeps in its
+/// state (a boxed trait object could not be saved and restored).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub enum AnyPredictor {
+    Rls(RlsPredictor),
+    LastValue(LastValue),
+    Nlms(Nlms),
+    PreviousCycle(PreviousCycle),
+    Fourier(crate::fourier::FourierEkf),
+}
+
+impl AnyPredictor {
+    fn inner(&mut self) -> &mut dyn Predictor {
+        match self {
+            AnyPredictor::Rls(p) => p,
+            AnyPredictor::LastValue(p) => p,
+            AnyPredictor::Nlms(p) => p,
+            AnyPredictor::PreviousCycle(p) => p,
+            AnyPredictor::Fourier(p) => p,
+        }
+    }
+}
+
+impl Predictor for AnyPredictor {
+    fn name(&self) -> String {
+        match self {
+            AnyPredictor::Rls(p) => p.name(),
+            AnyPredictor::LastValue(p) => p.name(),
+            AnyPredictor::Nlms(p) => p.name(),
+            AnyPredictor::PreviousCycle(p) => p.name(),
+            AnyPredictor::Fourier(p) => p.name(),
+        }
+    }
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        self.inner().observe(y)
+    }
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        self.inner().predict(out)
+    }
+    fn freeze(&mut self, frozen: bool) {
+        self.inner().freeze(frozen)
+    }
+}
+
+impl Predictor for Box<dyn Predictor> {
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        (**self).observe(y)
+    }
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        (**self).predict(out)
+    }
+    fn freeze(&mut self, frozen: bool) {
+        (**self).freeze(frozen)
+    }
+}
+
 /// The predictors by name, for the command line and the controller's parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
@@ -664,21 +723,34 @@ impl Kind {
         beats: Option<(&[f64], f64)>,
         rate: f64,
     ) -> Box<dyn Predictor> {
-        let rls = |s| Box::new(RlsPredictor::with_form(s, order, settings, form));
+        Box::new(self.build(order, settings, form, adaptation, beats, rate))
+    }
+
+    /// As [`Kind::make_full`], as a serializable value.
+    pub fn build(
+        self,
+        order: usize,
+        settings: RlsSettings,
+        form: Form,
+        adaptation: Adaptation,
+        beats: Option<(&[f64], f64)>,
+        rate: f64,
+    ) -> AnyPredictor {
+        let rls = |s| AnyPredictor::Rls(RlsPredictor::with_form(s, order, settings, form));
         match self {
             Kind::RlsCorrelated => rls(Structure::Correlated),
-            Kind::RlsAdaptive => Box::new(
+            Kind::RlsAdaptive => AnyPredictor::Rls(
                 RlsPredictor::with_form(Structure::Correlated, order, settings, form)
                     .with_adaptation(adaptation, settings),
             ),
             Kind::RlsIndependent => rls(Structure::Independent),
-            Kind::LastValue => Box::new(LastValue::default()),
-            Kind::Nlms => Box::new(Nlms::new(order, 0.5)),
-            Kind::PreviousCycle => match beats {
-                Some((b, t0)) => Box::new(PreviousCycle::with_beats(rate, b.to_vec(), t0)),
-                None => Box::new(PreviousCycle::new(rate)),
-            },
-            Kind::FourierEkf => Box::new(crate::fourier::FourierEkf::new(
+            Kind::LastValue => AnyPredictor::LastValue(LastValue::default()),
+            Kind::Nlms => AnyPredictor::Nlms(Nlms::new(order, 0.5)),
+            Kind::PreviousCycle => AnyPredictor::PreviousCycle(match beats {
+                Some((b, t0)) => PreviousCycle::with_beats(rate, b.to_vec(), t0),
+                None => PreviousCycle::new(rate),
+            }),
+            Kind::FourierEkf => AnyPredictor::Fourier(crate::fourier::FourierEkf::new(
                 rate,
                 crate::fourier::FourierSettings::default(),
             )),
@@ -863,5 +935,33 @@ mod tests {
         }
         assert_eq!(p.period, 50);
         assert_eq!(p.name(), "previous-cycle-beats");
+    }
+
+    #[test]
+    fn a_saved_predictor_continues_bit_for_bit() {
+        let f = |k: usize| [(0.1 * k as f64).sin(), (0.03 * k as f64).cos(), 0.2];
+        for kind in Kind::ALL {
+            let mut p = kind.build(
+                6,
+                RlsSettings::default(),
+                Form::Standard,
+                Adaptation::default(),
+                None,
+                133.0,
+            );
+            for k in 0..500 {
+                p.observe(Some(f(k)));
+            }
+            let bytes = postcard::to_stdvec(&p).unwrap();
+            let mut q: AnyPredictor = postcard::from_bytes(&bytes).unwrap();
+            for k in 500..600 {
+                p.observe(Some(f(k)));
+                q.observe(Some(f(k)));
+            }
+            let (mut a, mut b) = (vec![[0.0; 3]; 7], vec![[0.0; 3]; 7]);
+            p.predict(&mut a);
+            q.predict(&mut b);
+            assert_eq!(a, b, "{}", kind.name());
+        }
     }
 }

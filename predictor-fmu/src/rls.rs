@@ -11,7 +11,7 @@
 //! P cannot wind up when the input does not excite every direction.
 
 /// Settings of an RLS filter.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RlsSettings {
     /// Forgetting factor lambda in (0, 1]. Default 0.999 (memory about 1000 samples).
     pub lambda: f64,
@@ -47,7 +47,7 @@ impl RlsSettings {
 }
 
 /// An RLS filter with `n` regressors and `outputs` outputs.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Rls {
     n: usize,
     outputs: usize,
@@ -345,7 +345,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 }
 
 /// Which algebraic form of RLS runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum Form {
     /// The covariance form above (cheapest).
     #[default]
@@ -362,7 +362,7 @@ pub enum Form {
 /// a = S^T phi / sqrt(lambda) into [gamma^-1/2, 0; k gamma^-1/2, S(n)] by one Givens
 /// rotation per column; k is the gain. S is stored column-major so every rotation
 /// runs over contiguous memory.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct InverseQrRls {
     n: usize,
     outputs: usize,
@@ -456,7 +456,7 @@ fn predict_with(w: &[f64], o: usize, phi: &[f64], y: &mut [f64]) {
 }
 
 /// Either form, behind one interface.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub enum Filter {
     Standard(Rls),
     InverseQr(InverseQrRls),
