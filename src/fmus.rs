@@ -28,7 +28,10 @@ fn target<M: Model>(package: &'static str) -> FmuTarget {
 
 /// Every FMU of the project.
 pub fn targets() -> Vec<FmuTarget> {
-    vec![target::<plant::fmu::PhantomFmu>("phantom-plant-fmu")]
+    vec![
+        target::<plant::fmu::PhantomFmu>("phantom-plant-fmu"),
+        target::<predictor::fmu::ControllerFmu>("armc-controller-fmu"),
+    ]
 }
 
 /// The workspace root (where this binary's sources are).

@@ -10,3 +10,4 @@ pub mod generate;
 pub mod plant_sim;
 pub mod predict;
 pub mod report;
+pub mod simulate;

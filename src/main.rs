@@ -1,7 +1,7 @@
 //! `armc`: the command-line tool of the project.
 
 use anyhow::{Context as _, Result};
-use armc::{adapt, figures, fmus, generate, plant_sim, predict};
+use armc::{adapt, figures, fmus, generate, plant_sim, predict, simulate};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -36,6 +36,9 @@ enum Cmd {
     /// Recovery of each predictor after a heart-rate step and after premature beats,
     /// with and without change detection
     Adapt(adapt::AdaptArgs),
+    /// The closed loop (controller FMU + plant FMU, Rust master): end-effector error per
+    /// reference source (the paper's Table I)
+    Simulate(simulate::SimulateArgs),
     /// Print the modelDescription.xml of an FMU (phantom_plant)
     Describe {
         #[arg(default_value = "phantom_plant")]
@@ -101,6 +104,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Predict(a) => predict::run(&a)?,
         Cmd::Figure(a) => figures::run(&a)?,
         Cmd::Adapt(a) => adapt::run(&a)?,
+        Cmd::Simulate(a) => simulate::run(&a)?,
         Cmd::Describe { model, markdown } => match model.as_str() {
             "phantom_plant" => {
                 type M = plant::fmu::PhantomFmu;

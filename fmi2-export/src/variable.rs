@@ -430,6 +430,35 @@ impl<M> Variable<M> {
     }
 }
 
+/// `base[n]`, as a `&'static str` for a variable table built once per process.
+pub fn indexed_name(base: &str, n: usize) -> &'static str {
+    Box::leak(format!("{base}[{n}]").into_boxed_str())
+}
+
+/// Push one variable per component of a 3-vector into `$table`: `$i` is the index
+/// (a const 0, 1, 2, so accessors stay plain fn pointers) and `$n` the number 1, 2, 3
+/// for the structured name `base[n]`.
+#[macro_export]
+macro_rules! per_component {
+    ($table:ident, $i:ident, $n:ident => $make:expr) => {{
+        {
+            const $i: usize = 0;
+            let $n = 1;
+            $table.push($make);
+        }
+        {
+            const $i: usize = 1;
+            let $n = 2;
+            $table.push($make);
+        }
+        {
+            const $i: usize = 2;
+            let $n = 3;
+            $table.push($make);
+        }
+    }};
+}
+
 /// Format a Real for XML: the shortest text that reads back to the same f64.
 pub fn format_real(v: f64) -> String {
     if v == 0.0 {

@@ -11,7 +11,7 @@ use crate::params::{Actuation, Inertial};
 use nalgebra::{Matrix3, Vector3};
 
 /// The controller's model of the robot (its parameters may differ from the plant's).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NominalModel {
     pub inertial: Inertial,
     /// Reflected rotor inertia per joint, kg m^2.

@@ -46,30 +46,8 @@ pub mod vr {
 
 const D: PhantomParams = PhantomParams::DEFAULT;
 
-fn name(base: &str, joint: usize) -> &'static str {
-    Box::leak(format!("{base}[{joint}]").into_boxed_str())
-}
-
-/// Push one variable per joint; `$i` is the joint index (a const) and `$n` its number.
-macro_rules! per_joint {
-    ($table:ident, $i:ident, $n:ident => $make:expr) => {{
-        {
-            const $i: usize = 0;
-            let $n = 1;
-            $table.push($make);
-        }
-        {
-            const $i: usize = 1;
-            let $n = 2;
-            $table.push($make);
-        }
-        {
-            const $i: usize = 2;
-            let $n = 3;
-            $table.push($make);
-        }
-    }};
-}
+use fmi2_export::per_component as per_joint;
+use fmi2_export::variable::indexed_name as name;
 
 fn table() -> Vec<Variable<PhantomFmu>> {
     let mut t: Vec<Variable<PhantomFmu>> = Vec::new();

@@ -3,7 +3,9 @@
 //! interpolation ([`multirate`]) and their evaluation ([`eval`]). No FMI in here; the
 //! controller FMU (issue 4) wraps it.
 
+pub mod controller;
 pub mod eval;
+pub mod fmu;
 pub mod fourier;
 pub mod heart;
 pub mod horizon;

@@ -170,6 +170,11 @@ impl<P: Predictor> Multirate<P> {
         }
     }
 
+    /// Whether a decimated sample has reached the predictor yet.
+    pub fn has_output(&self) -> bool {
+        !self.recent.is_empty()
+    }
+
     pub fn low_rate_period(&self) -> f64 {
         self.dt * self.dec.factor() as f64
     }

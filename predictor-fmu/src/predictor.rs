@@ -637,7 +637,7 @@ impl Predictor for Box<dyn Predictor> {
 }
 
 /// The predictors by name, for the command line and the controller's parameters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Kind {
     RlsCorrelated,
     /// The correlated RLS with change detection and variable forgetting.

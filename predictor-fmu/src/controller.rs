@@ -1,0 +1,241 @@
+//! The ARMC controller: predictor, MPC and computed torque, one 2 kHz step at a time.
+//!
+//! Each step: the measured POI goes into the (decimating) predictor; the MPC's
+//! reference is read from the predicted horizon at its lead times (or, for the paper's
+//! "exact reference", from the recorded future; for "none", the current measurement
+//! held); the tip state comes from the joint angles and velocities through the nominal
+//! kinematics; the MPC gives a tip acceleration, the computed-torque map the joint
+//! torques. Positions in mm at the interface, SI inside.
+
+use crate::heart::HeartData;
+use crate::mpc::{Mpc, MpcSettings};
+use crate::multirate::{Multirate, MultirateSettings};
+use crate::predictor::{Adaptation, AnyPredictor, Kind};
+use crate::rls::{Form, RlsSettings};
+use nalgebra::Vector3;
+use plant::control::{torque_map, NominalModel};
+use plant::kinematics;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Where the MPC's reference comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Reference {
+    /// A predictor of [`Kind`].
+    Predicted(Kind),
+    /// The recorded future (needs the record).
+    Exact,
+    /// The current measurement over the whole horizon: no prediction.
+    None,
+}
+
+impl Reference {
+    pub fn parse(s: &str) -> Result<Reference, String> {
+        match s {
+            "exact" => Ok(Reference::Exact),
+            "none" => Ok(Reference::None),
+            other => Kind::parse(other)
+                .map(Reference::Predicted)
+                .map_err(|e| format!("{e}, exact, none")),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Reference::Predicted(k) => k.name(),
+            Reference::Exact => "exact",
+            Reference::None => "none",
+        }
+    }
+}
+
+/// Everything the controller is configured with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerSettings {
+    pub reference: String,
+    /// RLS/NLMS order. Default 25.
+    pub order: usize,
+    /// RLS forgetting factor. Default 0.999.
+    pub lambda: f64,
+    /// Decimation factor of the predictor. Default 15.
+    pub factor: usize,
+    /// Anti-aliasing FIR length in multiples of the factor. Default 4.
+    pub aa_taps: usize,
+    pub mpc: MpcSettings,
+    /// Scale of the nominal model's masses and inertias against the plant's. Default 1.
+    pub mass_scale: f64,
+    /// Position of the robot frame's origin in the data frame, mm. Default 0.
+    pub base: [f64; 3],
+    /// The record for the exact reference.
+    pub data_file: PathBuf,
+}
+
+impl Default for ControllerSettings {
+    fn default() -> Self {
+        ControllerSettings {
+            reference: "rls-correlated".into(),
+            order: 25,
+            lambda: 0.999,
+            factor: 15,
+            aa_taps: 4,
+            mpc: MpcSettings::default(),
+            mass_scale: 1.0,
+            base: [0.0; 3],
+            data_file: PathBuf::new(),
+        }
+    }
+}
+
+/// The controller's state.
+#[derive(Clone, Serialize, Deserialize)]
+pub struct Controller {
+    settings: ControllerSettings,
+    reference: Reference,
+    predictor: Multirate<AnyPredictor>,
+    mpc: Mpc,
+    nominal: NominalModel,
+    /// Loaded on demand from `data_file` (not saved in FMU states).
+    #[serde(skip)]
+    data: Option<Arc<HeartData>>,
+    started: bool,
+    // Outputs of the last step.
+    pub tau: [f64; 3],
+    pub poi_pred: [f64; 3],
+    pub tip: [f64; 3],
+    pub status: i32,
+    leads: Vec<f64>,
+    horizon: Vec<[f64; 3]>,
+}
+
+impl Controller {
+    pub fn new(settings: ControllerSettings, rate: f64) -> Result<Self, String> {
+        let reference = Reference::parse(&settings.reference)?;
+        let rls = RlsSettings {
+            lambda: settings.lambda,
+            ..RlsSettings::default()
+        };
+        rls.validate()?;
+        let ms = MultirateSettings {
+            factor: settings.factor,
+            taps_per_factor: settings.aa_taps,
+            ..MultirateSettings::default()
+        };
+        let low = rate / settings.factor as f64;
+        let kind = match reference {
+            Reference::Predicted(k) => k,
+            _ => Kind::LastValue,
+        };
+        let p = kind.build(
+            settings.order,
+            rls,
+            Form::Standard,
+            Adaptation::at_rate(low),
+            None,
+            low,
+        );
+        let mut nominal = NominalModel::phantom();
+        nominal.inertial = nominal.inertial.scaled(settings.mass_scale);
+        let mpc = Mpc::new(settings.mpc)?;
+        let n = settings.mpc.steps;
+        let leads = (1..=n).map(|k| settings.mpc.lead(k)).collect();
+        Ok(Controller {
+            predictor: Multirate::new(p, rate, &ms),
+            mpc,
+            nominal,
+            reference,
+            settings,
+            data: None,
+            started: false,
+            tau: [0.0; 3],
+            poi_pred: [0.0; 3],
+            tip: [0.0; 3],
+            status: 0,
+            leads,
+            horizon: vec![[0.0; 3]; n],
+        })
+    }
+
+    pub fn reference(&self) -> Reference {
+        self.reference
+    }
+
+    fn load_data(&mut self) -> Result<Arc<HeartData>, String> {
+        if let Some(d) = &self.data {
+            return Ok(d.clone());
+        }
+        let d = Arc::new(HeartData::read_csv(&self.settings.data_file).map_err(|e| e.to_string())?);
+        self.data = Some(d.clone());
+        Ok(d)
+    }
+
+    /// The recorded position at time t (linear between samples, held past the ends).
+    fn recorded(d: &HeartData, t: f64) -> [f64; 3] {
+        let x = (t - d.t[0]) * d.sample_rate;
+        let i = (x.floor().max(0.0) as usize).min(d.len() - 1);
+        let j = (i + 1).min(d.len() - 1);
+        let u = (x - i as f64).clamp(0.0, 1.0);
+        let (a, b) = (d.p[i], d.p[j]);
+        if a[0].is_nan() || b[0].is_nan() {
+            return if a[0].is_nan() { b } else { a };
+        }
+        [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]))
+    }
+
+    /// One control step at time t with the measured POI (mm, NaN for a dropout) and the
+    /// joint angles and velocities; sets `tau` and the diagnostics.
+    pub fn step(&mut self, t: f64, poi: [f64; 3], q: [f64; 3], qd: [f64; 3]) -> Result<(), String> {
+        self.predictor.observe(t, poi);
+        let have = poi[0].is_finite();
+        if have {
+            self.started = true;
+        }
+        match self.reference {
+            Reference::Exact => {
+                let d = self.load_data()?;
+                for (h, l) in self.horizon.iter_mut().zip(&self.leads) {
+                    *h = Self::recorded(&d, t + l);
+                }
+            }
+            Reference::None => {
+                let now = if have { poi } else { self.poi_pred };
+                self.horizon.iter_mut().for_each(|h| *h = now);
+            }
+            Reference::Predicted(_) => {
+                if self.predictor.has_output() {
+                    self.predictor.horizon_at(&self.leads, &mut self.horizon);
+                } else {
+                    let now = if have { poi } else { [0.0; 3] };
+                    self.horizon.iter_mut().for_each(|h| *h = now);
+                }
+            }
+        }
+        self.poi_pred = self.horizon[0];
+        let qv = Vector3::from(q);
+        let qdv = Vector3::from(qd);
+        let l = &self.nominal.inertial;
+        let tip = kinematics::forward(l.l1, l.l2, &qv);
+        let vel = kinematics::jacobian(l.l1, l.l2, &qv) * qdv;
+        self.tip = [tip[0] * 1e3, tip[1] * 1e3, tip[2] * 1e3];
+        let base = self.settings.base;
+        let r: [Vec<f64>; 3] = [0, 1, 2].map(|ax| {
+            self.horizon
+                .iter()
+                .map(|h| (h[ax] - base[ax]) * 1e-3)
+                .collect()
+        });
+        let Some(map) = torque_map(&self.nominal, &qv, &qdv) else {
+            // Singular pose: hold against gravity only.
+            let g = plant::dynamics::gravity(&self.nominal.inertial, self.nominal.gravity, &qv);
+            self.tau = [g[0], g[1], g[2]];
+            self.status = 3;
+            return Ok(());
+        };
+        let out = self.mpc.solve(&tip, &vel, &r, &map);
+        let tau = map.torque(&out.acc);
+        let m = self.settings.mpc.tau_max;
+        self.tau = [0, 1, 2].map(|j| tau[j].clamp(-m[j], m[j]));
+        self.status = out.status.code();
+        Ok(())
+    }
+}

@@ -1,0 +1,353 @@
+//! The predictor + MPC controller as an FMI 2.0 Co-Simulation model: the variable table
+//! and the adapter to [`Controller`]. The cdylib in `predictor-fmu/fmu/` exports it.
+
+use crate::controller::{Controller, ControllerSettings, Reference};
+use crate::mpc::Weights;
+use fmi2_export::per_component;
+use fmi2_export::variable::indexed_name as name;
+use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+/// The default record shipped in the FMU's resources (for the exact reference).
+pub const DEFAULT_DATA: &str = "heart_default.csv";
+
+/// The model: settings (parameters), inputs, and the controller once initialized.
+#[derive(Clone, Serialize, Deserialize)]
+pub struct ControllerFmu {
+    pub s: ControllerSettings,
+    pub reference: String,
+    pub data_file: String,
+    pub reliability: bool,
+    /// Reliability weights: error SD at lead 0 (mm) and its growth (mm/s).
+    pub sigma0_mm: f64,
+    pub slope_mm_s: f64,
+    /// Communication step the controller is built for, s.
+    pub step: f64,
+    pub poi: [f64; 3],
+    pub q: [f64; 3],
+    pub qd: [f64; 3],
+    resource_dir: Option<PathBuf>,
+    ctrl: Option<Controller>,
+}
+
+impl ControllerFmu {
+    fn out(&self) -> Option<&Controller> {
+        self.ctrl.as_ref()
+    }
+
+    fn track_error(&self) -> f64 {
+        self.out().map_or(0.0, |c| {
+            let e: f64 = (0..3)
+                .map(|a| (c.tip[a] + self.s.base[a] - self.poi[a]).powi(2))
+                .sum();
+            e.sqrt()
+        })
+    }
+}
+
+fn table() -> Vec<Variable<ControllerFmu>> {
+    type V = Variable<ControllerFmu>;
+    let d = ControllerSettings::default();
+    let mut t: Vec<V> = Vec::new();
+    per_component!(t, I, n => V::real_input(
+        name("poi", n), I as u32, "Measured POI position (data frame; NaN for a dropout)",
+        0.0, |m| m.poi[I], |m, v| m.poi[I] = v).unit("mm"));
+    per_component!(t, I, n => V::real_input(
+        name("q", n), 3 + I as u32, "Joint angle (from the encoders)",
+        0.0, |m| m.q[I], |m, v| m.q[I] = v).unit("rad"));
+    per_component!(t, I, n => V::real_input(
+        name("qd", n), 6 + I as u32, "Joint velocity",
+        0.0, |m| m.qd[I], |m, v| m.qd[I] = v).unit("rad/s"));
+    per_component!(t, I, n => V::real_output(
+        name("tau", n), 10 + I as u32, "Joint torque command (computed torque of the MPC's move, within tau_max)",
+        |m| m.out().map_or(0.0, |c| c.tau[I])).unit("N.m"));
+    per_component!(t, I, n => V::real_output(
+        name("poi_pred", n), 13 + I as u32, "The reference at the first MPC lead (predicted POI)",
+        |m| m.out().map_or(0.0, |c| c.poi_pred[I])).unit("mm"));
+    per_component!(t, I, n => V::real_output(
+        name("tip", n), 16 + I as u32, "Tip position from the joint angles (nominal kinematics, robot frame)",
+        |m| m.out().map_or(0.0, |c| c.tip[I])).unit("mm"));
+    t.push(
+        V::real_output(
+            "track_error",
+            19,
+            "|tip + base - poi|: the tracking error as measured",
+            |m| m.track_error(),
+        )
+        .unit("mm"),
+    );
+    t.push(V::integer_output(
+        "mpc_status",
+        20,
+        "0 unconstrained optimum, 1 torque limits active (QP), 2 QP failed (scaled move), 3 singular pose",
+        |m| m.out().map_or(0, |c| c.status),
+    ));
+    t.push(V::string_parameter(
+        "reference",
+        0,
+        "Reference source: rls-correlated, rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, exact, none",
+        "rls-correlated",
+        |m| &m.reference,
+        |m, v| m.reference = v.to_string(),
+    ));
+    t.push(V::string_parameter(
+        "data_file",
+        1,
+        "Record for the exact reference (t,x,y,z CSV); empty: the default record in resources/",
+        "",
+        |m| &m.data_file,
+        |m, v| m.data_file = v.to_string(),
+    ));
+    t.push(
+        V::integer_parameter(
+            "order",
+            100,
+            "RLS/NLMS order M",
+            d.order as i32,
+            |m| m.s.order as i32,
+            |m, v| m.s.order = v as usize,
+        )
+        .int_range(1, 100),
+    );
+    t.push(
+        V::integer_parameter(
+            "factor",
+            101,
+            "Predictor decimation factor (15: 133 Hz)",
+            d.factor as i32,
+            |m| m.s.factor as i32,
+            |m, v| m.s.factor = v as usize,
+        )
+        .int_range(1, 100),
+    );
+    t.push(
+        V::integer_parameter(
+            "aa_taps",
+            102,
+            "Anti-aliasing FIR length / factor",
+            d.aa_taps as i32,
+            |m| m.s.aa_taps as i32,
+            |m, v| m.s.aa_taps = v as usize,
+        )
+        .int_range(1, 16),
+    );
+    t.push(
+        V::integer_parameter(
+            "mpc_steps",
+            103,
+            "MPC horizon in intervals",
+            d.mpc.steps as i32,
+            |m| m.s.mpc.steps as i32,
+            |m, v| m.s.mpc.steps = v as usize,
+        )
+        .int_range(1, 200),
+    );
+    t.push(
+        V::real_parameter(
+            "lambda",
+            100,
+            "RLS forgetting factor",
+            d.lambda,
+            |m| m.s.lambda,
+            |m, v| m.s.lambda = v,
+        )
+        .range(0.9, 1.0),
+    );
+    t.push(
+        V::real_parameter(
+            "mpc_dt",
+            101,
+            "MPC prediction interval",
+            d.mpc.dt,
+            |m| m.s.mpc.dt,
+            |m, v| m.s.mpc.dt = v,
+        )
+        .unit("s")
+        .range(1e-4, 0.05),
+    );
+    t.push(
+        V::real_parameter(
+            "effort",
+            102,
+            "MPC weight on acceleration^2 (against m^2 of error)",
+            d.mpc.effort,
+            |m| m.s.mpc.effort,
+            |m, v| m.s.mpc.effort = v,
+        )
+        .range(0.0, 1.0),
+    );
+    t.push(
+        V::real_parameter(
+            "smooth",
+            103,
+            "MPC weight on acceleration increments^2",
+            d.mpc.smooth,
+            |m| m.s.mpc.smooth,
+            |m, v| m.s.mpc.smooth = v,
+        )
+        .range(0.0, 1.0),
+    );
+    t.push(V::boolean_parameter(
+        "reliability",
+        0,
+        "Weight the tracking cost by the inverse variance of the prediction error over lead time",
+        false,
+        |m| m.reliability,
+        |m, v| m.reliability = v,
+    ));
+    t.push(
+        V::real_parameter(
+            "sigma0",
+            104,
+            "Prediction error SD at lead 0 (reliability weights)",
+            0.2,
+            |m| m.sigma0_mm,
+            |m, v| m.sigma0_mm = v,
+        )
+        .unit("mm")
+        .range(1e-3, 10.0),
+    );
+    t.push(
+        V::real_parameter(
+            "slope",
+            105,
+            "Growth of the prediction error SD with lead time",
+            8.0,
+            |m| m.slope_mm_s,
+            |m, v| m.slope_mm_s = v,
+        )
+        .unit("mm/s")
+        .range(0.0, 1e3),
+    );
+    t.push(
+        V::real_parameter(
+            "mass_scale",
+            106,
+            "Nominal model masses and inertias / the plant's (mismatch)",
+            1.0,
+            |m| m.s.mass_scale,
+            |m, v| m.s.mass_scale = v,
+        )
+        .range(0.1, 10.0),
+    );
+    per_component!(t, I, n => V::real_parameter(
+        name("tau_max", n), 107 + I as u32, "Joint torque limit used as MPC constraint",
+        d.mpc.tau_max[I], |m| m.s.mpc.tau_max[I], |m, v| m.s.mpc.tau_max[I] = v).unit("N.m").range(1e-3, 10.0));
+    per_component!(t, I, n => V::real_parameter(
+        name("base", n), 110 + I as u32, "Robot frame origin (tip at q = 0) in the data frame",
+        0.0, |m| m.s.base[I], |m, v| m.s.base[I] = v).unit("mm").range(-1e3, 1e3));
+    t.push(
+        V::real_parameter(
+            "step",
+            113,
+            "Communication step the controller runs at",
+            0.0005,
+            |m| m.step,
+            |m, v| m.step = v,
+        )
+        .unit("s")
+        .range(1e-5, 0.1),
+    );
+    t
+}
+
+impl Model for ControllerFmu {
+    const MODEL_IDENTIFIER: &'static str = "armc_controller";
+    const MODEL_NAME: &'static str = "ARMC predictor + MPC controller";
+    const DESCRIPTION: &'static str = "Heart-motion predictor (RLS VAR and baselines, decimated) feeding a \
+        receding-horizon MPC on the computed-torque-linearized PHANToM, with joint torque limits as \
+        constraints (Clarabel).";
+    const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+    const DEFAULT_EXPERIMENT: DefaultExperiment = DefaultExperiment {
+        start_time: 0.0,
+        stop_time: 10.0,
+        step_size: 0.0005,
+    };
+
+    fn variables() -> &'static [Variable<Self>] {
+        static TABLE: OnceLock<Vec<Variable<ControllerFmu>>> = OnceLock::new();
+        TABLE.get_or_init(table)
+    }
+
+    fn new(ctx: &Context) -> Result<Self, String> {
+        Ok(ControllerFmu {
+            s: ControllerSettings::default(),
+            reference: String::new(),
+            data_file: String::new(),
+            reliability: false,
+            sigma0_mm: 0.2,
+            slope_mm_s: 8.0,
+            step: 0.0005,
+            poi: [0.0; 3],
+            q: [0.0; 3],
+            qd: [0.0; 3],
+            resource_dir: ctx.resource_dir.clone(),
+            ctrl: None,
+        })
+    }
+
+    fn initialize(&mut self, _start_time: f64, log: &dyn Log) -> Result<(), String> {
+        let mut s = self.s.clone();
+        s.reference = self.reference.clone();
+        Reference::parse(&s.reference)?;
+        s.data_file = if self.data_file.is_empty() {
+            self.resource_dir
+                .as_ref()
+                .map(|d| d.join(DEFAULT_DATA))
+                .unwrap_or_else(|| PathBuf::from(DEFAULT_DATA))
+        } else {
+            PathBuf::from(&self.data_file)
+        };
+        if self.reliability {
+            s.mpc.weights = Weights::Reliability {
+                sigma0: self.sigma0_mm * 1e-3,
+                slope: self.slope_mm_s * 1e-3,
+            };
+        }
+        let c = Controller::new(s, 1.0 / self.step)?;
+        log.event(&format!(
+            "controller: reference {}, MPC {} x {} s",
+            c.reference().name(),
+            self.s.mpc.steps,
+            self.s.mpc.dt
+        ));
+        self.ctrl = Some(c);
+        Ok(())
+    }
+
+    fn do_step(&mut self, t: f64, h: f64, _log: &dyn Log) -> Result<StepOutcome, String> {
+        if (h - self.step).abs() > 1e-9 * self.step {
+            return Err(format!(
+                "communication step {h} s differs from the parameter step = {} s the controller runs at",
+                self.step
+            ));
+        }
+        let c = self.ctrl.as_mut().ok_or("not initialized")?;
+        c.step(t, self.poi, self.q, self.qd)?;
+        Ok(StepOutcome::Complete)
+    }
+
+    fn resources() -> Vec<(String, Vec<u8>)> {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../models")
+            .join(DEFAULT_DATA);
+        match std::fs::read(&path) {
+            Ok(bytes) => vec![(DEFAULT_DATA.to_string(), bytes)],
+            Err(_) => Vec::new(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_passes_the_fmi_rules() {
+        if let Err(p) = fmi2_export::description::check::<ControllerFmu>() {
+            panic!("{p:#?}");
+        }
+    }
+}
