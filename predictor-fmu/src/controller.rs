@@ -95,7 +95,8 @@ pub struct Controller {
     predictor: Multirate<AnyPredictor>,
     mpc: Mpc,
     nominal: NominalModel,
-    /// Loaded on demand from `data_file` (not saved in FMU states).
+    /// Read at creation for the exact reference; not saved in FMU states, so read again
+    /// from `data_file` after a state is deserialized into a fresh instance.
     #[serde(skip)]
     data: Option<Arc<HeartData>>,
     started: bool,
@@ -139,7 +140,7 @@ impl Controller {
         let mpc = Mpc::new(settings.mpc)?;
         let n = settings.mpc.steps;
         let leads = (1..=n).map(|k| settings.mpc.lead(k)).collect();
-        Ok(Controller {
+        let mut c = Controller {
             predictor: Multirate::new(p, rate, &ms),
             mpc,
             nominal,
@@ -153,7 +154,12 @@ impl Controller {
             status: 0,
             leads,
             horizon: vec![[0.0; 3]; n],
-        })
+        };
+        if c.reference == Reference::Exact {
+            // Read the record now, not in the first step (it takes tens of ms).
+            c.load_data()?;
+        }
+        Ok(c)
     }
 
     pub fn reference(&self) -> Reference {
