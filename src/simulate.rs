@@ -36,6 +36,26 @@ pub struct SimulateArgs {
     /// Print JSON instead of a table
     #[arg(long)]
     pub json: bool,
+    /// Also sweep the predictor's downsampling factor in closed loop (rls-correlated),
+    /// e.g. 1,2,4,8,15,20,30,40; table and SVG in --out
+    #[arg(long)]
+    pub sweep_factor: Option<String>,
+    /// Also write Figure 8 (error magnitude over time with the POI's x superimposed,
+    /// exact and rls-correlated) to --out
+    #[arg(long)]
+    pub figure8: bool,
+    /// Output folder of the sweep and Figure 8
+    #[arg(long, default_value = "out/figures")]
+    pub out: PathBuf,
+}
+
+/// Options of one loop beyond the reference.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LoopOptions {
+    /// The controller's `factor` parameter (None: its default).
+    pub factor: Option<i32>,
+    /// Keep (t, |e| mm, poi x mm) of every step.
+    pub trace: bool,
 }
 
 /// One closed-loop run.
@@ -47,6 +67,7 @@ pub struct LoopResult {
     pub steps: usize,
     pub wall_s: f64,
     pub constrained_steps: usize,
+    pub trace: Vec<(f64, f64, f64)>,
 }
 
 struct Loaded {
@@ -85,6 +106,24 @@ pub fn run_loop(
     reference: &str,
     warmup: f64,
     duration: f64,
+) -> Result<LoopResult> {
+    let opt = LoopOptions::default();
+    run_loop_with(
+        plant_fmu, ctrl_fmu, data, data_path, reference, warmup, duration, opt,
+    )
+}
+
+/// As [`run_loop`], with options.
+#[allow(clippy::too_many_arguments)]
+pub fn run_loop_with(
+    plant_fmu: &Path,
+    ctrl_fmu: &Path,
+    data: &HeartData,
+    data_path: &Path,
+    reference: &str,
+    warmup: f64,
+    duration: f64,
+    opt: LoopOptions,
 ) -> Result<LoopResult> {
     let h = 1.0 / data.sample_rate;
     let mut plant = load(plant_fmu, "plant")?;
@@ -127,8 +166,13 @@ pub fn run_loop(
         .set_string(&[0, 1], &strings)
         .map_err(e("controller reference"))?;
     ctrl.inst
-        .set_real(&[113], &[h])
+        .set_real(&[vr(cmd, "step")?], &[h])
         .map_err(e("controller step"))?;
+    if let Some(f) = opt.factor {
+        ctrl.inst
+            .set_integer(&[vr(cmd, "factor")?], &[f])
+            .map_err(e("controller factor"))?;
+    }
     for (inst, what) in [(&mut plant.inst, "plant"), (&mut ctrl.inst, "controller")] {
         Common::exit_initialization_mode(inst).map_err(e(what))?;
     }
@@ -136,6 +180,7 @@ pub fn run_loop(
     let (mut sq, mut max, mut count, mut constrained) = (0.0, 0.0f64, 0usize, 0usize);
     let (mut q, mut qd, mut tip, mut tau) = ([0.0; 3], [0.0; 3], [0.0; 3], [0.0; 3]);
     let mut status = [0];
+    let mut trace = Vec::new();
     let start = Instant::now();
     for k in 0..steps {
         let t = k as f64 * h;
@@ -170,6 +215,9 @@ pub fn run_loop(
             if status[0] != 0 {
                 constrained += 1;
             }
+            if opt.trace {
+                trace.push((t + h, err.sqrt(), target[0]));
+            }
         }
     }
     Ok(LoopResult {
@@ -179,6 +227,7 @@ pub fn run_loop(
         steps,
         wall_s: start.elapsed().as_secs_f64(),
         constrained_steps: constrained,
+        trace,
     })
 }
 
@@ -207,6 +256,12 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         rows.push(run_loop(
             &plant, &ctrl, &data, &a.data, r, a.warmup, duration,
         )?);
+    }
+    if let Some(list) = &a.sweep_factor {
+        sweep(a, &plant, &ctrl, &data, duration, list)?;
+    }
+    if a.figure8 {
+        figure8(a, &plant, &ctrl, &data, duration)?;
     }
     if a.json {
         let v: Vec<serde_json::Value> = rows
@@ -244,5 +299,143 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             r.steps as f64 / data.sample_rate / r.wall_s
         );
     }
+    Ok(())
+}
+
+/// The closed-loop downsampling sweep (the paper's Figure 7 is measured in closed loop).
+fn sweep(
+    a: &SimulateArgs,
+    plant: &Path,
+    ctrl: &Path,
+    data: &HeartData,
+    duration: f64,
+    list: &str,
+) -> Result<()> {
+    use crate::report::{line_plot, Series, Table};
+    let factors: Vec<i32> = list
+        .split(',')
+        .map(|f| {
+            f.trim()
+                .parse::<i32>()
+                .with_context(|| format!("--sweep-factor: {f:?}"))
+        })
+        .collect::<Result<_>>()?;
+    let mut t = Table::new(
+        "Closed loop: RMS end-effector error (mm) against the predictor's downsampling factor (rls-correlated, order 25)",
+        &["factor", "rate_hz", "rms_mm", "max_mm"],
+    );
+    for f in factors {
+        if !(1..=100).contains(&f) {
+            bail!("--sweep-factor {f}: must be in [1, 100]");
+        }
+        let opt = LoopOptions {
+            factor: Some(f),
+            trace: false,
+        };
+        let r = run_loop_with(
+            plant,
+            ctrl,
+            data,
+            &a.data,
+            "rls-correlated",
+            a.warmup,
+            duration,
+            opt,
+        )?;
+        t.rows.push(vec![
+            f as f64,
+            data.sample_rate / f as f64,
+            r.rms_mm,
+            r.max_mm,
+        ]);
+    }
+    std::fs::create_dir_all(&a.out)?;
+    t.write_csv(&a.out.join("closed_loop_factor.csv"))?;
+    t.write_json(&a.out.join("closed_loop_factor.json"))?;
+    let pts = t
+        .column("factor")
+        .into_iter()
+        .zip(t.column("rms_mm"))
+        .collect();
+    line_plot(
+        &a.out.join("closed_loop_factor.svg"),
+        "Closed loop: error against downsampling factor",
+        "downsampling factor D",
+        "RMS end-effector error (mm)",
+        &[Series {
+            name: "rls-correlated".into(),
+            points: pts,
+            dotted: false,
+        }],
+    )?;
+    eprint!("{}", t.to_text());
+    Ok(())
+}
+
+/// Figure 8: error magnitude over time with the reference's x superimposed.
+fn figure8(
+    a: &SimulateArgs,
+    plant: &Path,
+    ctrl: &Path,
+    data: &HeartData,
+    duration: f64,
+) -> Result<()> {
+    use crate::report::{line_plot, Series, Table};
+    let opt = LoopOptions {
+        factor: None,
+        trace: true,
+    };
+    let mut t = Table::new(
+        "Figure 8: error magnitude (mm) over time and the POI's x (mm)",
+        &["t", "error_exact", "error_rls", "poi_x"],
+    );
+    let ex = run_loop_with(plant, ctrl, data, &a.data, "exact", a.warmup, duration, opt)?;
+    let rl = run_loop_with(
+        plant,
+        ctrl,
+        data,
+        &a.data,
+        "rls-correlated",
+        a.warmup,
+        duration,
+        opt,
+    )?;
+    let (t0, t1) = (20.0, 25.0);
+    let mut s = [Vec::new(), Vec::new(), Vec::new()];
+    for (e, r) in ex.trace.iter().zip(&rl.trace).step_by(4) {
+        if (t0..t1).contains(&e.0) {
+            t.rows.push(vec![e.0, e.1, r.1, e.2]);
+            s[0].push((e.0, e.1));
+            s[1].push((e.0, r.1));
+            s[2].push((e.0, e.2));
+        }
+    }
+    std::fs::create_dir_all(&a.out)?;
+    t.write_csv(&a.out.join("fig8.csv"))?;
+    let [se, sr, sx] = s;
+    line_plot(
+        &a.out.join("fig8.svg"),
+        "Figure 8: end-effector error magnitude and the POI's x",
+        "t (s)",
+        "mm",
+        &[
+            Series {
+                name: "POI x".into(),
+                points: sx,
+                dotted: false,
+            },
+            Series {
+                name: "|error|, rls-correlated".into(),
+                points: sr,
+                dotted: false,
+            },
+            Series {
+                name: "|error|, exact reference".into(),
+                points: se,
+                dotted: false,
+            },
+        ],
+    )?;
+    eprintln!("wrote {}/fig8.csv, fig8.svg", a.out.display());
     Ok(())
 }
