@@ -31,6 +31,7 @@ pub fn targets() -> Vec<FmuTarget> {
     vec![
         target::<plant::fmu::PhantomFmu>("phantom-plant-fmu"),
         target::<predictor::fmu::ControllerFmu>("armc-controller-fmu"),
+        target::<predictor::source_fmu::HeartSourceFmu>("armc-heart-fmu"),
     ]
 }
 

@@ -11,3 +11,4 @@ pub mod plant_sim;
 pub mod predict;
 pub mod report;
 pub mod simulate;
+pub mod ssp;

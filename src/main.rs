@@ -91,6 +91,15 @@ fn run(cli: Cli) -> Result<()> {
                     b.path.display()
                 );
             }
+            let ssp = out.join("armc_loop.ssp");
+            armc::ssp::write_ssp(&out, &ssp)?;
+            println!(
+                "{:<16} {:>10}  {:<38}  {}",
+                "armc_loop (SSP)",
+                "",
+                "",
+                ssp.display()
+            );
         }
         Cmd::Generate(a) => {
             let (n, beats) = generate::run(&a)?;

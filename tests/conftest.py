@@ -22,7 +22,7 @@ from fmpy import calloc, free
 ROOT = Path(__file__).resolve().parents[1]
 FMU_DIR = Path(os.environ.get("ARMC_FMU_DIR", ROOT / "target" / "fmu"))
 ARMC = Path(os.environ.get("ARMC_BIN", ROOT / "target" / "release" / "armc"))
-ALL_FMUS = ["phantom_plant", "armc_controller"]
+ALL_FMUS = ["phantom_plant", "armc_controller", "armc_heart"]
 
 
 def fmu_file(name):

@@ -13,3 +13,4 @@ pub mod mpc;
 pub mod multirate;
 pub mod predictor;
 pub mod rls;
+pub mod source_fmu;
