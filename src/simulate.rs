@@ -36,6 +36,10 @@ pub struct SimulateArgs {
     /// Print JSON instead of a table
     #[arg(long)]
     pub json: bool,
+    /// Set a controller parameter, NAME=VALUE (repeatable), e.g. reliability=true,
+    /// mpc_steps=40, mass_scale=1.2
+    #[arg(long = "param", value_name = "NAME=VALUE")]
+    pub params: Vec<String>,
     /// Also sweep the predictor's downsampling factor in closed loop (rls-correlated),
     /// e.g. 1,2,4,8,15,20,30,40; table and SVG in --out
     #[arg(long)]
@@ -50,12 +54,55 @@ pub struct SimulateArgs {
 }
 
 /// Options of one loop beyond the reference.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct LoopOptions {
     /// The controller's `factor` parameter (None: its default).
     pub factor: Option<i32>,
     /// Keep (t, |e| mm, poi x mm) of every step.
     pub trace: bool,
+    /// Controller parameters to set, (name, value as text).
+    pub params: Vec<(String, String)>,
+}
+
+/// Set a parameter of any base type by name, the value parsed as that type.
+fn set_param(
+    inst: &mut InstanceCS,
+    md: &fmi::fmi2::schema::Fmi2ModelDescription,
+    name: &str,
+    value: &str,
+) -> Result<()> {
+    use fmi::fmi2::schema::ScalarVariableElement as E;
+    let v = md
+        .model_variables
+        .variables
+        .iter()
+        .find(|v| v.name == name)
+        .ok_or_else(|| anyhow!("--param {name}: the controller has no such variable"))?;
+    let bad = |what: &str| anyhow!("--param {name}={value}: not {what}");
+    let vr = [v.value_reference];
+    let r = match &v.elem {
+        E::Real(_) => inst
+            .set_real(&vr, &[value.parse::<f64>().map_err(|_| bad("a number"))?])
+            .map(|_| ()),
+        E::Integer(_) | E::Enumeration => inst
+            .set_integer(&vr, &[value.parse::<i32>().map_err(|_| bad("an integer"))?])
+            .map(|_| ()),
+        E::Boolean(_) => {
+            let b = match value {
+                "true" | "1" => 1,
+                "false" | "0" => 0,
+                _ => return Err(bad("true or false")),
+            };
+            inst.set_boolean(&vr, &[b]).map(|_| ())
+        }
+        E::String => inst
+            .set_string(
+                &vr,
+                &[CString::new(value).map_err(|_| bad("a string without NUL"))?],
+            )
+            .map(|_| ()),
+    };
+    r.map_err(|e| anyhow!("--param {name}={value}: refused by the FMU ({e})"))
 }
 
 /// One closed-loop run.
@@ -173,6 +220,9 @@ pub fn run_loop_with(
             .set_integer(&[vr(cmd, "factor")?], &[f])
             .map_err(e("controller factor"))?;
     }
+    for (name, value) in &opt.params {
+        set_param(&mut ctrl.inst, cmd, name, value)?;
+    }
     for (inst, what) in [(&mut plant.inst, "plant"), (&mut ctrl.inst, "controller")] {
         Common::exit_initialization_mode(inst).map_err(e(what))?;
     }
@@ -249,12 +299,25 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     }
     let duration = a.duration.unwrap_or(data.duration());
     let mut rows = Vec::new();
+    let params = a
+        .params
+        .iter()
+        .map(|p| {
+            p.split_once('=')
+                .map(|(n, v)| (n.trim().to_string(), v.trim().to_string()))
+                .ok_or_else(|| anyhow!("--param {p:?}: expected NAME=VALUE"))
+        })
+        .collect::<Result<Vec<_>>>()?;
     for r in a.reference.split(',').map(str::trim) {
         predictor::controller::Reference::parse(r)
             .map_err(anyhow::Error::msg)
             .context("--reference")?;
-        rows.push(run_loop(
-            &plant, &ctrl, &data, &a.data, r, a.warmup, duration,
+        let opt = LoopOptions {
+            params: params.clone(),
+            ..LoopOptions::default()
+        };
+        rows.push(run_loop_with(
+            &plant, &ctrl, &data, &a.data, r, a.warmup, duration, opt,
         )?);
     }
     if let Some(list) = &a.sweep_factor {
@@ -330,7 +393,7 @@ fn sweep(
         }
         let opt = LoopOptions {
             factor: Some(f),
-            trace: false,
+            ..LoopOptions::default()
         };
         let r = run_loop_with(
             plant,
@@ -382,14 +445,23 @@ fn figure8(
 ) -> Result<()> {
     use crate::report::{line_plot, Series, Table};
     let opt = LoopOptions {
-        factor: None,
         trace: true,
+        ..LoopOptions::default()
     };
     let mut t = Table::new(
         "Figure 8: error magnitude (mm) over time and the POI's x (mm)",
         &["t", "error_exact", "error_rls", "poi_x"],
     );
-    let ex = run_loop_with(plant, ctrl, data, &a.data, "exact", a.warmup, duration, opt)?;
+    let ex = run_loop_with(
+        plant,
+        ctrl,
+        data,
+        &a.data,
+        "exact",
+        a.warmup,
+        duration,
+        opt.clone(),
+    )?;
     let rl = run_loop_with(
         plant,
         ctrl,

@@ -82,3 +82,14 @@ def test_fmpy_closed_loop_orders_and_matches_the_rust_master(record, tmp_path):
     )
     for r in rust["results"]:
         assert r["rms_mm"] == pytest.approx(fmpy[r["reference"]], rel=1e-12), r
+
+
+def test_simulate_sets_controller_parameters_and_refuses_bad_ones():
+    base = [str(ARMC), "simulate", "--json", "--duration", "5", "--reference", "rls-correlated"]
+    run = lambda *extra: subprocess.run(base + list(extra), capture_output=True, text=True)  # noqa: E731
+    plain = json.loads(run().stdout)["results"][0]["rms_mm"]
+    weighted = json.loads(run("--param", "reliability=true").stdout)["results"][0]["rms_mm"]
+    assert weighted != plain  # the parameter reached the controller
+    for bad in ("nonsense=1", "lambda=7", "reliability=maybe", "oops"):
+        r = run("--param", bad)
+        assert r.returncode != 0 and "--param" in r.stderr, (bad, r.stderr)
