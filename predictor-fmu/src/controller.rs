@@ -175,19 +175,6 @@ impl Controller {
         Ok(d)
     }
 
-    /// The recorded position at time t (linear between samples, held past the ends).
-    fn recorded(d: &HeartData, t: f64) -> [f64; 3] {
-        let x = (t - d.t[0]) * d.sample_rate;
-        let i = (x.floor().max(0.0) as usize).min(d.len() - 1);
-        let j = (i + 1).min(d.len() - 1);
-        let u = (x - i as f64).clamp(0.0, 1.0);
-        let (a, b) = (d.p[i], d.p[j]);
-        if a[0].is_nan() || b[0].is_nan() {
-            return if a[0].is_nan() { b } else { a };
-        }
-        [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]))
-    }
-
     /// One control step at time t with the measured POI (mm, NaN for a dropout) and the
     /// joint angles and velocities; sets `tau` and the diagnostics.
     pub fn step(&mut self, t: f64, poi: [f64; 3], q: [f64; 3], qd: [f64; 3]) -> Result<(), String> {
@@ -199,8 +186,12 @@ impl Controller {
         match self.reference {
             Reference::Exact => {
                 let d = self.load_data()?;
+                let mut last = self.poi_pred;
                 for (h, l) in self.horizon.iter_mut().zip(&self.leads) {
-                    *h = Self::recorded(&d, t + l);
+                    let v = d.at(t + l);
+                    // Through a dropout in the record, hold the last good point.
+                    *h = if v[0].is_finite() { v } else { last };
+                    last = *h;
                 }
             }
             Reference::None => {

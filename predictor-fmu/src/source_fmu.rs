@@ -30,21 +30,6 @@ impl HeartSourceFmu {
         self.data = Some(d.clone());
         Ok(d)
     }
-
-    /// The record at time t: linear between samples, held past the ends; NaN where
-    /// the sensor dropped out.
-    fn at(d: &HeartData, t: f64) -> [f64; 3] {
-        let x = (t - d.t[0]) * d.sample_rate;
-        let i = (x.floor().max(0.0) as usize).min(d.len() - 1);
-        let j = (i + 1).min(d.len() - 1);
-        let u = (x - i as f64).clamp(0.0, 1.0);
-        let (a, b) = (d.p[i], d.p[j]);
-        // Exactly on a sample: that sample (no rounding through the interpolation).
-        if u < 1e-9 {
-            return a;
-        }
-        [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]))
-    }
 }
 
 fn table() -> Vec<Variable<HeartSourceFmu>> {
@@ -100,7 +85,7 @@ impl Model for HeartSourceFmu {
         };
         self.data = None;
         let d = self.data()?;
-        self.poi = Self::at(&d, start_time);
+        self.poi = d.at(start_time);
         log.event(&format!(
             "playing {} ({} samples)",
             self.path.display(),
@@ -111,7 +96,7 @@ impl Model for HeartSourceFmu {
 
     fn do_step(&mut self, t: f64, h: f64, _log: &dyn Log) -> Result<StepOutcome, String> {
         let d = self.data()?;
-        self.poi = Self::at(&d, t + h);
+        self.poi = d.at(t + h);
         Ok(StepOutcome::Complete)
     }
 

@@ -80,6 +80,20 @@ impl HeartData {
         self.t.is_empty()
     }
 
+    /// The record at time `t`: a sample when `t` falls on one, linear between samples,
+    /// held past the ends; NaN where a neighbouring sample is a dropout.
+    pub fn at(&self, t: f64) -> [f64; 3] {
+        let x = (t - self.t[0]) * self.sample_rate;
+        let i = (x.floor().max(0.0) as usize).min(self.len() - 1);
+        let j = (i + 1).min(self.len() - 1);
+        let u = (x - i as f64).clamp(0.0, 1.0);
+        let (a, b) = (self.p[i], self.p[j]);
+        if u < 1e-9 {
+            return a;
+        }
+        [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]))
+    }
+
     /// Duration covered, s.
     pub fn duration(&self) -> f64 {
         self.t[self.t.len() - 1] - self.t[0]
