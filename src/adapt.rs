@@ -91,7 +91,14 @@ pub fn run(a: &AdaptArgs) -> Result<()> {
     let low = 2000.0 / c.factor as f64;
     let make = |k: Kind| {
         move |rate: f64| {
-            k.make_adaptive(a.order, settings, Form::Standard, c.adaptation(rate), rate)
+            Box::new(k.build(
+                a.order,
+                settings,
+                Form::Standard,
+                c.adaptation(rate),
+                None,
+                rate,
+            )) as Box<dyn predictor::predictor::Predictor>
         }
     };
     std::fs::create_dir_all(&a.out)?;

@@ -181,7 +181,7 @@ impl PredictorArgs {
             data,
             &|rate| {
                 let b = beats.as_deref().map(|b| (b, t0));
-                kind.make_full(order, settings, form, self.adaptation(rate), b, rate)
+                Box::new(kind.build(order, settings, form, self.adaptation(rate), b, rate))
             },
             &spec,
         ))

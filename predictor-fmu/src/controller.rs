@@ -99,7 +99,6 @@ pub struct Controller {
     /// from `data_file` after a state is deserialized into a fresh instance.
     #[serde(skip)]
     data: Option<Arc<HeartData>>,
-    started: bool,
     // Outputs of the last step.
     pub tau: [f64; 3],
     pub poi_pred: [f64; 3],
@@ -107,6 +106,8 @@ pub struct Controller {
     pub status: i32,
     leads: Vec<f64>,
     horizon: Vec<[f64; 3]>,
+    /// The MPC reference per axis in the robot frame, m (reused every step).
+    refs: [Vec<f64>; 3],
 }
 
 impl Controller {
@@ -147,13 +148,13 @@ impl Controller {
             reference,
             settings,
             data: None,
-            started: false,
             tau: [0.0; 3],
             poi_pred: [0.0; 3],
             tip: [0.0; 3],
             status: 0,
             leads,
             horizon: vec![[0.0; 3]; n],
+            refs: [vec![0.0; n], vec![0.0; n], vec![0.0; n]],
         };
         if c.reference == Reference::Exact {
             // Read the record now, not in the first step (it takes tens of ms).
@@ -180,9 +181,6 @@ impl Controller {
     pub fn step(&mut self, t: f64, poi: [f64; 3], q: [f64; 3], qd: [f64; 3]) -> Result<(), String> {
         self.predictor.observe(t, poi);
         let have = poi[0].is_finite();
-        if have {
-            self.started = true;
-        }
         match self.reference {
             Reference::Exact => {
                 let d = self.load_data()?;
@@ -215,12 +213,11 @@ impl Controller {
         let vel = kinematics::jacobian(l.l1, l.l2, &qv) * qdv;
         self.tip = [tip[0] * 1e3, tip[1] * 1e3, tip[2] * 1e3];
         let base = self.settings.base;
-        let r: [Vec<f64>; 3] = [0, 1, 2].map(|ax| {
-            self.horizon
-                .iter()
-                .map(|h| (h[ax] - base[ax]) * 1e-3)
-                .collect()
-        });
+        for (ax, r) in self.refs.iter_mut().enumerate() {
+            for (rk, h) in r.iter_mut().zip(&self.horizon) {
+                *rk = (h[ax] - base[ax]) * 1e-3;
+            }
+        }
         let Some(map) = torque_map(&self.nominal, &qv, &qdv) else {
             // Singular pose: hold against gravity only.
             let g = plant::dynamics::gravity(&self.nominal.inertial, self.nominal.gravity, &qv);
@@ -228,7 +225,7 @@ impl Controller {
             self.status = 3;
             return Ok(());
         };
-        let out = self.mpc.solve(&tip, &vel, &r, &map);
+        let out = self.mpc.solve(&tip, &vel, &self.refs, &map);
         let tau = map.torque(&out.acc);
         let m = self.settings.mpc.tau_max;
         self.tau = [0, 1, 2].map(|j| tau[j].clamp(-m[j], m[j]));

@@ -686,47 +686,19 @@ impl Kind {
     /// A predictor of this kind. `order` is M (the RLS and NLMS memory), `rate` the
     /// sample rate it runs at (Hz).
     pub fn make(self, order: usize, settings: RlsSettings, rate: f64) -> Box<dyn Predictor> {
-        self.make_with(order, settings, Form::Standard, rate)
+        Box::new(self.build(
+            order,
+            settings,
+            Form::Standard,
+            Adaptation::at_rate(rate),
+            None,
+            rate,
+        ))
     }
 
-    /// As [`Kind::make`], choosing the RLS form (standard or inverse QR).
-    pub fn make_with(
-        self,
-        order: usize,
-        settings: RlsSettings,
-        form: Form,
-        rate: f64,
-    ) -> Box<dyn Predictor> {
-        self.make_adaptive(order, settings, form, Adaptation::at_rate(rate), rate)
-    }
-
-    /// As [`Kind::make_with`], with the change-detection settings of `rls-adaptive`.
-    pub fn make_adaptive(
-        self,
-        order: usize,
-        settings: RlsSettings,
-        form: Form,
-        adaptation: Adaptation,
-        rate: f64,
-    ) -> Box<dyn Predictor> {
-        self.make_full(order, settings, form, adaptation, None, rate)
-    }
-
-    /// Everything: `beats` = (beat onsets in s, time of the first sample) synchronizes
-    /// `previous-cycle` by beat marks instead of estimating the period.
-    pub fn make_full(
-        self,
-        order: usize,
-        settings: RlsSettings,
-        form: Form,
-        adaptation: Adaptation,
-        beats: Option<(&[f64], f64)>,
-        rate: f64,
-    ) -> Box<dyn Predictor> {
-        Box::new(self.build(order, settings, form, adaptation, beats, rate))
-    }
-
-    /// As [`Kind::make_full`], as a serializable value.
+    /// A predictor of this kind with every choice: the RLS form, the change detection of
+    /// `rls-adaptive`, and `beats` = (beat onsets in s, time of the first sample) to
+    /// synchronize `previous-cycle` by beat marks instead of estimating the period.
     pub fn build(
         self,
         order: usize,
