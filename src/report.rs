@@ -43,6 +43,8 @@ impl Table {
             for (v, w) in r.iter().zip(&w) {
                 let t = if v.fract() == 0.0 && v.abs() < 1e6 {
                     format!("{v}")
+                } else if *v != 0.0 && v.abs() < 1e-3 {
+                    format!("{v:.2e}")
                 } else {
                     format!("{v:.4}")
                 };
@@ -173,6 +175,111 @@ pub fn line_plot(
         .border_style(BLACK)
         .draw()
         .map_err(e)?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// One bar of a bar chart: a label, a value and an optional error bar (low, high).
+pub struct Bar {
+    pub label: String,
+    pub value: f64,
+    pub interval: Option<(f64, f64)>,
+}
+
+/// A bar chart as SVG, with dashed horizontal marks (e.g. a paper's figure or a
+/// clinical target) so a table's rows can be compared at a glance.
+pub fn bar_plot(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    bars: &[Bar],
+    marks: &[(String, f64)],
+) -> Result<()> {
+    let top = bars
+        .iter()
+        .map(|b| b.interval.map_or(b.value, |i| i.1.max(b.value)))
+        .chain(marks.iter().map(|m| m.1))
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max)
+        * 1.12;
+    let top = if top > 0.0 { top } else { 1.0 };
+    let n = bars.len().max(1);
+    let root = SVGBackend::new(path, (800, 480)).into_drawing_area();
+    let e = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("plot {}: {e:?}", path.display());
+    root.fill(&WHITE).map_err(e)?;
+    let labels: Vec<String> = bars.iter().map(|b| b.label.clone()).collect();
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0.0f64..top)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(n)
+        .x_label_formatter(&|x| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 {
+                labels.get(i as usize).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(y_label)
+        .draw()
+        .map_err(e)?;
+    let fill = Palette99::pick(0).to_rgba();
+    chart
+        .draw_series(bars.iter().enumerate().map(|(i, b)| {
+            let x = i as f64;
+            Rectangle::new([(x - 0.35, 0.0), (x + 0.35, b.value)], fill.filled())
+        }))
+        .map_err(e)?;
+    for (i, b) in bars.iter().enumerate() {
+        if let Some((lo, hi)) = b.interval {
+            let x = i as f64;
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(x, lo), (x, hi)],
+                    BLACK.stroke_width(2),
+                )))
+                .map_err(e)?;
+        }
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("{:.3}", b.value),
+                (i as f64 - 0.2, b.value + 0.045 * top),
+                ("sans-serif", 14),
+            )))
+            .map_err(e)?;
+    }
+    for (j, (name, y)) in marks.iter().enumerate() {
+        let color = Palette99::pick(j + 1).to_rgba();
+        let y = *y;
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(-0.5, y), (n as f64 - 0.5, y)],
+                8,
+                6,
+                color.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(name.clone())
+            .legend(move |(x, yy)| {
+                PathElement::new(vec![(x, yy), (x + 20, yy)], color.stroke_width(2))
+            });
+    }
+    if !marks.is_empty() {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+    }
     root.present().map_err(e)?;
     Ok(())
 }

@@ -48,7 +48,16 @@ pub struct SimulateArgs {
     /// exact and rls-correlated) to --out
     #[arg(long)]
     pub figure8: bool,
-    /// Output folder of the sweep and Figure 8
+    /// Every reference against one controller parameter, NAME=v1,v2,... (e.g.
+    /// effort=1e-11,1e-9,1e-8,4.5e-8,1e-7); table and SVG in --out
+    #[arg(long)]
+    pub sweep_param: Option<String>,
+    /// Table I over this many generated records (seeds 1..N, the generator's defaults,
+    /// 60 s) instead of --data: mean and 95% confidence interval per reference, as the
+    /// paper ran its simulations ten times. Range [2, 100]
+    #[arg(long)]
+    pub seeds: Option<usize>,
+    /// Output folder of Table I (table1.csv, table1.svg), the sweeps and Figure 8
     #[arg(long, default_value = "out/figures")]
     pub out: PathBuf,
 }
@@ -281,15 +290,109 @@ pub fn run_loop_with(
     })
 }
 
-pub fn run(a: &SimulateArgs) -> Result<()> {
-    let data = HeartData::read_csv(&a.data)?;
-    if (data.sample_rate - 2000.0).abs() > 1e-6 {
-        bail!(
-            "{}: the closed loop runs at 2 kHz; this record is at {} Hz",
-            a.data.display(),
-            data.sample_rate
-        );
+/// Parse `--param NAME=VALUE` items.
+fn parse_params(items: &[String]) -> Result<Vec<(String, String)>> {
+    items
+        .iter()
+        .map(|p| {
+            p.split_once('=')
+                .map(|(n, v)| (n.trim().to_string(), v.trim().to_string()))
+                .ok_or_else(|| anyhow!("--param {p:?}: expected NAME=VALUE"))
+        })
+        .collect()
+}
+
+/// Two-sided 95% quantile of Student's t with `df` degrees of freedom (for the
+/// confidence interval of a mean over a few seeds, as the paper's Table I gives).
+pub fn t95(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::NAN,
+        1..=30 => T[df - 1],
+        _ => 1.96,
     }
+}
+
+/// Mean and 95% confidence half-width of a sample.
+pub fn mean_ci(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    if x.len() < 2 {
+        return (m, f64::NAN);
+    }
+    let var = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0);
+    (m, t95(x.len() - 1) * (var / n).sqrt())
+}
+
+/// One record the loop runs on: the data and the file the controller's exact
+/// reference reads.
+struct Record {
+    data: HeartData,
+    path: PathBuf,
+}
+
+fn records(a: &SimulateArgs) -> Result<Vec<Record>> {
+    let check = |data: HeartData, path: PathBuf| -> Result<Record> {
+        if (data.sample_rate - 2000.0).abs() > 1e-6 {
+            bail!(
+                "{}: the closed loop runs at 2 kHz; this record is at {} Hz",
+                path.display(),
+                data.sample_rate
+            );
+        }
+        Ok(Record { data, path })
+    };
+    let Some(n) = a.seeds else {
+        return Ok(vec![check(HeartData::read_csv(&a.data)?, a.data.clone())?]);
+    };
+    if !(2..=100).contains(&n) {
+        bail!("--seeds {n}: must be in [2, 100]");
+    }
+    let dir = a.out.join("records");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    (1..=n as u64)
+        .map(|seed| {
+            let p = predictor::heart::generate::HeartParams {
+                seed,
+                ..Default::default()
+            };
+            let g = predictor::heart::generate::generate(&p).map_err(anyhow::Error::msg)?;
+            let path = dir.join(format!("heart_seed{seed}.csv"));
+            let mut f = std::io::BufWriter::new(
+                std::fs::File::create(&path)
+                    .with_context(|| format!("creating {}", path.display()))?,
+            );
+            g.data.write_csv(&mut f)?;
+            drop(f);
+            check(g.data, path)
+        })
+        .collect()
+}
+
+/// Table I as the paper reports it: a closing mark at its simulated exact-reference
+/// figure and the clinical target.
+fn table1_plot(path: &Path, title: &str, bars: Vec<crate::report::Bar>) -> Result<()> {
+    crate::report::bar_plot(
+        path,
+        title,
+        "RMS end-effector error (mm)",
+        &bars,
+        &[
+            ("paper, exact reference (sim.) 0.283 mm".into(), 0.283),
+            ("clinical target 0.25 mm".into(), 0.25),
+        ],
+    )
+}
+
+pub fn run(a: &SimulateArgs) -> Result<()> {
+    if a.seeds.is_some() && (a.sweep_factor.is_some() || a.sweep_param.is_some() || a.figure8) {
+        bail!("--seeds runs Table I only; sweeps and Figure 8 run on --data");
+    }
+    let recs = records(a)?;
     let plant = crate::fmus::fmu_path("phantom_plant");
     let ctrl = crate::fmus::fmu_path("armc_controller");
     if !plant.exists() || !ctrl.exists() {
@@ -297,71 +400,250 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         crate::fmus::build_libraries(&t)?;
         crate::fmus::bundle(&t, &crate::fmus::default_fmu_dir())?;
     }
-    let duration = a.duration.unwrap_or(data.duration());
-    let mut rows = Vec::new();
-    let params = a
-        .params
-        .iter()
-        .map(|p| {
-            p.split_once('=')
-                .map(|(n, v)| (n.trim().to_string(), v.trim().to_string()))
-                .ok_or_else(|| anyhow!("--param {p:?}: expected NAME=VALUE"))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    for r in a.reference.split(',').map(str::trim) {
+    let duration = a.duration.unwrap_or(recs[0].data.duration());
+    let params = parse_params(&a.params)?;
+    let refs: Vec<&str> = a.reference.split(',').map(str::trim).collect();
+    for r in &refs {
         predictor::controller::Reference::parse(r)
             .map_err(anyhow::Error::msg)
             .context("--reference")?;
-        let opt = LoopOptions {
-            params: params.clone(),
-            ..LoopOptions::default()
-        };
-        rows.push(run_loop_with(
-            &plant, &ctrl, &data, &a.data, r, a.warmup, duration, opt,
-        )?);
     }
+    // rows[reference][record]
+    let mut rows: Vec<Vec<LoopResult>> = Vec::new();
+    for r in &refs {
+        let mut per = Vec::new();
+        for rec in &recs {
+            let opt = LoopOptions {
+                params: params.clone(),
+                ..LoopOptions::default()
+            };
+            per.push(run_loop_with(
+                &plant, &ctrl, &rec.data, &rec.path, r, a.warmup, duration, opt,
+            )?);
+        }
+        rows.push(per);
+    }
+    let data = &recs[0].data;
     if let Some(list) = &a.sweep_factor {
-        sweep(a, &plant, &ctrl, &data, duration, list)?;
+        sweep(a, &plant, &ctrl, data, duration, list, &params)?;
+    }
+    if let Some(spec) = &a.sweep_param {
+        sweep_param(a, &plant, &ctrl, data, duration, spec, &refs, &params)?;
     }
     if a.figure8 {
-        figure8(a, &plant, &ctrl, &data, duration)?;
+        figure8(a, &plant, &ctrl, data, duration, &params)?;
     }
+    let rate = data.sample_rate;
+    let summary = |per: &[LoopResult]| {
+        let rms: Vec<f64> = per.iter().map(|r| r.rms_mm).collect();
+        let max = per.iter().map(|r| r.max_mm).fold(0.0, f64::max);
+        let steps: usize = per.iter().map(|r| r.steps).sum();
+        let wall: f64 = per.iter().map(|r| r.wall_s).sum();
+        let cons: usize = per.iter().map(|r| r.constrained_steps).sum();
+        (
+            rms,
+            max,
+            steps as f64 / rate / wall,
+            cons as f64 / steps.max(1) as f64,
+        )
+    };
+    // The table and plot, in --out.
+    use crate::report::{Bar, Table};
+    let seeded = a.seeds.is_some();
+    let mut table = Table::new(
+        "Table I: RMS end-effector error (mm) per reference source",
+        &["rms_mm", "ci95_mm", "max_mm"],
+    );
+    let mut bars = Vec::new();
+    for (r, per) in refs.iter().zip(&rows) {
+        let (rms, max, _, _) = summary(per);
+        let (m, ci) = mean_ci(&rms);
+        table.rows.push(vec![m, ci, max]);
+        bars.push(Bar {
+            label: r.to_string(),
+            value: m,
+            interval: seeded.then_some((m - ci, m + ci)),
+        });
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let what = match a.seeds {
+        Some(n) => format!("{n} seeded records"),
+        None => a.data.display().to_string(),
+    };
+    let mut csv = String::from("reference,rms_mm,ci95_mm,max_mm\n");
+    for (r, row) in refs.iter().zip(&table.rows) {
+        csv += &format!("{r},{},{},{}\n", row[0], row[1], row[2]);
+    }
+    let csv_path = a.out.join("table1.csv");
+    std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
+    let svg = a.out.join("table1.svg");
+    table1_plot(
+        &svg,
+        &format!(
+            "Table I: closed loop, {what}, {duration:.0} s, after {} s",
+            a.warmup
+        ),
+        bars,
+    )?;
+    eprintln!("wrote {}, {}", csv_path.display(), svg.display());
     if a.json {
-        let v: Vec<serde_json::Value> = rows
+        let v: Vec<serde_json::Value> = refs
             .iter()
-            .map(|r| {
-                serde_json::json!({"reference": r.reference, "rms_mm": r.rms_mm, "max_mm": r.max_mm,
-                    "steps": r.steps, "wall_s": r.wall_s, "realtime_factor": r.steps as f64 / data.sample_rate / r.wall_s,
-                    "constrained_fraction": r.constrained_steps as f64 / r.steps.max(1) as f64})
+            .zip(&rows)
+            .map(|(r, per)| {
+                let (rms, max, rtf, cons) = summary(per);
+                let (m, ci) = mean_ci(&rms);
+                let mut o = serde_json::json!({"reference": r, "rms_mm": m, "max_mm": max,
+                    "steps": per[0].steps, "wall_s": per.iter().map(|p| p.wall_s).sum::<f64>(),
+                    "realtime_factor": rtf, "constrained_fraction": cons});
+                if seeded {
+                    o["rms_mm_ci95"] = serde_json::json!(ci);
+                    o["rms_mm_per_seed"] = serde_json::json!(rms);
+                }
+                o
             })
             .collect();
+        let data_name = match a.seeds {
+            Some(_) => serde_json::Value::Null,
+            None => serde_json::json!(a.data.display().to_string()),
+        };
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
-            "data": a.data.display().to_string(), "duration_s": duration, "warmup_s": a.warmup, "results": v}))?
+            "data": data_name, "seeds": a.seeds, "duration_s": duration, "warmup_s": a.warmup,
+            "results": v}))?
         );
         return Ok(());
     }
     println!(
-        "Closed loop, {} ({:.0} s at 2 kHz, error after {} s): end-effector error |p_ee - poi|, mm",
-        a.data.display(),
-        duration,
+        "Table I. Closed loop, {what} ({duration:.0} s at 2 kHz, error after {} s): end-effector error |p_ee - poi|, mm",
         a.warmup
     );
-    println!(
-        "{:<16} {:>9} {:>9} {:>14} {:>12}",
-        "reference", "RMS", "max", "limits active", "sim s/wall s"
-    );
-    for r in &rows {
+    if seeded {
         println!(
-            "{:<16} {:>9.4} {:>9.4} {:>13.1}% {:>12.1}",
-            r.reference,
-            r.rms_mm,
-            r.max_mm,
-            100.0 * r.constrained_steps as f64 / r.steps.max(1) as f64,
-            r.steps as f64 / data.sample_rate / r.wall_s
+            "{:<16} {:>9} {:>9} {:>9} {:>14} {:>12}",
+            "reference", "RMS mean", "95% CI", "max", "limits active", "sim s/wall s"
+        );
+    } else {
+        println!(
+            "{:<16} {:>9} {:>9} {:>14} {:>12}",
+            "reference", "RMS", "max", "limits active", "sim s/wall s"
         );
     }
+    for (r, per) in refs.iter().zip(&rows) {
+        let (rms, max, rtf, cons) = summary(per);
+        let (m, ci) = mean_ci(&rms);
+        if seeded {
+            println!(
+                "{:<16} {:>9.4} {:>9.4} {:>9.4} {:>13.1}% {:>12.1}",
+                r,
+                m,
+                ci,
+                max,
+                100.0 * cons,
+                rtf
+            );
+        } else {
+            println!(
+                "{:<16} {:>9.4} {:>9.4} {:>13.1}% {:>12.1}",
+                r,
+                m,
+                max,
+                100.0 * cons,
+                rtf
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Every reference against one controller parameter: `NAME=v1,v2,...` (e.g. how much
+/// prediction buys as the loop gets slower, `effort=1e-11,1e-9,1e-8,4.5e-8,1e-7`).
+#[allow(clippy::too_many_arguments)]
+fn sweep_param(
+    a: &SimulateArgs,
+    plant: &Path,
+    ctrl: &Path,
+    data: &HeartData,
+    duration: f64,
+    spec: &str,
+    refs: &[&str],
+    params: &[(String, String)],
+) -> Result<()> {
+    use crate::report::{line_plot, Series, Table};
+    let (name, list) = spec
+        .split_once('=')
+        .ok_or_else(|| anyhow!("--sweep-param {spec:?}: expected NAME=v1,v2,..."))?;
+    let name = name.trim();
+    let values: Vec<(String, f64)> = list
+        .split(',')
+        .map(|v| {
+            let v = v.trim();
+            v.parse::<f64>()
+                .map(|x| (v.to_string(), x))
+                .map_err(|_| anyhow!("--sweep-param {name}: {v:?} is not a number"))
+        })
+        .collect::<Result<_>>()?;
+    let mut cols = vec![name.to_string()];
+    cols.extend(refs.iter().map(|r| format!("{r}_rms_mm")));
+    let colrefs: Vec<&str> = cols.iter().map(String::as_str).collect();
+    let mut t = Table::new(
+        &format!("Closed loop: RMS end-effector error (mm) against {name}"),
+        &colrefs,
+    );
+    for (text, x) in &values {
+        let mut row = vec![*x];
+        for r in refs {
+            let mut p = params.to_vec();
+            p.retain(|(n, _)| n != name);
+            p.push((name.to_string(), text.clone()));
+            let opt = LoopOptions {
+                params: p,
+                ..LoopOptions::default()
+            };
+            row.push(run_loop_with(plant, ctrl, data, &a.data, r, a.warmup, duration, opt)?.rms_mm);
+        }
+        t.rows.push(row);
+    }
+    std::fs::create_dir_all(&a.out)?;
+    let stem = format!("closed_loop_{name}");
+    t.write_csv(&a.out.join(format!("{stem}.csv")))?;
+    let log = values.iter().all(|v| v.1 > 0.0) && {
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(v.1), h.max(v.1)));
+        hi / lo > 100.0
+    };
+    let xs: Vec<f64> = values
+        .iter()
+        .map(|v| if log { v.1.log10() } else { v.1 })
+        .collect();
+    let series: Vec<Series> = refs
+        .iter()
+        .enumerate()
+        .map(|(i, r)| Series {
+            name: r.to_string(),
+            points: xs
+                .iter()
+                .zip(t.column(&cols[i + 1]))
+                .map(|(x, y)| (*x, y))
+                .collect(),
+            dotted: false,
+        })
+        .collect();
+    line_plot(
+        &a.out.join(format!("{stem}.svg")),
+        &format!("Closed loop: error against {name}"),
+        &if log {
+            format!("log10 {name}")
+        } else {
+            name.to_string()
+        },
+        "RMS end-effector error (mm)",
+        &series,
+    )?;
+    eprint!("{}", t.to_text());
+    eprintln!("wrote {}/{stem}.csv, {stem}.svg", a.out.display());
     Ok(())
 }
 
@@ -373,6 +655,7 @@ fn sweep(
     data: &HeartData,
     duration: f64,
     list: &str,
+    params: &[(String, String)],
 ) -> Result<()> {
     use crate::report::{line_plot, Series, Table};
     let factors: Vec<i32> = list
@@ -393,6 +676,7 @@ fn sweep(
         }
         let opt = LoopOptions {
             factor: Some(f),
+            params: params.to_vec(),
             ..LoopOptions::default()
         };
         let r = run_loop_with(
@@ -442,10 +726,12 @@ fn figure8(
     ctrl: &Path,
     data: &HeartData,
     duration: f64,
+    params: &[(String, String)],
 ) -> Result<()> {
     use crate::report::{line_plot, Series, Table};
     let opt = LoopOptions {
         trace: true,
+        params: params.to_vec(),
         ..LoopOptions::default()
     };
     let mut t = Table::new(

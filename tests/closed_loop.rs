@@ -1,7 +1,7 @@
 //! The closed loop through both bundled FMUs (fmi crate master): the ordering the
 //! physics implies on the default record. Needs `cargo run --release -- bundle`.
 
-use armc::simulate::run_loop;
+use armc::simulate::{run_loop, run_loop_with, LoopOptions};
 use predictor::heart::HeartData;
 use std::path::PathBuf;
 
@@ -18,12 +18,18 @@ fn exact_reference_beats_prediction_beats_none() {
     );
     let run = |r: &str| run_loop(&plant, &ctrl, &data, &data_path, r, 4.0, 10.0).unwrap();
     let (exact, rls, none) = (run("exact"), run("rls-correlated"), run("none"));
-    // Measured (10 s, after 4 s): exact 0.120, rls-correlated 0.217, none 0.280 mm.
-    // The exact reference sits at the sensor-noise floor (0.07 mm per axis: 0.12 mm).
-    assert!(exact.rms_mm < 0.15, "{exact:?}");
     assert!(
         exact.rms_mm < rls.rms_mm && rls.rms_mm < none.rms_mm,
         "{exact:?} {rls:?} {none:?}"
     );
     assert_eq!(exact.steps, 20_000);
+    // A stiff loop (effort 1e-11, about 90 Hz) with the exact future sits at the sensor
+    // noise floor (0.07 mm per axis: 0.121 mm); measured 0.120 mm.
+    let stiff = LoopOptions {
+        params: vec![("effort".into(), "1e-11".into())],
+        ..LoopOptions::default()
+    };
+    let ideal = run_loop_with(&plant, &ctrl, &data, &data_path, "exact", 4.0, 10.0, stiff).unwrap();
+    assert!(ideal.rms_mm < 0.13, "{ideal:?}");
+    assert!(ideal.rms_mm < exact.rms_mm, "{ideal:?} {exact:?}");
 }

@@ -34,7 +34,7 @@ def record():
     return np.genfromtxt(DATA, delimiter=",", skip_header=1)
 
 
-def loop(reference, record, tmp):
+def loop(reference, record, tmp, seconds=SECONDS):
     plant, pv = load("phantom_plant", tmp)
     ctrl, cv = load("armc_controller", tmp)
     three = lambda vr, b: [vr[f"{b}[{i}]"] for i in (1, 2, 3)]  # noqa: E731
@@ -48,7 +48,7 @@ def loop(reference, record, tmp):
     for f in (plant, ctrl):
         f.exitInitializationMode()
     sq, n = 0.0, 0
-    for k in range(int(SECONDS / H)):
+    for k in range(int(seconds / H)):
         t = k * H
         q, qd = plant.getReal(p_q), plant.getReal(p_qd)
         ctrl.setReal(c_poi, list(record[k, 1:]))
@@ -70,13 +70,12 @@ def loop(reference, record, tmp):
 def test_fmpy_closed_loop_orders_and_matches_the_rust_master(record, tmp_path):
     refs = ["exact", "rls-correlated", "none"]
     fmpy = {r: loop(r, record, tmp_path) for r in refs}
-    # The physics: the exact future at the noise floor, prediction between it and none.
-    assert fmpy["exact"] < 0.15
+    # The physics: knowing the future beats predicting it beats holding the measurement.
     assert fmpy["exact"] < fmpy["rls-correlated"] < fmpy["none"], fmpy
     rust = json.loads(
         subprocess.run(
             [str(ARMC), "simulate", "--json", "--duration", str(SECONDS), "--warmup", str(WARMUP),
-             "--reference", ",".join(refs)],
+             "--reference", ",".join(refs), "--out", str(tmp_path)],
             check=True, capture_output=True, text=True,
         ).stdout
     )
@@ -84,8 +83,49 @@ def test_fmpy_closed_loop_orders_and_matches_the_rust_master(record, tmp_path):
         assert r["rms_mm"] == pytest.approx(fmpy[r["reference"]], rel=1e-12), r
 
 
-def test_simulate_sets_controller_parameters_and_refuses_bad_ones():
-    base = [str(ARMC), "simulate", "--json", "--duration", "5", "--reference", "rls-correlated"]
+def test_table_one_ordering_on_the_default_record(tmp_path):
+    """Table I's ordering on the whole record (56 s after the approach), through the
+    Rust master, which the test above shows equal to FMPy's to 1e-12.
+
+    Factors, from `armc simulate --seeds 10` (mean over ten records, default record in
+    brackets): rls-correlated / exact 1.40 (1.54), none / rls-correlated 2.48 (2.19),
+    none / exact 3.48 (3.37). With a loop of about 11 Hz bandwidth the MPC needs the
+    future: holding the measurement lags the 0.1 s fast phases; the 25th-order RLS
+    recovers most of what the exact future gives."""
+    out = subprocess.run(
+        [str(ARMC), "simulate", "--json", "--reference", "exact,rls-correlated,none",
+         "--out", str(tmp_path)],
+        check=True, capture_output=True, text=True,
+    ).stdout
+    rms = {r["reference"]: r["rms_mm"] for r in json.loads(out)["results"]}
+    # The exact-future row near the paper's simulated 0.283 mm (what effort is set to).
+    assert 0.25 < rms["exact"] < 0.32, rms
+    assert rms["rls-correlated"] < 1.8 * rms["exact"], rms
+    assert rms["none"] > 2.0 * rms["rls-correlated"], rms
+    assert rms["none"] > 3.0 * rms["exact"], rms
+    assert (tmp_path / "table1.svg").stat().st_size > 1000
+    table = (tmp_path / "table1.csv").read_text().splitlines()
+    assert table[0] == "reference,rms_mm,ci95_mm,max_mm" and len(table) == 4
+
+
+def test_table_one_over_seeds_reports_a_confidence_interval(tmp_path):
+    out = subprocess.run(
+        [str(ARMC), "simulate", "--json", "--seeds", "2", "--duration", "8",
+         "--reference", "exact", "--out", str(tmp_path)],
+        check=True, capture_output=True, text=True,
+    ).stdout
+    r = json.loads(out)["results"][0]
+    per = r["rms_mm_per_seed"]
+    assert len(per) == 2 and per[0] != per[1]  # two different records
+    assert r["rms_mm"] == pytest.approx(sum(per) / 2)
+    # Student t with one degree of freedom: 12.706 * sd / sqrt(2) = 12.706 * |a - b| / 2.
+    assert r["rms_mm_ci95"] == pytest.approx(12.706 * abs(per[0] - per[1]) / 2, rel=1e-9)
+    assert (tmp_path / "records" / "heart_seed2.csv").exists()
+
+
+def test_simulate_sets_controller_parameters_and_refuses_bad_ones(tmp_path):
+    base = [str(ARMC), "simulate", "--json", "--duration", "5", "--reference", "rls-correlated",
+            "--out", str(tmp_path)]
     run = lambda *extra: subprocess.run(base + list(extra), capture_output=True, text=True)  # noqa: E731
     plain = json.loads(run().stdout)["results"][0]["rms_mm"]
     weighted = json.loads(run("--param", "reliability=true").stdout)["results"][0]["rms_mm"]

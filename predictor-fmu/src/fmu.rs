@@ -171,7 +171,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         V::real_parameter(
             "effort",
             102,
-            "MPC weight on acceleration^2 (against m^2 of error)",
+            "MPC weight on acceleration^2 (s^4, against m^2 of error); bandwidth about effort^(-1/4) rad/s",
             d.mpc.effort,
             |m| m.s.mpc.effort,
             |m, v| m.s.mpc.effort = v,

@@ -39,8 +39,11 @@ pub struct MpcSettings {
     pub dt: f64,
     /// Number of intervals. Default 20 (a 50 ms horizon). Range [1, 200].
     pub steps: usize,
-    /// Weight on a^2, relative to the squared tracking error in m: 1e-11 trades
-    /// 1 m/s^2 of acceleration against about 3 um of error. Default 1e-11.
+    /// Weight on a^2 (s^4), relative to the squared tracking error in m. It sets the
+    /// loop's bandwidth, roughly effort^(-1/4) rad/s: the default 4.5e-8 (about 70 rad/s,
+    /// 11 Hz) is calibrated so that the exact-future reference gives the paper's
+    /// simulated 0.283 mm on the default record (the paper gives no weights); 1e-11
+    /// (about 90 Hz) is an ideal, stiff robot. Range [0, 1].
     pub effort: f64,
     /// Weight on (a_k - a_(k-1))^2. Default 1e-10.
     pub smooth: f64,
@@ -57,7 +60,7 @@ impl Default for MpcSettings {
         MpcSettings {
             dt: 0.0025,
             steps: 20,
-            effort: 1e-11,
+            effort: 4.5e-8,
             smooth: 1e-10,
             weights: Weights::Uniform,
             tau_max: plant::PhantomParams::DEFAULT.tau_max,
@@ -478,13 +481,23 @@ mod tests {
             0.005 * (2.0 * std::f64::consts::PI * 2.0 * t + ax as f64).sin()
                 + 0.002 * (2.0 * std::f64::consts::PI * 6.0 * t).cos()
         };
-        let s = MpcSettings {
+        // A stiff tuning (effort 1e-11, about 90 Hz) follows to within 10 um.
+        let stiff = MpcSettings {
+            tau_max: [1e9; 3],
+            effort: 1e-11,
+            ..MpcSettings::default()
+        };
+        let (rms, constrained) = track(stiff, &f, 2.0, &unit_map());
+        assert!(rms < 1e-5, "RMS tracking error {rms} m");
+        assert_eq!(constrained, 0);
+        // The default (about 11 Hz, calibrated to the paper's Table I) trades error for
+        // effort: measured 0.37 mm on this 5 mm, 2 Hz + 6 Hz reference.
+        let soft = MpcSettings {
             tau_max: [1e9; 3],
             ..MpcSettings::default()
         };
-        let (rms, constrained) = track(s, &f, 2.0, &unit_map());
-        assert!(rms < 1e-5, "RMS tracking error {rms} m");
-        assert_eq!(constrained, 0);
+        let (rms_soft, _) = track(soft, &f, 2.0, &unit_map());
+        assert!(rms < rms_soft && rms_soft < 5e-4, "{rms} {rms_soft}");
     }
 
     #[test]
