@@ -66,6 +66,8 @@ pub fn build_libraries(targets: &[FmuTarget]) -> Result<()> {
     for t in targets {
         cmd.args(["-p", t.package]);
     }
+    // The bridge's proxy library, from which `bundle` makes the proxy FMUs.
+    cmd.args(["-p", "armc-proxy"]);
     let status = cmd
         .status()
         .context("running cargo build for the FMU libraries")?;
@@ -73,6 +75,34 @@ pub fn build_libraries(targets: &[FmuTarget]) -> Result<()> {
         bail!("cargo build of the FMU libraries failed ({status})");
     }
     Ok(())
+}
+
+/// The generic proxy library (see `proxy_fmu`).
+pub fn proxy_library() -> PathBuf {
+    target_dir().join("release").join(format!(
+        "{}armc_proxy{}",
+        std::env::consts::DLL_PREFIX,
+        std::env::consts::DLL_SUFFIX
+    ))
+}
+
+/// Targets whose proxy `bundle` also writes (`<id>_proxy.fmu`).
+pub const PROXIED: &[&str] = &["armc_controller"];
+
+/// Write the proxy FMU of `target` (an .fmu) into `out`.
+pub fn bundle_proxy(
+    target: &Path,
+    out: &Path,
+    endpoint: &crate::proxy_fmu::ProxyEndpoint,
+) -> Result<(PathBuf, String)> {
+    let lib = proxy_library();
+    let bytes = std::fs::read(&lib)
+        .with_context(|| format!("reading {} (built by `armc bundle`)", lib.display()))?;
+    let a = crate::proxy_fmu::proxy_archive(target, bytes, endpoint)?;
+    let path = out.join(format!("{}.fmu", a.model_identifier));
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(&path, a.to_bytes()?).with_context(|| format!("writing {}", path.display()))?;
+    Ok((path, a.model_identifier))
 }
 
 /// What `bundle` wrote.

@@ -9,6 +9,8 @@ pub mod fmus;
 pub mod generate;
 pub mod plant_sim;
 pub mod predict;
+pub mod proxy_fmu;
+pub mod remote;
 pub mod report;
 pub mod simulate;
 pub mod ssp;

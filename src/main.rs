@@ -1,7 +1,7 @@
 //! `armc`: the command-line tool of the project.
 
 use anyhow::{Context as _, Result};
-use armc::{adapt, figures, fmus, generate, plant_sim, predict, simulate};
+use armc::{adapt, figures, fmus, generate, plant_sim, predict, remote, simulate};
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
@@ -39,6 +39,10 @@ enum Cmd {
     /// The closed loop (controller FMU + plant FMU, Rust master): end-effector error per
     /// reference source (the paper's Table I)
     Simulate(simulate::SimulateArgs),
+    /// Host an FMU (default: the controller) for remote instances over Eclipse Zenoh (the bridge server)
+    Serve(remote::ServeArgs),
+    /// The closed loop with the controller FMU behind the Zenoh bridge, swept over an emulated link's round-trip delay: table and plot
+    Latency(remote::LatencyArgs),
     /// Print the modelDescription.xml of an FMU (phantom_plant)
     Describe {
         #[arg(default_value = "phantom_plant")]
@@ -91,6 +95,20 @@ fn run(cli: Cli) -> Result<()> {
                     b.path.display()
                 );
             }
+            for id in fmus::PROXIED {
+                let (path, pid) = fmus::bundle_proxy(
+                    &out.join(format!("{id}.fmu")),
+                    &out,
+                    &armc::proxy_fmu::ProxyEndpoint::default(),
+                )?;
+                println!(
+                    "{:<16} {:>10}  {:<38}  {}",
+                    pid,
+                    "",
+                    "(target's GUID)",
+                    path.display()
+                );
+            }
             let ssp = out.join("armc_loop.ssp");
             armc::ssp::write_ssp(&out, &ssp)?;
             println!(
@@ -114,6 +132,11 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Figure(a) => figures::run(&a)?,
         Cmd::Adapt(a) => adapt::run(&a)?,
         Cmd::Simulate(a) => simulate::run(&a)?,
+        Cmd::Serve(a) => remote::serve(&a)?,
+        Cmd::Latency(a) => {
+            let rows = remote::latency(&a)?;
+            remote::print(&a, &rows)?;
+        }
         Cmd::Describe { model, markdown } => match model.as_str() {
             "phantom_plant" => {
                 type M = plant::fmu::PhantomFmu;

@@ -1,0 +1,680 @@
+//! The proxy instance: the target FMU's variables served from a local cache, every
+//! communication step one request to the bridge server, and the emulated link.
+
+use bridge::client::{Client, ClientOptions};
+use bridge::link::{Link, LinkSettings};
+use bridge::proxy_spec::{self as spec, Kind};
+use bridge::session::{Mode, SessionOptions};
+use bridge::wire::{Gets, Sets, Values};
+use fmi::fmi2::schema::{Causality, Fmi2ModelDescription, ScalarVariableElement as E, Variability};
+use fmi2_export::logger::Logger;
+use fmi2_export::state::{Call, State};
+use std::collections::{HashMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+pub type CallResult<T> = Result<T, String>;
+
+/// A target variable as the proxy needs it.
+#[derive(Debug, Clone)]
+pub struct Var {
+    pub name: String,
+    pub ty: Ty,
+    pub causality: Causality,
+    pub variability: Variability,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Ty {
+    Real,
+    Integer,
+    Boolean,
+    String,
+}
+
+/// A cached value.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    Real(f64),
+    Integer(i32),
+    Boolean(bool),
+    String(String),
+}
+
+/// Where to connect, from resources/bridge.json, overridable by ARMC_BRIDGE_CONNECT,
+/// ARMC_BRIDGE_SERVER, ARMC_BRIDGE_PREFIX.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Endpoint {
+    pub connect: String,
+    pub server: String,
+    pub prefix: String,
+}
+
+impl Endpoint {
+    pub fn from_resources(dir: Option<&Path>) -> CallResult<Endpoint> {
+        let mut e = Endpoint {
+            connect: "tcp/127.0.0.1:7447".into(),
+            server: "armc".into(),
+            prefix: "armc".into(),
+        };
+        if let Some(d) = dir {
+            let p = d.join("bridge.json");
+            if let Ok(text) = std::fs::read_to_string(&p) {
+                let v: serde_json::Value =
+                    serde_json::from_str(&text).map_err(|err| format!("{}: {err}", p.display()))?;
+                let get = |k: &str| v.get(k).and_then(|x| x.as_str()).map(str::to_string);
+                if let Some(s) = get("connect") {
+                    e.connect = s;
+                }
+                if let Some(s) = get("server") {
+                    e.server = s;
+                }
+                if let Some(s) = get("prefix") {
+                    e.prefix = s;
+                }
+            }
+        }
+        for (k, slot) in [
+            ("ARMC_BRIDGE_CONNECT", &mut e.connect),
+            ("ARMC_BRIDGE_SERVER", &mut e.server),
+            ("ARMC_BRIDGE_PREFIX", &mut e.prefix),
+        ] {
+            if let Ok(v) = std::env::var(k) {
+                if !v.is_empty() {
+                    *slot = v;
+                }
+            }
+        }
+        Ok(e)
+    }
+
+    fn client_options(&self, timeout: f64) -> ClientOptions {
+        ClientOptions {
+            session: SessionOptions {
+                prefix: self.prefix.clone(),
+                mode: Mode::Client,
+                connect: self
+                    .connect
+                    .split(',')
+                    .map(|s| s.trim().to_string())
+                    .collect(),
+                ..SessionOptions::default()
+            },
+            server: self.server.clone(),
+            timeout,
+        }
+    }
+}
+
+/// The proxy's model description, read from the unzipped FMU (resources/../).
+pub struct Description {
+    pub guid: String,
+    pub vars: HashMap<(Ty, u32), Var>,
+    pub starts: HashMap<(Ty, u32), Value>,
+    /// The target's outputs, read back after every step.
+    pub outputs: Gets,
+}
+
+impl Description {
+    pub fn read(resources: &Path) -> CallResult<Description> {
+        let p = resources.join("..").join("modelDescription.xml");
+        let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+        let md =
+            Fmi2ModelDescription::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+        let mut vars = HashMap::new();
+        let mut starts = HashMap::new();
+        let mut outputs = Gets::default();
+        for v in &md.model_variables.variables {
+            if v.value_reference >= spec::VR_BASE {
+                continue;
+            }
+            let ty = match &v.elem {
+                E::Real(r) => {
+                    if let Some(s) = r.start {
+                        starts.insert((Ty::Real, v.value_reference), Value::Real(s));
+                    }
+                    Ty::Real
+                }
+                E::Integer(i) => {
+                    if let Some(s) = i.start {
+                        starts.insert((Ty::Integer, v.value_reference), Value::Integer(s));
+                    }
+                    Ty::Integer
+                }
+                E::Enumeration => Ty::Integer,
+                E::Boolean(b) => {
+                    if let Some(s) = b.start {
+                        starts.insert((Ty::Boolean, v.value_reference), Value::Boolean(s));
+                    }
+                    Ty::Boolean
+                }
+                E::String => Ty::String,
+            };
+            if v.causality == Causality::Output {
+                match ty {
+                    Ty::Real => outputs.real.push(v.value_reference),
+                    Ty::Integer => outputs.integer.push(v.value_reference),
+                    Ty::Boolean => outputs.boolean.push(v.value_reference),
+                    Ty::String => outputs.string.push(v.value_reference),
+                }
+            }
+            vars.insert(
+                (ty, v.value_reference),
+                Var {
+                    name: v.name.clone(),
+                    ty,
+                    causality: v.causality.clone(),
+                    variability: v.variability.unwrap_or(Variability::Continuous),
+                },
+            );
+        }
+        Ok(Description {
+            guid: md.guid.clone(),
+            vars,
+            starts,
+            outputs,
+        })
+    }
+}
+
+/// A result on its way back over the emulated link.
+struct InFlight {
+    arrival: f64,
+    /// End of the step that sent its inputs.
+    t_end: f64,
+    values: Values,
+}
+
+/// The proxy's own settings (its parameters).
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub mode: i32,
+    pub link: LinkSettings,
+    pub timeout: f64,
+    pub endpoint: Endpoint,
+}
+
+pub struct Proxy {
+    pub log: Logger,
+    pub state: State,
+    name: String,
+    desc: Description,
+    pub settings: Settings,
+    connected: Endpoint,
+    client: Option<Client>,
+    pending: Sets,
+    cache: HashMap<(Ty, u32), Value>,
+    start: f64,
+    stop: Option<f64>,
+    link: Option<Link>,
+    flight: VecDeque<InFlight>,
+    applied_t_end: f64,
+    age: f64,
+    lost: i32,
+    held: i32,
+    late: i32,
+}
+
+impl Proxy {
+    /// Connect to the server and check it hosts this FMU (fails fast if absent).
+    pub fn new(
+        name: &str,
+        guid: &str,
+        resources: Option<PathBuf>,
+        log: Logger,
+    ) -> CallResult<Proxy> {
+        let dir = resources
+            .ok_or("fmi2Instantiate: the proxy needs its resources (fmuResourceLocation)")?;
+        let desc = Description::read(&dir)?;
+        if guid != desc.guid {
+            return Err(format!(
+                "fmi2Instantiate: GUID {guid:?} does not match this FMU's {}",
+                desc.guid
+            ));
+        }
+        let endpoint = Endpoint::from_resources(Some(&dir))?;
+        let settings = Settings {
+            mode: 0,
+            link: LinkSettings::default(),
+            timeout: 2.0,
+            endpoint: endpoint.clone(),
+        };
+        let client = Client::connect(&endpoint.client_options(settings.timeout), &desc.guid)
+            .map_err(|e| {
+                format!(
+                    "fmi2Instantiate: no bridge server {:?} (prefix {:?}) reachable at {}: {e:#}",
+                    endpoint.server, endpoint.prefix, endpoint.connect
+                )
+            })?;
+        log.log(
+            fmi2_export::logger::Level::Ok,
+            "logEvents",
+            &format!(
+                "connected to bridge server {:?} at {} hosting {}",
+                endpoint.server, endpoint.connect, client.model_identifier
+            ),
+        );
+        Ok(Proxy {
+            log,
+            state: State::Instantiated,
+            name: name.to_string(),
+            desc,
+            settings,
+            connected: endpoint,
+            client: Some(client),
+            pending: Sets::default(),
+            cache: HashMap::new(),
+            start: 0.0,
+            stop: None,
+            link: None,
+            flight: VecDeque::new(),
+            applied_t_end: 0.0,
+            age: 0.0,
+            lost: 0,
+            held: 0,
+            late: 0,
+        })
+    }
+
+    pub fn check(&self, call: Call, fname: &str) -> CallResult<()> {
+        if call.is_allowed_in(self.state) {
+            Ok(())
+        } else {
+            Err(format!(
+                "{fname} is not allowed in state {}",
+                self.state.name()
+            ))
+        }
+    }
+
+    pub fn fail(&mut self) {
+        self.state = State::Error;
+    }
+
+    pub fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> CallResult<()> {
+        self.check(Call::SetupExperiment, "fmi2SetupExperiment")?;
+        self.start = start;
+        self.stop = stop;
+        self.applied_t_end = start;
+        Ok(())
+    }
+
+    pub fn enter_initialization_mode(&mut self) -> CallResult<()> {
+        self.check(Call::EnterInitializationMode, "fmi2EnterInitializationMode")?;
+        self.state = State::InitializationMode;
+        Ok(())
+    }
+
+    /// Instantiate and initialize the remote instance with every value set so far,
+    /// in one round trip.
+    pub fn exit_initialization_mode(&mut self) -> CallResult<()> {
+        self.check(Call::ExitInitializationMode, "fmi2ExitInitializationMode")?;
+        self.link = Some(Link::new(self.settings.link).map_err(|e| format!("bridge link: {e}"))?);
+        if self.settings.endpoint != self.connected {
+            if let Some(c) = self.client.take() {
+                let _ = c.shutdown();
+            }
+            let e = self.settings.endpoint.clone();
+            let c = Client::connect(&e.client_options(self.settings.timeout), &self.desc.guid)
+                .map_err(|err| {
+                    format!(
+                        "fmi2ExitInitializationMode: bridge server {:?} at {}: {err:#}",
+                        e.server, e.connect
+                    )
+                })?;
+            self.client = Some(c);
+            self.connected = e;
+        }
+        let sets = std::mem::take(&mut self.pending);
+        let get = self.desc.outputs.clone();
+        let (name, start, stop) = (self.name.clone(), self.start, self.stop);
+        let client = self.client.as_mut().ok_or("not connected")?;
+        let v = client
+            .open(&name, start, stop, sets, get)
+            .map_err(|e| format!("fmi2ExitInitializationMode (remote open): {e:#}"))?;
+        self.store(&v);
+        self.state = State::StepComplete;
+        Ok(())
+    }
+
+    fn store(&mut self, v: &Values) {
+        let g = &self.desc.outputs;
+        for (vr, x) in g.real.iter().zip(&v.real) {
+            self.cache.insert((Ty::Real, *vr), Value::Real(*x));
+        }
+        for (vr, x) in g.integer.iter().zip(&v.integer) {
+            self.cache.insert((Ty::Integer, *vr), Value::Integer(*x));
+        }
+        for (vr, x) in g.boolean.iter().zip(&v.boolean) {
+            self.cache.insert((Ty::Boolean, *vr), Value::Boolean(*x));
+        }
+        for (vr, x) in g.string.iter().zip(&v.string) {
+            self.cache
+                .insert((Ty::String, *vr), Value::String(x.clone()));
+        }
+    }
+
+    pub fn do_step(&mut self, t: f64, h: f64) -> CallResult<()> {
+        self.check(Call::DoStep, "fmi2DoStep")?;
+        if h.is_nan() || h <= 0.0 {
+            return Err(format!("fmi2DoStep: communication step {h} must be > 0"));
+        }
+        let sets = std::mem::take(&mut self.pending);
+        let get = self.desc.outputs.clone();
+        let client = self.client.as_mut().ok_or("not connected")?;
+        let v = match client.step(sets, t, h, get) {
+            Ok(v) => v,
+            Err(e) => {
+                self.state = State::Error;
+                return Err(format!("fmi2DoStep(t = {t}): {e:#}"));
+            }
+        };
+        let t_end = t + h;
+        if self.settings.mode == 0 {
+            self.store(&v);
+            self.applied_t_end = t_end;
+            self.age = 0.0;
+            return Ok(());
+        }
+        let link = self.link.as_mut().expect("set at exit initialization");
+        match link.draw() {
+            None => self.lost += 1,
+            Some(d) => self.flight.push_back(InFlight {
+                arrival: t_end + d,
+                t_end,
+                values: v,
+            }),
+        }
+        // Deliver what has arrived by the end of this step; the newest result wins.
+        let eps = 1e-9 * h;
+        let mut newest: Option<InFlight> = None;
+        let mut keep = VecDeque::with_capacity(self.flight.len());
+        for f in self.flight.drain(..) {
+            if f.arrival <= t_end + eps {
+                if f.t_end <= self.applied_t_end && self.applied_t_end > self.start {
+                    self.late += 1;
+                } else if newest.as_ref().is_none_or(|n| f.t_end > n.t_end) {
+                    if newest.is_some() {
+                        self.late += 1;
+                    }
+                    newest = Some(f);
+                } else {
+                    self.late += 1;
+                }
+            } else {
+                keep.push_back(f);
+            }
+        }
+        self.flight = keep;
+        match newest {
+            Some(n) => {
+                self.store(&n.values);
+                self.applied_t_end = n.t_end;
+            }
+            None => self.held += 1,
+        }
+        self.age = t_end - self.applied_t_end;
+        Ok(())
+    }
+
+    pub fn terminate(&mut self) -> CallResult<()> {
+        self.check(Call::Terminate, "fmi2Terminate")?;
+        if let Some(c) = self.client.as_mut() {
+            c.close()
+                .map_err(|e| format!("fmi2Terminate (remote close): {e:#}"))?;
+        }
+        self.state = State::Terminated;
+        Ok(())
+    }
+
+    pub fn reset(&mut self) -> CallResult<()> {
+        self.check(Call::Reset, "fmi2Reset")?;
+        if let Some(c) = self.client.as_mut() {
+            let _ = c.close();
+        }
+        self.pending = Sets::default();
+        self.cache.clear();
+        self.flight.clear();
+        (self.age, self.lost, self.held, self.late) = (0.0, 0, 0, 0);
+        self.state = State::Instantiated;
+        Ok(())
+    }
+
+    /// Close the remote instance and the session (no thread or socket left).
+    pub fn close(&mut self) {
+        if let Some(mut c) = self.client.take() {
+            if matches!(
+                self.state,
+                State::InitializationMode | State::StepComplete | State::StepFailed | State::Error
+            ) {
+                let _ = c.close();
+            }
+            let _ = c.shutdown();
+        }
+    }
+
+    fn target(&self, ty: Ty, vr: u32) -> CallResult<&Var> {
+        self.desc
+            .vars
+            .get(&(ty, vr))
+            .ok_or_else(|| format!("no {ty:?} variable with value reference {vr}"))
+    }
+
+    fn settable(&self, vr: u32, ty: Ty) -> CallResult<()> {
+        let v = self.target(ty, vr)?;
+        let ok = match v.causality {
+            Causality::Input => true,
+            Causality::Parameter => match v.variability {
+                Variability::Tunable => true,
+                _ => matches!(self.state, State::Instantiated | State::InitializationMode),
+            },
+            _ => false,
+        };
+        if !ok {
+            return Err(format!(
+                "{} ({:?}, {:?}) cannot be set in state {}",
+                v.name,
+                v.causality,
+                v.variability,
+                self.state.name()
+            ));
+        }
+        Ok(())
+    }
+
+    fn own_param(&self, vr: u32) -> CallResult<&'static spec::ProxyVar> {
+        let p = spec::find(vr).ok_or_else(|| format!("no variable with value reference {vr}"))?;
+        if p.causality != "parameter" {
+            return Err(format!("{} is an output", p.name));
+        }
+        if p.variability == "fixed"
+            && !matches!(self.state, State::Instantiated | State::InitializationMode)
+        {
+            return Err(format!("{} is fixed after initialization", p.name));
+        }
+        Ok(p)
+    }
+
+    fn in_range(p: &spec::ProxyVar, x: f64) -> CallResult<()> {
+        if !x.is_finite() || p.min.is_some_and(|m| x < m) || p.max.is_some_and(|m| x > m) {
+            return Err(format!(
+                "{} = {x} is out of range [{}, {}]",
+                p.name,
+                p.min.unwrap_or(f64::NEG_INFINITY),
+                p.max.unwrap_or(f64::INFINITY)
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn set_real(&mut self, vr: &[u32], v: &[f64]) -> CallResult<()> {
+        self.check(Call::SetReal, "fmi2SetReal")?;
+        // All or nothing: check every value before storing any.
+        for (&r, &x) in vr.iter().zip(v) {
+            if r >= spec::VR_BASE {
+                let p = self.own_param(r)?;
+                if p.kind != Kind::Real {
+                    return Err(format!("{} is not a Real", p.name));
+                }
+                Self::in_range(p, x)?;
+            } else {
+                self.settable(r, Ty::Real)?;
+            }
+        }
+        for (&r, &x) in vr.iter().zip(v) {
+            match r {
+                spec::DELAY => self.settings.link.delay = x,
+                spec::JITTER => self.settings.link.jitter = x,
+                spec::LOSS => self.settings.link.loss = x,
+                spec::BURST => self.settings.link.burst = x,
+                spec::TIMEOUT => self.settings.timeout = x,
+                _ => {
+                    self.cache.insert((Ty::Real, r), Value::Real(x));
+                    self.pending.real.push((r, x));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn set_integer(&mut self, vr: &[u32], v: &[i32]) -> CallResult<()> {
+        self.check(Call::SetOther, "fmi2SetInteger")?;
+        for (&r, &x) in vr.iter().zip(v) {
+            if r >= spec::VR_BASE {
+                let p = self.own_param(r)?;
+                if p.kind != Kind::Integer {
+                    return Err(format!("{} is not an Integer", p.name));
+                }
+                Self::in_range(p, x as f64)?;
+            } else {
+                self.settable(r, Ty::Integer)?;
+            }
+        }
+        for (&r, &x) in vr.iter().zip(v) {
+            match r {
+                spec::MODE => self.settings.mode = x,
+                spec::SEED => self.settings.link.seed = x as u64,
+                _ => {
+                    self.cache.insert((Ty::Integer, r), Value::Integer(x));
+                    self.pending.integer.push((r, x));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn set_boolean(&mut self, vr: &[u32], v: &[bool]) -> CallResult<()> {
+        self.check(Call::SetOther, "fmi2SetBoolean")?;
+        for &r in vr {
+            self.settable(r, Ty::Boolean)?;
+        }
+        for (&r, &x) in vr.iter().zip(v) {
+            self.cache.insert((Ty::Boolean, r), Value::Boolean(x));
+            self.pending.boolean.push((r, x));
+        }
+        Ok(())
+    }
+
+    pub fn set_string(&mut self, vr: &[u32], v: &[String]) -> CallResult<()> {
+        self.check(Call::SetOther, "fmi2SetString")?;
+        for &r in vr {
+            if r >= spec::VR_BASE {
+                let p = self.own_param(r)?;
+                if p.kind != Kind::String {
+                    return Err(format!("{} is not a String", p.name));
+                }
+            } else {
+                self.settable(r, Ty::String)?;
+            }
+        }
+        for (&r, x) in vr.iter().zip(v) {
+            match r {
+                spec::ENDPOINT => self.settings.endpoint.connect = x.clone(),
+                spec::SERVER => self.settings.endpoint.server = x.clone(),
+                spec::PREFIX => self.settings.endpoint.prefix = x.clone(),
+                _ => {
+                    self.cache.insert((Ty::String, r), Value::String(x.clone()));
+                    self.pending.string.push((r, x.clone()));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn value(&self, ty: Ty, vr: u32) -> CallResult<Value> {
+        if vr >= spec::VR_BASE {
+            let s = &self.settings;
+            return Ok(match vr {
+                spec::MODE => Value::Integer(s.mode),
+                spec::DELAY => Value::Real(s.link.delay),
+                spec::JITTER => Value::Real(s.link.jitter),
+                spec::LOSS => Value::Real(s.link.loss),
+                spec::BURST => Value::Real(s.link.burst),
+                spec::SEED => Value::Integer(s.link.seed as i32),
+                spec::TIMEOUT => Value::Real(s.timeout),
+                spec::ENDPOINT => Value::String(s.endpoint.connect.clone()),
+                spec::SERVER => Value::String(s.endpoint.server.clone()),
+                spec::PREFIX => Value::String(s.endpoint.prefix.clone()),
+                spec::AGE => Value::Real(self.age),
+                spec::LOST => Value::Integer(self.lost),
+                spec::HELD => Value::Integer(self.held),
+                spec::LATE => Value::Integer(self.late),
+                _ => return Err(format!("no variable with value reference {vr}")),
+            });
+        }
+        let v = self.target(ty, vr)?;
+        self.cache
+            .get(&(ty, vr))
+            .or_else(|| self.desc.starts.get(&(ty, vr)))
+            .cloned()
+            .ok_or_else(|| {
+                format!(
+                    "{} has no value on the proxy yet (not set, not an output)",
+                    v.name
+                )
+            })
+    }
+
+    pub fn get_real(&self, vr: &[u32], out: &mut [f64]) -> CallResult<()> {
+        self.check(Call::GetValues, "fmi2GetReal")?;
+        for (r, o) in vr.iter().zip(out.iter_mut()) {
+            match self.value(Ty::Real, *r)? {
+                Value::Real(x) => *o = x,
+                _ => return Err(format!("value reference {r} is not a Real")),
+            }
+        }
+        Ok(())
+    }
+
+    pub fn get_integer(&self, vr: &[u32], out: &mut [i32]) -> CallResult<()> {
+        self.check(Call::GetValues, "fmi2GetInteger")?;
+        for (r, o) in vr.iter().zip(out.iter_mut()) {
+            match self.value(Ty::Integer, *r)? {
+                Value::Integer(x) => *o = x,
+                _ => return Err(format!("value reference {r} is not an Integer")),
+            }
+        }
+        Ok(())
+    }
+
+    pub fn get_boolean(&self, vr: &[u32], out: &mut [bool]) -> CallResult<()> {
+        self.check(Call::GetValues, "fmi2GetBoolean")?;
+        for (r, o) in vr.iter().zip(out.iter_mut()) {
+            match self.value(Ty::Boolean, *r)? {
+                Value::Boolean(x) => *o = x,
+                _ => return Err(format!("value reference {r} is not a Boolean")),
+            }
+        }
+        Ok(())
+    }
+
+    pub fn get_string(&self, vr: &[u32]) -> CallResult<Vec<String>> {
+        self.check(Call::GetValues, "fmi2GetString")?;
+        vr.iter()
+            .map(|r| match self.value(Ty::String, *r)? {
+                Value::String(s) => Ok(s),
+                _ => Err(format!("value reference {r} is not a String")),
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,222 @@
+//! The client side of the bridge: one session to a server, and the request/reply
+//! exchange with the checks that make a stale or foreign reply an error, not a value.
+
+use crate::session::{open_session, Mode, SessionOptions};
+use crate::wire::{self, Encoding, Envelope, Gets, Reply, Request, Sets, Values};
+use anyhow::{anyhow, bail, Result};
+use std::time::Duration;
+use zenoh::Wait;
+
+/// Where the server is and how long to wait for it.
+#[derive(Debug, Clone)]
+pub struct ClientOptions {
+    pub session: SessionOptions,
+    /// The server's name (second key level). Default "armc".
+    pub server: String,
+    /// Longest wait for any reply, s. Default 2. Range (0, 3600].
+    pub timeout: f64,
+}
+
+impl Default for ClientOptions {
+    fn default() -> Self {
+        ClientOptions {
+            session: SessionOptions {
+                mode: Mode::Client,
+                connect: vec!["tcp/127.0.0.1:7447".into()],
+                ..SessionOptions::default()
+            },
+            server: "armc".into(),
+            timeout: 2.0,
+        }
+    }
+}
+
+/// A connected client of one server, for one FMU (its GUID).
+pub struct Client {
+    session: zenoh::Session,
+    base: String,
+    guid: String,
+    timeout: Duration,
+    seq: u64,
+    instance: u64,
+    /// Model identifier the server reported.
+    pub model_identifier: String,
+}
+
+impl Client {
+    /// Open the session and ping the server; fails at once if nothing listens on the
+    /// endpoint (client mode), within the timeout if no server answers, and if the
+    /// server hosts another FMU than `guid`.
+    pub fn connect(o: &ClientOptions, guid: &str) -> Result<Client> {
+        if !(o.timeout > 0.0 && o.timeout <= 3600.0) {
+            bail!("timeout {} s must be in (0, 3600]", o.timeout);
+        }
+        let session = open_session(&o.session)?;
+        let mut c = Client {
+            session,
+            base: format!("{}/{}", o.session.prefix, o.server),
+            guid: guid.to_string(),
+            timeout: Duration::from_secs_f64(o.timeout),
+            seq: 0,
+            instance: 0,
+            model_identifier: String::new(),
+        };
+        match c.exchange("ping", Request::Ping)? {
+            Reply::Pong {
+                model_identifier, ..
+            } => c.model_identifier = model_identifier,
+            r => bail!("ping: unexpected reply {r:?}"),
+        }
+        Ok(c)
+    }
+
+    /// The instance id the server gave (0 before `open`).
+    pub fn instance(&self) -> u64 {
+        self.instance
+    }
+
+    /// One round trip: send `body` to `<base>/<key>`, wait for the one reply, check its
+    /// header. A server-side refusal comes back as an error with the server's message.
+    pub fn exchange(&mut self, key: &str, body: Request) -> Result<Reply> {
+        self.seq += 1;
+        let env = Envelope {
+            version: wire::VERSION,
+            guid: self.guid.clone(),
+            instance: self.instance,
+            seq: self.seq,
+            body,
+        };
+        let frame = wire::encode(&env, Encoding::Postcard);
+        let replies = self
+            .session
+            .get(format!("{}/{key}", self.base))
+            .payload(frame)
+            .timeout(self.timeout)
+            .wait()
+            .map_err(|e| anyhow!("query {}/{key}: {e}", self.base))?;
+        // The channel closes at the query's timeout; the extra margin only guards
+        // against a runtime that never closes it.
+        let reply = match replies.recv_timeout(self.timeout + Duration::from_millis(500)) {
+            Ok(Some(r)) => r,
+            Ok(None) => bail!(
+                "no reply from {}/{key} within {:.3} s",
+                self.base,
+                self.timeout.as_secs_f64()
+            ),
+            Err(_) => bail!(
+                "no server answers on {}/{key} (none running, or it stopped)",
+                self.base
+            ),
+        };
+        let sample = reply.result().map_err(|e| {
+            let text = e
+                .payload()
+                .try_to_string()
+                .map(|s| s.into_owned())
+                .unwrap_or_default();
+            anyhow!(
+                "{}/{key}: {}",
+                self.base,
+                if text.is_empty() {
+                    "error reply".into()
+                } else {
+                    text
+                }
+            )
+        })?;
+        let bytes = sample.payload().to_bytes();
+        let (_, back) = wire::decode::<Reply>(&bytes)
+            .map_err(|e| anyhow!("reply from {}/{key}: {e}", self.base))?;
+        if let Reply::Error { kind, message } = &back.body {
+            bail!("server refused: {kind:?}: {message}");
+        }
+        if back.seq != self.seq {
+            bail!(
+                "reply for sequence {} while waiting for {}",
+                back.seq,
+                self.seq
+            );
+        }
+        if back.guid != self.guid && !matches!(back.body, Reply::Pong { .. }) {
+            bail!(
+                "reply from an FMU with GUID {}, not {}",
+                back.guid,
+                self.guid
+            );
+        }
+        if let Reply::Pong { .. } = back.body {
+            if back.guid != self.guid {
+                bail!(
+                    "the server hosts an FMU with GUID {}, not this one's {}",
+                    back.guid,
+                    self.guid
+                );
+            }
+        }
+        if matches!(back.body, Reply::Opened(_)) {
+            self.instance = back.instance;
+        } else if back.instance != self.instance {
+            bail!(
+                "reply for instance {}, not {}",
+                back.instance,
+                self.instance
+            );
+        }
+        Ok(back.body)
+    }
+
+    /// Instantiate and initialize remotely (one round trip), returning `get`'s values.
+    pub fn open(
+        &mut self,
+        name: &str,
+        start_time: f64,
+        stop_time: Option<f64>,
+        sets: Sets,
+        get: Gets,
+    ) -> Result<Values> {
+        match self.exchange(
+            "open",
+            Request::Open {
+                name: name.into(),
+                start_time,
+                stop_time,
+                sets,
+                get,
+            },
+        )? {
+            Reply::Opened(v) => Ok(v),
+            r => bail!("open: unexpected reply {r:?}"),
+        }
+    }
+
+    /// One communication step (one round trip).
+    pub fn step(&mut self, sets: Sets, t: f64, h: f64, get: Gets) -> Result<Values> {
+        let key = self.instance.to_string();
+        match self.exchange(&key, Request::Step { sets, t, h, get })? {
+            Reply::Stepped(v) => Ok(v),
+            r => bail!("step: unexpected reply {r:?}"),
+        }
+    }
+
+    /// Terminate and free the remote instance.
+    pub fn close(&mut self) -> Result<()> {
+        if self.instance == 0 {
+            return Ok(());
+        }
+        let key = self.instance.to_string();
+        let r = self.exchange(&key, Request::Close);
+        self.instance = 0;
+        match r? {
+            Reply::Closed => Ok(()),
+            r => bail!("close: unexpected reply {r:?}"),
+        }
+    }
+
+    /// Close the session (its threads and sockets).
+    pub fn shutdown(self) -> Result<()> {
+        self.session
+            .close()
+            .wait()
+            .map_err(|e| anyhow!("closing the session: {e}"))
+    }
+}

@@ -1,0 +1,88 @@
+//! Zenoh session settings shared by the server, the proxy and the benchmarks.
+
+use anyhow::{anyhow, Result};
+use std::path::PathBuf;
+use zenoh::Wait;
+
+/// Peer or client (the zenoh modes the bridge uses; a router is zenohd's job).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Peer,
+    Client,
+}
+
+/// How to open a session. Defaults: peer, no endpoints, multicast scouting off.
+#[derive(Debug, Clone)]
+pub struct SessionOptions {
+    /// First level of every key. Default "armc".
+    pub prefix: String,
+    pub mode: Mode,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (a router or a listening peer).
+    pub connect: Vec<String>,
+    /// Multicast scouting (off by default: studies sharing a LAN stay apart).
+    pub multicast: bool,
+    /// A zenoh JSON5 configuration file to start from; the settings above override it.
+    pub config: Option<PathBuf>,
+}
+
+impl Default for SessionOptions {
+    fn default() -> Self {
+        SessionOptions {
+            prefix: "armc".into(),
+            mode: Mode::Peer,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            multicast: false,
+            config: None,
+        }
+    }
+}
+
+fn json_list(v: &[String]) -> String {
+    serde_json::to_string(v).expect("strings encode")
+}
+
+/// The zenoh configuration these options describe.
+pub fn config(o: &SessionOptions) -> Result<zenoh::Config> {
+    let mut c = match &o.config {
+        Some(p) => {
+            zenoh::Config::from_file(p).map_err(|e| anyhow!("zenoh config {}: {e}", p.display()))?
+        }
+        None => zenoh::Config::default(),
+    };
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+        c.insert_json5(k, v)
+            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))
+    };
+    let mode = match o.mode {
+        Mode::Peer => "\"peer\"",
+        Mode::Client => "\"client\"",
+    };
+    set(&mut c, "mode", mode)?;
+    if !o.listen.is_empty() {
+        set(&mut c, "listen/endpoints", &json_list(&o.listen))?;
+    }
+    if !o.connect.is_empty() {
+        set(&mut c, "connect/endpoints", &json_list(&o.connect))?;
+    }
+    set(
+        &mut c,
+        "scouting/multicast/enabled",
+        if o.multicast { "true" } else { "false" },
+    )?;
+    Ok(c)
+}
+
+/// Open a session (blocking; zenoh runs its own runtime).
+pub fn open_session(o: &SessionOptions) -> Result<zenoh::Session> {
+    zenoh::open(config(o)?).wait().map_err(|e| {
+        anyhow!(
+            "opening a zenoh session ({:?}, listen {:?}, connect {:?}): {e}",
+            o.mode,
+            o.listen,
+            o.connect
+        )
+    })
+}

@@ -1,0 +1,329 @@
+//! The bridge's wire format: one request and one reply per exchange, each a frame
+//!
+//! ```text
+//! b"ARMB" | encoding: b'P' (postcard) or b'J' (JSON) | Envelope<Request or Reply>
+//! ```
+//!
+//! Every envelope carries the protocol version, the FMU's GUID, the instance id and a
+//! sequence number (DCP's habit), so a stale, foreign or garbled message is refused by
+//! name rather than applied. The proxy FMU speaks postcard (compact, serde's); a client
+//! in another language may speak JSON, which the server answers in kind. The README
+//! gives the JSON shapes; the serde definitions below are the source of truth.
+
+use serde::{Deserialize, Serialize};
+
+/// Protocol version; a server refuses any other.
+pub const VERSION: u16 = 1;
+/// First four bytes of every frame.
+pub const MAGIC: &[u8; 4] = b"ARMB";
+
+/// How a frame's envelope is encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Encoding {
+    Postcard,
+    Json,
+}
+
+impl Encoding {
+    fn tag(self) -> u8 {
+        match self {
+            Encoding::Postcard => b'P',
+            Encoding::Json => b'J',
+        }
+    }
+}
+
+/// The header every message carries, and its body.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Envelope<B> {
+    pub version: u16,
+    /// GUID of the hosted FMU; a server hosting another FMU refuses the message.
+    pub guid: String,
+    /// Instance id the server gave at `Open` (0 before).
+    pub instance: u64,
+    /// Sequence number, increasing per instance; a reply echoes its request's.
+    pub seq: u64,
+    pub body: B,
+}
+
+/// Values to set before an action, by value reference, per base type.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Sets {
+    pub real: Vec<(u32, f64)>,
+    pub integer: Vec<(u32, i32)>,
+    pub boolean: Vec<(u32, bool)>,
+    pub string: Vec<(u32, String)>,
+}
+
+impl Sets {
+    pub fn is_empty(&self) -> bool {
+        self.real.is_empty()
+            && self.integer.is_empty()
+            && self.boolean.is_empty()
+            && self.string.is_empty()
+    }
+}
+
+/// Value references to read after an action, per base type.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Gets {
+    pub real: Vec<u32>,
+    pub integer: Vec<u32>,
+    pub boolean: Vec<u32>,
+    pub string: Vec<u32>,
+}
+
+/// Values read, in the order of the [`Gets`] that asked for them.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Values {
+    pub real: Vec<f64>,
+    pub integer: Vec<i32>,
+    pub boolean: Vec<bool>,
+    pub string: Vec<String>,
+}
+
+/// What a client asks. Each is one round trip: a whole initialization, or a whole
+/// communication step (inputs, doStep, outputs), never one variable at a time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Request {
+    /// Is the server there, and which FMU does it host?
+    Ping,
+    /// Instantiate, setupExperiment(start), enterInitializationMode, set, exit, get.
+    Open {
+        name: String,
+        start_time: f64,
+        stop_time: Option<f64>,
+        sets: Sets,
+        get: Gets,
+    },
+    /// Set, doStep(t, h), get.
+    Step {
+        sets: Sets,
+        t: f64,
+        h: f64,
+        get: Gets,
+    },
+    /// Terminate and free the instance.
+    Close,
+}
+
+/// Why a request was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ErrorKind {
+    /// Not a frame, or not decodable.
+    Malformed,
+    /// Another protocol version.
+    Version,
+    /// The envelope's GUID is not the hosted FMU's.
+    Guid,
+    /// No such instance (never opened, closed, or the server restarted).
+    NoInstance,
+    /// Sequence number not above the last one seen for this instance.
+    Stale,
+    /// The FMU refused the call.
+    Fmu,
+}
+
+/// What a server answers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Reply {
+    Pong {
+        model_identifier: String,
+        model_name: String,
+    },
+    /// The instance is open (its id is in the envelope) and initialized.
+    Opened(Values),
+    Stepped(Values),
+    Closed,
+    Error {
+        kind: ErrorKind,
+        message: String,
+    },
+}
+
+/// A decoding failure, with the kind a server replies with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WireError {
+    pub kind: ErrorKind,
+    pub message: String,
+}
+
+impl std::fmt::Display for WireError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}: {}", self.kind, self.message)
+    }
+}
+
+impl std::error::Error for WireError {}
+
+fn malformed(message: impl Into<String>) -> WireError {
+    WireError {
+        kind: ErrorKind::Malformed,
+        message: message.into(),
+    }
+}
+
+/// Encode an envelope as a frame.
+pub fn encode<B: Serialize>(e: &Envelope<B>, enc: Encoding) -> Vec<u8> {
+    let mut out = Vec::with_capacity(64);
+    out.extend_from_slice(MAGIC);
+    out.push(enc.tag());
+    match enc {
+        Encoding::Postcard => {
+            out = postcard::to_extend(e, out).expect("postcard encodes any of our types")
+        }
+        Encoding::Json => {
+            serde_json::to_writer(&mut out, e).expect("JSON encodes any of our types")
+        }
+    }
+    out
+}
+
+/// Decode a frame: its encoding and envelope. The version is checked here, so a
+/// caller only sees envelopes of this protocol.
+pub fn decode<B: for<'de> Deserialize<'de>>(
+    bytes: &[u8],
+) -> Result<(Encoding, Envelope<B>), WireError> {
+    if bytes.len() < 5 || &bytes[..4] != MAGIC {
+        return Err(malformed(format!(
+            "not an armc bridge frame ({} bytes, no ARMB magic)",
+            bytes.len()
+        )));
+    }
+    let body = &bytes[5..];
+    let (enc, env) = match bytes[4] {
+        b'P' => (
+            Encoding::Postcard,
+            postcard::from_bytes::<Envelope<B>>(body).map_err(|e| {
+                // A different version may not even decode: look at its first field.
+                match postcard::take_from_bytes::<u16>(body) {
+                    Ok((v, _)) if v != VERSION => WireError {
+                        kind: ErrorKind::Version,
+                        message: format!("protocol version {v}, this side speaks {VERSION}"),
+                    },
+                    _ => malformed(format!("postcard: {e}")),
+                }
+            })?,
+        ),
+        b'J' => (
+            Encoding::Json,
+            serde_json::from_slice::<Envelope<B>>(body).map_err(
+                |e| match serde_json::from_slice::<serde_json::Value>(body)
+                    .ok()
+                    .and_then(|v| v.get("version").and_then(|v| v.as_u64()))
+                {
+                    Some(v) if v != VERSION as u64 => WireError {
+                        kind: ErrorKind::Version,
+                        message: format!("protocol version {v}, this side speaks {VERSION}"),
+                    },
+                    _ => malformed(format!("JSON: {e}")),
+                },
+            )?,
+        ),
+        t => return Err(malformed(format!("unknown encoding tag {t:#04x}"))),
+    };
+    if env.version != VERSION {
+        return Err(WireError {
+            kind: ErrorKind::Version,
+            message: format!(
+                "protocol version {}, this side speaks {VERSION}",
+                env.version
+            ),
+        });
+    }
+    Ok((enc, env))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step() -> Envelope<Request> {
+        Envelope {
+            version: VERSION,
+            guid: "{abc}".into(),
+            instance: 7,
+            seq: 42,
+            body: Request::Step {
+                sets: Sets {
+                    real: vec![(0, 1.5), (3, -2.0)],
+                    integer: vec![(101, 15)],
+                    boolean: vec![(5, true)],
+                    string: vec![(0, "exact".into())],
+                },
+                t: 0.25,
+                h: 0.0005,
+                get: Gets {
+                    real: vec![10, 11, 12],
+                    ..Gets::default()
+                },
+            },
+        }
+    }
+
+    #[test]
+    fn round_trips_in_both_encodings() {
+        for enc in [Encoding::Postcard, Encoding::Json] {
+            let f = encode(&step(), enc);
+            let (e2, back) = decode::<Request>(&f).unwrap();
+            assert_eq!(e2, enc);
+            assert_eq!(back, step());
+        }
+        let r = Envelope {
+            version: VERSION,
+            guid: "g".into(),
+            instance: 1,
+            seq: 2,
+            body: Reply::Stepped(Values {
+                real: vec![f64::MIN_POSITIVE, -0.0, 1e300],
+                ..Values::default()
+            }),
+        };
+        let (_, back) = decode::<Reply>(&encode(&r, Encoding::Postcard)).unwrap();
+        assert_eq!(back, r);
+    }
+
+    #[test]
+    fn postcard_step_is_compact() {
+        // 3 reals in, 3 out: the per-step request stays well under a TCP segment.
+        assert!(encode(&step(), Encoding::Postcard).len() < 100);
+    }
+
+    #[test]
+    fn rejects_what_is_not_a_frame() {
+        for bad in [&b""[..], b"ARM", b"HTTP/1.1 200", b"ARMBX{}"] {
+            let e = decode::<Request>(bad).unwrap_err();
+            assert_eq!(e.kind, ErrorKind::Malformed, "{bad:?}: {e}");
+        }
+        let mut f = encode(&step(), Encoding::Postcard);
+        f.truncate(f.len() - 3);
+        assert_eq!(
+            decode::<Request>(&f).unwrap_err().kind,
+            ErrorKind::Malformed
+        );
+        let e = decode::<Request>(b"ARMBJ{\"version\":1,\"guid\":3}").unwrap_err();
+        assert_eq!(e.kind, ErrorKind::Malformed);
+    }
+
+    #[test]
+    fn rejects_another_version_by_name() {
+        let mut s = step();
+        s.version = 9;
+        for enc in [Encoding::Postcard, Encoding::Json] {
+            let e = decode::<Request>(&encode(&s, enc)).unwrap_err();
+            assert_eq!(e.kind, ErrorKind::Version, "{enc:?}: {e}");
+            assert!(e.message.contains('9'));
+        }
+    }
+
+    #[test]
+    fn json_is_what_the_readme_says() {
+        let f = encode(&step(), Encoding::Json);
+        let v: serde_json::Value = serde_json::from_slice(&f[5..]).unwrap();
+        assert_eq!(v["version"], 1);
+        assert_eq!(v["seq"], 42);
+        assert_eq!(v["body"]["Step"]["h"], 0.0005);
+        assert_eq!(v["body"]["Step"]["sets"]["real"][1][0], 3);
+        assert_eq!(v["body"]["Step"]["get"]["real"][2], 12);
+    }
+}

@@ -1,0 +1,397 @@
+//! `armc serve` (host an FMU on a Zenoh session) and `armc latency` (the closed loop
+//! with the controller behind the bridge, swept over an emulated link's delay).
+
+use crate::simulate::{run_loop_with, LoopOptions, LoopResult};
+use anyhow::{anyhow, bail, Context as _, Result};
+use bridge::server::{self, ServerOptions};
+use bridge::session::{Mode, SessionOptions};
+use predictor::heart::HeartData;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub enum ModeArg {
+    Peer,
+    Client,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ServeArgs {
+    /// The FMU to host [default: target/fmu/armc_controller.fmu]
+    #[arg(long)]
+    pub fmu: Option<PathBuf>,
+    /// Server name: the second level of its keys (<prefix>/<name>/...)
+    #[arg(long, default_value = "armc")]
+    pub name: String,
+    /// First key level, so studies sharing a router stay apart
+    #[arg(long, default_value = "armc")]
+    pub prefix: String,
+    /// Zenoh mode: peer (listens itself) or client (of a router given by --connect)
+    #[arg(long, value_enum, default_value = "peer")]
+    pub mode: ModeArg,
+    /// Endpoint to listen on (repeatable) [default in peer mode: tcp/127.0.0.1:7447]
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Endpoint to connect to (repeatable), e.g. a zenoh router's
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Multicast scouting on (off by default)
+    #[arg(long)]
+    pub multicast: bool,
+    /// A zenoh JSON5 configuration file to start from (the options above override it)
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Stop after this many seconds (default: run until killed)
+    #[arg(long)]
+    pub seconds: Option<f64>,
+}
+
+pub fn session_options(
+    prefix: &str,
+    mode: ModeArg,
+    listen: &[String],
+    connect: &[String],
+    multicast: bool,
+    config: Option<PathBuf>,
+) -> SessionOptions {
+    let mode = match mode {
+        ModeArg::Peer => Mode::Peer,
+        ModeArg::Client => Mode::Client,
+    };
+    let listen = if listen.is_empty() && mode == Mode::Peer && config.is_none() {
+        vec!["tcp/127.0.0.1:7447".to_string()]
+    } else {
+        listen.to_vec()
+    };
+    SessionOptions {
+        prefix: prefix.to_string(),
+        mode,
+        listen,
+        connect: connect.to_vec(),
+        multicast,
+        config,
+    }
+}
+
+pub fn serve(a: &ServeArgs) -> Result<()> {
+    let fmu = a
+        .fmu
+        .clone()
+        .unwrap_or_else(|| crate::fmus::fmu_path("armc_controller"));
+    if !fmu.exists() {
+        bail!("{}: no such FMU (run `armc bundle` first)", fmu.display());
+    }
+    let session = session_options(
+        &a.prefix,
+        a.mode,
+        &a.listen,
+        &a.connect,
+        a.multicast,
+        a.config.clone(),
+    );
+    let opts = ServerOptions {
+        fmu: fmu.clone(),
+        name: a.name.clone(),
+        session: session.clone(),
+    };
+    let s = server::start(opts)?;
+    eprintln!(
+        "armc serve: hosting {} (GUID {}) as {}/{}/*, {:?}, listen {:?}, connect {:?}",
+        s.model_identifier, s.guid, a.prefix, a.name, session.mode, session.listen, session.connect
+    );
+    let t0 = std::time::Instant::now();
+    loop {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        if a.seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
+            break;
+        }
+    }
+    let st = &s.stats;
+    use std::sync::atomic::Ordering::Relaxed;
+    eprintln!(
+        "armc serve: stopping after {} requests ({} instances opened, {} refused)",
+        st.requests.load(Relaxed),
+        st.opened.load(Relaxed),
+        st.errors.load(Relaxed)
+    );
+    s.stop()
+}
+
+/// A free TCP port on 127.0.0.1 (bound and released; the server binds it next).
+pub fn free_port() -> Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(l.local_addr()?.port())
+}
+
+/// A bridge server for the controller FMU on 127.0.0.1, in this process, and the
+/// environment that points proxies at it.
+pub struct LocalServer {
+    pub server: server::RunningServer,
+    pub endpoint: String,
+    pub name: String,
+}
+
+impl LocalServer {
+    pub fn start(fmu: &Path, name: &str) -> Result<LocalServer> {
+        let port = free_port()?;
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let server = server::start(ServerOptions {
+            fmu: fmu.to_path_buf(),
+            name: name.to_string(),
+            session: SessionOptions {
+                listen: vec![endpoint.clone()],
+                ..SessionOptions::default()
+            },
+        })?;
+        Ok(LocalServer {
+            server,
+            endpoint,
+            name: name.to_string(),
+        })
+    }
+
+    /// Point proxy FMUs loaded by this process at the server.
+    pub fn export_env(&self) {
+        // Read by the proxy at fmi2Instantiate, before any parameter can be set.
+        std::env::set_var("ARMC_BRIDGE_CONNECT", &self.endpoint);
+        std::env::set_var("ARMC_BRIDGE_SERVER", &self.name);
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct LatencyArgs {
+    /// Heart-motion record (2 kHz)
+    #[arg(long, default_value = "models/heart_default.csv")]
+    pub data: PathBuf,
+    /// Round-trip delays to sweep, ms, comma separated
+    #[arg(long, default_value = "0,1,2,5,10,15,20,30,50")]
+    pub delays: String,
+    /// Delay jitter (SD), ms
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter: f64,
+    /// Reply loss fraction [0, 1)
+    #[arg(long, default_value_t = 0.0)]
+    pub loss: f64,
+    /// Mean loss burst length (1: Bernoulli)
+    #[arg(long, default_value_t = 1.0)]
+    pub burst: f64,
+    /// Seed of jitter and loss
+    #[arg(long, default_value_t = 1)]
+    pub seed: i32,
+    /// The controller's reference source
+    #[arg(long, default_value = "rls-correlated")]
+    pub reference: String,
+    /// Seconds at the start left out of the statistics
+    #[arg(long, default_value_t = 4.0)]
+    pub warmup: f64,
+    /// Simulated seconds (default: the whole record)
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Use a running server at this endpoint instead of starting one on 127.0.0.1
+    #[arg(long)]
+    pub connect: Option<String>,
+    /// Its name
+    #[arg(long, default_value = "armc")]
+    pub server: String,
+    /// Folder of latency.csv and latency.svg
+    #[arg(long, default_value = "out/figures")]
+    pub out: PathBuf,
+    /// Print JSON instead of a table
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One row of the latency table.
+#[derive(Debug, Clone)]
+pub struct LatencyRow {
+    pub label: String,
+    pub delay_ms: f64,
+    pub result: LoopResult,
+}
+
+pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
+    let data = HeartData::read_csv(&a.data)?;
+    if (data.sample_rate - 2000.0).abs() > 1e-6 {
+        bail!("{}: the closed loop runs at 2 kHz", a.data.display());
+    }
+    let plant = crate::fmus::fmu_path("phantom_plant");
+    let ctrl = crate::fmus::fmu_path("armc_controller");
+    let proxy = crate::fmus::fmu_path("armc_controller_proxy");
+    if !plant.exists() || !ctrl.exists() || !proxy.exists() {
+        let t = crate::fmus::targets();
+        crate::fmus::build_libraries(&t)?;
+        let out = crate::fmus::default_fmu_dir();
+        crate::fmus::bundle(&t, &out)?;
+        crate::fmus::bundle_proxy(&ctrl, &out, &crate::proxy_fmu::ProxyEndpoint::default())?;
+    }
+    let delays: Vec<f64> = a
+        .delays
+        .split(',')
+        .map(|d| {
+            d.trim()
+                .parse::<f64>()
+                .map_err(|_| anyhow!("--delays: {d:?} is not a number (ms)"))
+        })
+        .collect::<Result<_>>()?;
+    if let Some(d) = delays.iter().find(|d| !(0.0..=1000.0).contains(*d)) {
+        bail!("--delays: {d} ms must be in [0, 1000]");
+    }
+    let local_server = match &a.connect {
+        Some(c) => {
+            std::env::set_var("ARMC_BRIDGE_CONNECT", c);
+            std::env::set_var("ARMC_BRIDGE_SERVER", &a.server);
+            None
+        }
+        None => {
+            let s = LocalServer::start(&ctrl, &a.server)?;
+            s.export_env();
+            Some(s)
+        }
+    };
+    let duration = a.duration.unwrap_or(data.duration());
+    let run = |fmu: &Path, reference: &str, params: Vec<(String, String)>| {
+        run_loop_with(
+            &plant,
+            fmu,
+            &data,
+            &a.data,
+            reference,
+            a.warmup,
+            duration,
+            LoopOptions {
+                params,
+                ..LoopOptions::default()
+            },
+        )
+    };
+    let mut rows = vec![
+        LatencyRow {
+            label: "local".into(),
+            delay_ms: 0.0,
+            result: run(&ctrl, &a.reference, vec![])?,
+        },
+        LatencyRow {
+            label: "local-exact".into(),
+            delay_ms: 0.0,
+            result: run(&ctrl, "exact", vec![])?,
+        },
+        LatencyRow {
+            label: "remote-lockstep".into(),
+            delay_ms: 0.0,
+            result: run(&proxy, &a.reference, vec![]).context("the remote lock-step run")?,
+        },
+    ];
+    for &d in &delays {
+        let p = |n: &str, v: String| (format!("bridge.{n}"), v);
+        let params = vec![
+            p("mode", "1".into()),
+            p("delay", format!("{}", d / 1000.0)),
+            p("jitter", format!("{}", a.jitter / 1000.0)),
+            p("loss", format!("{}", a.loss)),
+            p("burst", format!("{}", a.burst)),
+            p("seed", format!("{}", a.seed)),
+        ];
+        rows.push(LatencyRow {
+            label: "remote-emulated".into(),
+            delay_ms: d,
+            result: run(&proxy, &a.reference, params)
+                .with_context(|| format!("the remote run at {d} ms"))?,
+        });
+    }
+    if let Some(s) = local_server {
+        s.server.stop()?;
+    }
+    write_outputs(a, &rows)?;
+    Ok(rows)
+}
+
+fn write_outputs(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
+    use crate::report::{line_plot, Series};
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let mut csv = String::from("run,delay_ms,jitter_ms,loss,rms_mm,max_mm\n");
+    for r in rows {
+        let (j, l) = if r.label == "remote-emulated" {
+            (a.jitter, a.loss)
+        } else {
+            (0.0, 0.0)
+        };
+        csv += &format!(
+            "{},{},{j},{l},{},{}\n",
+            r.label, r.delay_ms, r.result.rms_mm, r.result.max_mm
+        );
+    }
+    std::fs::write(a.out.join("latency.csv"), csv)?;
+    let sweep: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| r.label == "remote-emulated")
+        .map(|r| (r.delay_ms, r.result.rms_mm.min(10.0)))
+        .collect();
+    let (x0, x1) = sweep
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let flat = |y: f64| vec![(x0, y), (x1, y)];
+    line_plot(
+        &a.out.join("latency.svg"),
+        &format!(
+            "Controller behind the bridge: error against round-trip delay ({}, jitter {} ms, loss {})",
+            a.reference, a.jitter, a.loss
+        ),
+        "round-trip delay (ms)",
+        "RMS end-effector error (mm, clipped at 10)",
+        &[
+            Series {
+                name: "remote, emulated link (lock-step wire, delay in simulation time)".into(),
+                points: sweep,
+                dotted: false,
+            },
+            Series {
+                name: "local".into(),
+                points: flat(rows[0].result.rms_mm),
+                dotted: true,
+            },
+            Series {
+                name: "local, exact reference".into(),
+                points: flat(rows[1].result.rms_mm),
+                dotted: true,
+            },
+        ],
+    )?;
+    Ok(())
+}
+
+pub fn print(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
+    if a.json {
+        let v: Vec<serde_json::Value> = rows
+            .iter()
+            .map(|r| {
+                serde_json::json!({"run": r.label, "delay_ms": r.delay_ms, "rms_mm": r.result.rms_mm,
+                    "max_mm": r.result.max_mm, "steps": r.result.steps, "wall_s": r.result.wall_s})
+            })
+            .collect();
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({"reference": a.reference,
+                "jitter_ms": a.jitter, "loss": a.loss, "burst": a.burst, "seed": a.seed, "rows": v}))?
+        );
+        return Ok(());
+    }
+    println!(
+        "Controller FMU behind the Zenoh bridge ({}; jitter {} ms, loss {}, burst {}): end-effector error, mm",
+        a.reference, a.jitter, a.loss, a.burst
+    );
+    println!(
+        "{:<24} {:>9} {:>9} {:>9} {:>12}",
+        "run", "delay ms", "RMS", "max", "sim s/wall s"
+    );
+    for r in rows {
+        println!(
+            "{:<24} {:>9} {:>9.4} {:>9.4} {:>12.1}",
+            r.label,
+            r.delay_ms,
+            r.result.rms_mm,
+            r.result.max_mm,
+            r.result.steps as f64 * 0.0005 / r.result.wall_s
+        );
+    }
+    eprintln!("wrote {}/latency.csv, latency.svg", a.out.display());
+    Ok(())
+}
