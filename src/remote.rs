@@ -43,6 +43,10 @@ pub struct ServeArgs {
     /// Stop after this many seconds (default: run until killed)
     #[arg(long)]
     pub seconds: Option<f64>,
+    /// Fault injection: wait this long (ms) before each step, as a hung FMU's doStep
+    /// would, to test a client's timeout
+    #[arg(long, default_value_t = 0.0)]
+    pub stall_ms: f64,
 }
 
 pub fn session_options(
@@ -92,6 +96,7 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
         fmu: fmu.clone(),
         name: a.name.clone(),
         session: session.clone(),
+        stall: std::time::Duration::from_secs_f64(a.stall_ms / 1000.0),
     };
     let s = server::start(opts)?;
     eprintln!(
@@ -132,6 +137,11 @@ pub struct LocalServer {
 
 impl LocalServer {
     pub fn start(fmu: &Path, name: &str) -> Result<LocalServer> {
+        Self::start_with(fmu, name, std::time::Duration::ZERO)
+    }
+
+    /// As [`LocalServer::start`], stalling each step by `stall` (fault injection).
+    pub fn start_with(fmu: &Path, name: &str, stall: std::time::Duration) -> Result<LocalServer> {
         let port = free_port()?;
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let server = server::start(ServerOptions {
@@ -141,6 +151,7 @@ impl LocalServer {
                 listen: vec![endpoint.clone()],
                 ..SessionOptions::default()
             },
+            stall,
         })?;
         Ok(LocalServer {
             server,
@@ -192,6 +203,10 @@ pub struct LatencyArgs {
     /// Its name
     #[arg(long, default_value = "armc")]
     pub server: String,
+    /// Also run in real time (the master paces the wall clock, replies are not
+    /// awaited) over the real loopback link, with and without compensation
+    #[arg(long)]
+    pub realtime: bool,
     /// Folder of latency.csv and latency.svg
     #[arg(long, default_value = "out/figures")]
     pub out: PathBuf,
@@ -203,10 +218,24 @@ pub struct LatencyArgs {
 /// One row of the latency table.
 #[derive(Debug, Clone)]
 pub struct LatencyRow {
-    pub label: String,
+    /// local, local-exact, remote-lockstep, remote-emulated, remote-realtime.
+    pub run: String,
     pub delay_ms: f64,
+    /// none; plan (the proxy plays the plan element matching the age, Bemporad);
+    /// predict (the controller also plans for the delay: latency = delay).
+    pub compensation: &'static str,
     pub result: LoopResult,
 }
+
+/// The proxy's counters read after a remote run, in this order.
+const COUNTERS: [&str; 6] = [
+    "bridge.held",
+    "bridge.lost",
+    "bridge.late",
+    "bridge.fallback",
+    "bridge.age",
+    "bridge.rtt",
+];
 
 pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
     let data = HeartData::read_csv(&a.data)?;
@@ -242,13 +271,14 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             None
         }
         None => {
-            let s = LocalServer::start(&ctrl, &a.server)?;
+            let s = LocalServer::start(&crate::fmus::fmu_path("armc_controller"), &a.server)?;
             s.export_env();
             Some(s)
         }
     };
     let duration = a.duration.unwrap_or(data.duration());
-    let run = |fmu: &Path, reference: &str, params: Vec<(String, String)>| {
+    let run = |fmu: &Path, reference: &str, params: Vec<(String, String)>, realtime: bool| {
+        let remote = fmu == proxy.as_path();
         run_loop_with(
             &plant,
             fmu,
@@ -259,43 +289,72 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             duration,
             LoopOptions {
                 params,
+                realtime,
+                report: if remote {
+                    COUNTERS.iter().map(|s| s.to_string()).collect()
+                } else {
+                    Vec::new()
+                },
                 ..LoopOptions::default()
             },
         )
     };
+    let row =
+        |run: &str, delay_ms: f64, compensation: &'static str, result: LoopResult| LatencyRow {
+            run: run.into(),
+            delay_ms,
+            compensation,
+            result,
+        };
     let mut rows = vec![
-        LatencyRow {
-            label: "local".into(),
-            delay_ms: 0.0,
-            result: run(&ctrl, &a.reference, vec![])?,
-        },
-        LatencyRow {
-            label: "local-exact".into(),
-            delay_ms: 0.0,
-            result: run(&ctrl, "exact", vec![])?,
-        },
-        LatencyRow {
-            label: "remote-lockstep".into(),
-            delay_ms: 0.0,
-            result: run(&proxy, &a.reference, vec![]).context("the remote lock-step run")?,
-        },
+        row(
+            "local",
+            0.0,
+            "none",
+            run(&ctrl, &a.reference, vec![], false)?,
+        ),
+        row(
+            "local-exact",
+            0.0,
+            "none",
+            run(&ctrl, "exact", vec![], false)?,
+        ),
+        row(
+            "remote-lockstep",
+            0.0,
+            "none",
+            run(&proxy, &a.reference, vec![], false).context("the remote lock-step run")?,
+        ),
     ];
+    let p = |n: &str, v: String| (format!("bridge.{n}"), v);
     for &d in &delays {
-        let p = |n: &str, v: String| (format!("bridge.{n}"), v);
-        let params = vec![
-            p("mode", "1".into()),
-            p("delay", format!("{}", d / 1000.0)),
-            p("jitter", format!("{}", a.jitter / 1000.0)),
-            p("loss", format!("{}", a.loss)),
-            p("burst", format!("{}", a.burst)),
-            p("seed", format!("{}", a.seed)),
-        ];
-        rows.push(LatencyRow {
-            label: "remote-emulated".into(),
-            delay_ms: d,
-            result: run(&proxy, &a.reference, params)
-                .with_context(|| format!("the remote run at {d} ms"))?,
-        });
+        for comp in ["none", "plan", "predict"] {
+            let mut params = vec![
+                p("mode", "1".into()),
+                p("compensate", ((comp != "none") as i32).to_string()),
+                p("delay", format!("{}", d / 1000.0)),
+                p("jitter", format!("{}", a.jitter / 1000.0)),
+                p("loss", format!("{}", a.loss)),
+                p("burst", format!("{}", a.burst)),
+                p("seed", format!("{}", a.seed)),
+            ];
+            if comp == "predict" {
+                params.push(("latency".into(), format!("{}", d / 1000.0)));
+            }
+            let r = run(&proxy, &a.reference, params, false)
+                .with_context(|| format!("the remote run at {d} ms"))?;
+            rows.push(row("remote-emulated", d, comp, r));
+        }
+    }
+    if a.realtime {
+        for comp in ["none", "plan"] {
+            let params = vec![
+                p("mode", "2".into()),
+                p("compensate", ((comp != "none") as i32).to_string()),
+            ];
+            let r = run(&proxy, &a.reference, params, true).context("the real-time run")?;
+            rows.push(row("remote-realtime", f64::NAN, comp, r));
+        }
     }
     if let Some(s) = local_server {
         s.server.stop()?;
@@ -304,43 +363,76 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
     Ok(rows)
 }
 
+fn counter(r: &LatencyRow, name: &str) -> Option<f64> {
+    let i = COUNTERS.iter().position(|c| *c == name)?;
+    r.result.reported.get(i).copied()
+}
+
 fn write_outputs(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
     use crate::report::{line_plot, Series};
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let mut csv = String::from("run,delay_ms,jitter_ms,loss,rms_mm,max_mm\n");
+    let mut csv = String::from(
+        "run,delay_ms,compensation,jitter_ms,loss,rms_mm,max_mm,held,lost,late,fallback\n",
+    );
     for r in rows {
-        let (j, l) = if r.label == "remote-emulated" {
+        let (j, l) = if r.run == "remote-emulated" {
             (a.jitter, a.loss)
         } else {
             (0.0, 0.0)
         };
+        let c = |n| counter(r, n).map_or(String::new(), |v| format!("{v}"));
         csv += &format!(
-            "{},{},{j},{l},{},{}\n",
-            r.label, r.delay_ms, r.result.rms_mm, r.result.max_mm
+            "{},{},{},{j},{l},{},{},{},{},{},{}\n",
+            r.run,
+            if r.delay_ms.is_nan() {
+                String::new()
+            } else {
+                format!("{}", r.delay_ms)
+            },
+            r.compensation,
+            r.result.rms_mm,
+            r.result.max_mm,
+            c("bridge.held"),
+            c("bridge.lost"),
+            c("bridge.late"),
+            c("bridge.fallback")
         );
     }
     std::fs::write(a.out.join("latency.csv"), csv)?;
-    let sweep: Vec<(f64, f64)> = rows
-        .iter()
-        .filter(|r| r.label == "remote-emulated")
-        .map(|r| (r.delay_ms, r.result.rms_mm.min(10.0)))
-        .collect();
-    let (x0, x1) = sweep
+    const CLIP: f64 = 2.0;
+    let sweep = |comp: &str| -> Vec<(f64, f64)> {
+        rows.iter()
+            .filter(|r| r.run == "remote-emulated" && r.compensation == comp)
+            .map(|r| (r.delay_ms, r.result.rms_mm.min(CLIP)))
+            .collect()
+    };
+    let (plain, plan, predict) = (sweep("none"), sweep("plan"), sweep("predict"));
+    let (x0, x1) = plain
         .iter()
         .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
     let flat = |y: f64| vec![(x0, y), (x1, y)];
     line_plot(
         &a.out.join("latency.svg"),
         &format!(
-            "Controller behind the bridge: error against round-trip delay ({}, jitter {} ms, loss {})",
+            "Controller behind the bridge ({}, jitter {} ms, loss {}): RMS error against round-trip delay",
             a.reference, a.jitter, a.loss
         ),
-        "round-trip delay (ms)",
-        "RMS end-effector error (mm, clipped at 10)",
+        "emulated round-trip delay (ms)",
+        &format!("RMS end-effector error (mm, clipped at {CLIP})"),
         &[
             Series {
-                name: "remote, emulated link (lock-step wire, delay in simulation time)".into(),
-                points: sweep,
+                name: "remote, no compensation".into(),
+                points: plain,
+                dotted: false,
+            },
+            Series {
+                name: "remote, plan played by age (Bemporad)".into(),
+                points: plan,
+                dotted: false,
+            },
+            Series {
+                name: "remote, controller plans for the delay (latency = delay)".into(),
+                points: predict,
                 dotted: false,
             },
             Series {
@@ -363,8 +455,16 @@ pub fn print(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
         let v: Vec<serde_json::Value> = rows
             .iter()
             .map(|r| {
-                serde_json::json!({"run": r.label, "delay_ms": r.delay_ms, "rms_mm": r.result.rms_mm,
-                    "max_mm": r.result.max_mm, "steps": r.result.steps, "wall_s": r.result.wall_s})
+                let mut o = serde_json::json!({"run": r.run,
+                    "delay_ms": if r.delay_ms.is_nan() { serde_json::Value::Null } else { serde_json::json!(r.delay_ms) },
+                    "compensation": r.compensation, "rms_mm": r.result.rms_mm,
+                    "max_mm": r.result.max_mm, "steps": r.result.steps, "wall_s": r.result.wall_s});
+                for c in COUNTERS {
+                    if let Some(x) = counter(r, c) {
+                        o[c.trim_start_matches("bridge.")] = serde_json::json!(x);
+                    }
+                }
+                o
             })
             .collect();
         println!(
@@ -379,16 +479,26 @@ pub fn print(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
         a.reference, a.jitter, a.loss, a.burst
     );
     println!(
-        "{:<24} {:>9} {:>9} {:>9} {:>12}",
-        "run", "delay ms", "RMS", "max", "sim s/wall s"
+        "{:<16} {:>8} {:>8} {:>9} {:>9} {:>7} {:>6} {:>6} {:>8} {:>8}",
+        "run", "delay ms", "comp.", "RMS", "max", "held", "lost", "late", "fallback", "sim/wall"
     );
     for r in rows {
+        let c = |n| counter(r, n).map_or("-".to_string(), |v| format!("{v}"));
         println!(
-            "{:<24} {:>9} {:>9.4} {:>9.4} {:>12.1}",
-            r.label,
-            r.delay_ms,
+            "{:<16} {:>8} {:>8} {:>9.4} {:>9.4} {:>7} {:>6} {:>6} {:>8} {:>8.1}",
+            r.run,
+            if r.delay_ms.is_nan() {
+                "real".to_string()
+            } else {
+                format!("{}", r.delay_ms)
+            },
+            r.compensation,
             r.result.rms_mm,
             r.result.max_mm,
+            c("bridge.held"),
+            c("bridge.lost"),
+            c("bridge.late"),
+            c("bridge.fallback"),
             r.result.steps as f64 * 0.0005 / r.result.wall_s
         );
     }

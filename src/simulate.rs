@@ -71,6 +71,11 @@ pub struct LoopOptions {
     pub trace: bool,
     /// Controller parameters to set, (name, value as text).
     pub params: Vec<(String, String)>,
+    /// Pace the steps against the wall clock (one per 0.5 ms), for a remote
+    /// controller in real-time mode.
+    pub realtime: bool,
+    /// Controller variables (Real or Integer, by name) to read after the last step.
+    pub report: Vec<String>,
 }
 
 /// Set a parameter of any base type by name, the value parsed as that type.
@@ -124,6 +129,8 @@ pub struct LoopResult {
     pub wall_s: f64,
     pub constrained_steps: usize,
     pub trace: Vec<(f64, f64, f64)>,
+    /// The values of [`LoopOptions::report`], in its order.
+    pub reported: Vec<f64>,
 }
 
 struct Loaded {
@@ -243,6 +250,13 @@ pub fn run_loop_with(
     let start = Instant::now();
     for k in 0..steps {
         let t = k as f64 * h;
+        if opt.realtime {
+            let due = std::time::Duration::from_secs_f64(t);
+            let now = start.elapsed();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+        }
         plant.inst.get_real(&p_q, &mut q).map_err(e("plant q"))?;
         plant.inst.get_real(&p_qd, &mut qd).map_err(e("plant qd"))?;
         ctrl.inst
@@ -279,7 +293,31 @@ pub fn run_loop_with(
             }
         }
     }
+    let mut reported = Vec::new();
+    for name in &opt.report {
+        use fmi::fmi2::schema::ScalarVariableElement as E;
+        let v = cmd
+            .model_variables
+            .variables
+            .iter()
+            .find(|v| &v.name == name)
+            .ok_or_else(|| anyhow!("the controller has no variable {name}"))?;
+        let vr = [v.value_reference];
+        reported.push(match v.elem {
+            E::Integer(_) => {
+                let mut x = [0];
+                ctrl.inst.get_integer(&vr, &mut x).map_err(e("report"))?;
+                x[0] as f64
+            }
+            _ => {
+                let mut x = [0.0];
+                ctrl.inst.get_real(&vr, &mut x).map_err(e("report"))?;
+                x[0]
+            }
+        });
+    }
     Ok(LoopResult {
+        reported,
         reference: reference.to_string(),
         rms_mm: (sq / count.max(1) as f64).sqrt(),
         max_mm: max,

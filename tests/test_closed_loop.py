@@ -34,9 +34,10 @@ def record():
     return np.genfromtxt(DATA, delimiter=",", skip_header=1)
 
 
-def loop(reference, record, tmp, seconds=SECONDS):
+def loop(reference, record, tmp, seconds=SECONDS, controller="armc_controller", params=None,
+         warmup=WARMUP):
     plant, pv = load("phantom_plant", tmp)
-    ctrl, cv = load("armc_controller", tmp)
+    ctrl, cv = load(controller, tmp)
     three = lambda vr, b: [vr[f"{b}[{i}]"] for i in (1, 2, 3)]  # noqa: E731
     p_q, p_qd, p_ee, p_tau = (three(pv, b) for b in ("q_enc", "qd", "p_ee", "tau"))
     c_poi, c_q, c_qd, c_tau = (three(cv, b) for b in ("poi", "q", "qd", "tau"))
@@ -45,6 +46,8 @@ def loop(reference, record, tmp, seconds=SECONDS):
         f.enterInitializationMode()
     ctrl.setString([cv["reference"], cv["data_file"]], [reference, str(DATA.resolve())])
     ctrl.setReal([cv["step"]], [H])
+    for name, value in (params or {}).items():
+        (ctrl.setInteger if isinstance(value, int) else ctrl.setReal)([cv[name]], [value])
     for f in (plant, ctrl):
         f.exitInitializationMode()
     sq, n = 0.0, 0
@@ -58,7 +61,7 @@ def loop(reference, record, tmp, seconds=SECONDS):
         plant.setReal(p_tau, ctrl.getReal(c_tau))
         plant.doStep(t, H)
         tip = np.array(plant.getReal(p_ee))
-        if t + H >= WARMUP:
+        if t + H >= warmup:
             sq += float(np.sum((tip - record[k + 1, 1:]) ** 2))
             n += 1
     for f in (plant, ctrl):

@@ -77,3 +77,22 @@ def test_bad_parameters_are_refused(ctrl):
         fmu.exitInitializationMode()
     assert "unknown predictor" in log.text()
     fmu.freeInstance()
+
+
+def test_the_published_torque_plan_starts_with_tau(ctrl):
+    """tau_plan[k,i] is the MPC's plan (what a plant behind a delayed link plays by
+    age): its first element is tau itself, the later ones differ as the plan moves."""
+    fmu, vr, _ = make(ctrl, "plan")
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([vr["step"], vr["mpc_dt"]], [H, 0.002])
+    fmu.exitInitializationMode()
+    tau = drive(fmu, vr, 0, 200)[-1]
+    first = fmu.getReal([vr[f"tau_plan[1,{i}]"] for i in (1, 2, 3)])
+    assert list(first) == list(tau)
+    plan = np.array([fmu.getReal([vr[f"tau_plan[{k},{i}]"] for i in (1, 2, 3)]) for k in range(1, 21)])
+    assert np.all(np.isfinite(plan)) and np.any(plan[1:] != plan[0])
+    assert fmu.getReal([vr["plan_dt"], vr["plan_start"]]) == [0.002, 0.0]
+    assert fmu.getInteger([vr["plan_len"]]) == [20]
+    fmu.terminate()
+    fmu.freeInstance()

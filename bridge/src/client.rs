@@ -31,6 +31,25 @@ impl Default for ClientOptions {
     }
 }
 
+/// A step request on its way (real-time mode): poll it with [`Client::poll`].
+pub struct Pending {
+    pub seq: u64,
+    /// End of the step that sent it (simulation time).
+    pub t_end: f64,
+    pub sent: std::time::Instant,
+    rx: zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>,
+}
+
+/// What a pending request has become.
+pub enum Poll {
+    /// Nothing yet.
+    Waiting,
+    /// The reply (or the server's refusal).
+    Ready(Result<Values>),
+    /// No reply will come (timeout, or no server).
+    Gone,
+}
+
 /// A connected client of one server, for one FMU (its GUID).
 pub struct Client {
     session: zenoh::Session,
@@ -68,6 +87,13 @@ impl Client {
             r => bail!("ping: unexpected reply {r:?}"),
         }
         Ok(c)
+    }
+
+    /// Change the longest wait for a reply (applies to the next request).
+    pub fn set_timeout(&mut self, seconds: f64) {
+        if seconds > 0.0 && seconds.is_finite() {
+            self.timeout = Duration::from_secs_f64(seconds);
+        }
     }
 
     /// The instance id the server gave (0 before `open`).
@@ -196,6 +222,60 @@ impl Client {
             Reply::Stepped(v) => Ok(v),
             r => bail!("step: unexpected reply {r:?}"),
         }
+    }
+
+    /// Send one step without waiting (real-time mode).
+    pub fn send_step(&mut self, sets: Sets, t: f64, h: f64, get: Gets) -> Result<Pending> {
+        self.seq += 1;
+        let env = Envelope {
+            version: wire::VERSION,
+            guid: self.guid.clone(),
+            instance: self.instance,
+            seq: self.seq,
+            body: Request::Step { sets, t, h, get },
+        };
+        let key = format!("{}/{}", self.base, self.instance);
+        let rx = self
+            .session
+            .get(&key)
+            .payload(wire::encode(&env, Encoding::Postcard))
+            .timeout(self.timeout)
+            .wait()
+            .map_err(|e| anyhow!("query {key}: {e}"))?;
+        Ok(Pending {
+            seq: self.seq,
+            t_end: t + h,
+            sent: std::time::Instant::now(),
+            rx,
+        })
+    }
+
+    /// Has the reply of `p` arrived? Checks its header like [`Client::exchange`].
+    pub fn poll(&self, p: &Pending) -> Poll {
+        let reply = match p.rx.try_recv() {
+            Ok(Some(r)) => r,
+            Ok(None) => return Poll::Waiting,
+            Err(_) => return Poll::Gone,
+        };
+        let check = || -> Result<Values> {
+            let sample = reply
+                .result()
+                .map_err(|_| anyhow!("error reply (timeout)"))?;
+            let (_, back) = wire::decode::<Reply>(&sample.payload().to_bytes())?;
+            if back.seq != p.seq || back.instance != self.instance || back.guid != self.guid {
+                bail!(
+                    "reply header does not match its request (seq {} for {})",
+                    back.seq,
+                    p.seq
+                );
+            }
+            match back.body {
+                Reply::Stepped(v) => Ok(v),
+                Reply::Error { kind, message } => bail!("server refused: {kind:?}: {message}"),
+                r => bail!("step: unexpected reply {r:?}"),
+            }
+        };
+        Poll::Ready(check())
     }
 
     /// Terminate and free the remote instance.

@@ -40,10 +40,13 @@ pub const TIMEOUT: u32 = VR_BASE + 6;
 pub const ENDPOINT: u32 = VR_BASE + 7;
 pub const SERVER: u32 = VR_BASE + 8;
 pub const PREFIX: u32 = VR_BASE + 9;
+pub const COMPENSATE: u32 = VR_BASE + 10;
 pub const AGE: u32 = VR_BASE + 20;
 pub const LOST: u32 = VR_BASE + 21;
 pub const HELD: u32 = VR_BASE + 22;
 pub const LATE: u32 = VR_BASE + 23;
+pub const FALLBACK: u32 = VR_BASE + 24;
+pub const RTT: u32 = VR_BASE + 25;
 
 #[allow(clippy::too_many_arguments)]
 const fn p(
@@ -99,8 +102,10 @@ const fn o(
 /// (or the ARMC_BRIDGE_* environment variables) at fmi2Instantiate, which checks the
 /// server is there; setting them before fmi2ExitInitializationMode reconnects.
 pub const VARIABLES: &[ProxyVar] = &[
-    p("bridge.mode", MODE, Kind::Integer, "fixed", "0", Some((0.0, 1.0)), None,
-      "0: lock-step (each step's remote result is used at once: the local run, bit for bit); 1: emulated link (bridge.delay, jitter, loss applied in simulation time)"),
+    p("bridge.mode", MODE, Kind::Integer, "fixed", "0", Some((0.0, 2.0)), None,
+      "0: lock-step (each step's remote result is used at once: the local run, bit for bit); 1: emulated link (bridge.delay, jitter, loss applied in simulation time); 2: real time (requests are not awaited; each step uses the newest reply that has arrived; the master paces the wall clock)"),
+    p("bridge.compensate", COMPENSATE, Kind::Integer, "fixed", "0", Some((0.0, 1.0)), None,
+      "1: latency compensation (Bemporad 1998): for each output X[i] the target publishes a plan X_plan[k,i] (outputs plan_dt, plan_len, optional plan_start), the proxy gives element k = floor((age - plan_start) / plan_dt) of the newest result; past the plan it holds the last element (counted in bridge.fallback)"),
     p("bridge.delay", DELAY, Kind::Real, "fixed", "0", Some((0.0, 1.0)), Some("s"),
       "Emulated round-trip delay (mode 1): a step's result is used this long after the step that sent its inputs"),
     p("bridge.jitter", JITTER, Kind::Real, "fixed", "0", Some((0.0, 1.0)), Some("s"),
@@ -125,7 +130,11 @@ pub const VARIABLES: &[ProxyVar] = &[
     o("bridge.held", HELD, Kind::Integer, None,
       "Steps that ended with no newer result, so the outputs were held"),
     o("bridge.late", LATE, Kind::Integer, None,
-      "Replies that arrived after a newer one (out of order) and were dropped"),
+      "Replies dropped because a newer one had arrived by the same step (or earlier): out of order, or two in one step"),
+    o("bridge.fallback", FALLBACK, Kind::Integer, None,
+      "Steps whose result was older than the published plan (compensation held its last element)"),
+    o("bridge.rtt", RTT, Kind::Real, Some("s"),
+      "Wall-clock round trip of the newest reply received"),
 ];
 
 /// The proxy variable with this reference.

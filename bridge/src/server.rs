@@ -29,6 +29,9 @@ pub struct ServerOptions {
     pub name: String,
     /// Zenoh session settings.
     pub session: SessionOptions,
+    /// Fault injection: wait this long before each step, as a hung FMU's doStep
+    /// would (to test the clients' timeouts). Default zero.
+    pub stall: Duration,
 }
 
 /// Counters a server keeps (also printed when it stops).
@@ -429,6 +432,9 @@ pub fn serve(
                 } else {
                     if matches!(env.body, Request::Open { .. }) {
                         stats.opened.fetch_add(1, Ordering::Relaxed);
+                    }
+                    if matches!(env.body, Request::Step { .. }) && !opts.stall.is_zero() {
+                        std::thread::sleep(opts.stall);
                     }
                     (enc, host.handle(env, key_instance))
                 }

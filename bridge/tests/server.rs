@@ -66,6 +66,7 @@ fn serves_steps_and_refuses_what_is_wrong() {
             listen: vec![endpoint.clone()],
             ..SessionOptions::default()
         },
+        stall: std::time::Duration::ZERO,
     })
     .unwrap();
     let guid = srv.guid.clone();

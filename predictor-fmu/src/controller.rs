@@ -69,6 +69,12 @@ pub struct ControllerSettings {
     pub base: [f64; 3],
     /// The record for the exact reference.
     pub data_file: PathBuf,
+    /// Round-trip delay to compensate, s (a controller behind a network): plan from
+    /// the state the moves in flight will have brought the arm to, for a reference
+    /// that much further ahead (a Smith predictor on the double integrators).
+    /// Default 0. Range [0, 0.2].
+    #[serde(default)]
+    pub latency: f64,
 }
 
 impl Default for ControllerSettings {
@@ -83,6 +89,7 @@ impl Default for ControllerSettings {
             mass_scale: 1.0,
             base: [0.0; 3],
             data_file: PathBuf::new(),
+            latency: 0.0,
         }
     }
 }
@@ -101,6 +108,9 @@ pub struct Controller {
     data: Option<Arc<HeartData>>,
     // Outputs of the last step.
     pub tau: [f64; 3],
+    /// The torques of the MPC's whole plan, one per interval of `mpc.dt`, from the
+    /// torque map at this state; `plan[0]` is `tau`. For a plant behind a delayed link.
+    pub plan: Vec<[f64; 3]>,
     pub poi_pred: [f64; 3],
     pub tip: [f64; 3],
     pub status: i32,
@@ -108,6 +118,11 @@ pub struct Controller {
     horizon: Vec<[f64; 3]>,
     /// The MPC reference per axis in the robot frame, m (reused every step).
     refs: [Vec<f64>; 3],
+    /// Control period, s.
+    h: f64,
+    /// Tip accelerations commanded in the last `latency` (oldest first): what the arm
+    /// will still do before this step's command acts.
+    inflight: std::collections::VecDeque<[f64; 3]>,
 }
 
 impl Controller {
@@ -140,7 +155,15 @@ impl Controller {
         nominal.inertial = nominal.inertial.scaled(settings.mass_scale);
         let mpc = Mpc::new(settings.mpc)?;
         let n = settings.mpc.steps;
-        let leads = (1..=n).map(|k| settings.mpc.lead(k)).collect();
+        if !(0.0..=0.2).contains(&settings.latency) {
+            return Err(format!(
+                "latency = {} s must be in [0, 0.2]",
+                settings.latency
+            ));
+        }
+        let leads = (1..=n)
+            .map(|k| settings.mpc.lead(k) + settings.latency)
+            .collect();
         let mut c = Controller {
             predictor: Multirate::new(p, rate, &ms),
             mpc,
@@ -149,12 +172,15 @@ impl Controller {
             settings,
             data: None,
             tau: [0.0; 3],
+            plan: vec![[0.0; 3]; n],
             poi_pred: [0.0; 3],
             tip: [0.0; 3],
             status: 0,
             leads,
             horizon: vec![[0.0; 3]; n],
             refs: [vec![0.0; n], vec![0.0; n], vec![0.0; n]],
+            h: 1.0 / rate,
+            inflight: std::collections::VecDeque::new(),
         };
         if c.reference == Reference::Exact {
             // Read the record now, not in the first step (it takes tens of ms).
@@ -218,17 +244,44 @@ impl Controller {
                 *rk = (h[ax] - base[ax]) * 1e-3;
             }
         }
+        // Where the moves in flight take the arm before this step's command acts.
+        let delay_steps = (self.settings.latency / self.h).round() as usize;
+        let (mut p, mut v) = (tip, vel);
+        for a in &self.inflight {
+            let a = Vector3::from(*a);
+            p += v * self.h + a * (0.5 * self.h * self.h);
+            v += a * self.h;
+        }
         let Some(map) = torque_map(&self.nominal, &qv, &qdv) else {
             // Singular pose: hold against gravity only.
+            if delay_steps > 0 {
+                self.inflight.push_back([0.0; 3]);
+                while self.inflight.len() > delay_steps {
+                    self.inflight.pop_front();
+                }
+            }
             let g = plant::dynamics::gravity(&self.nominal.inertial, self.nominal.gravity, &qv);
             self.tau = [g[0], g[1], g[2]];
+            self.plan.iter_mut().for_each(|p| *p = self.tau);
             self.status = 3;
             return Ok(());
         };
-        let out = self.mpc.solve(&tip, &vel, &self.refs, &map);
+        let out = self.mpc.solve(&p, &v, &self.refs, &map);
+        if delay_steps > 0 {
+            self.inflight
+                .push_back([out.acc[0], out.acc[1], out.acc[2]]);
+            while self.inflight.len() > delay_steps {
+                self.inflight.pop_front();
+            }
+        }
         let tau = map.torque(&out.acc);
         let m = self.settings.mpc.tau_max;
         self.tau = [0, 1, 2].map(|j| tau[j].clamp(-m[j], m[j]));
+        self.plan[0] = self.tau;
+        for (p, a) in self.plan.iter_mut().zip(self.mpc.moves()).skip(1) {
+            let t = map.torque(&Vector3::from(*a));
+            *p = [0, 1, 2].map(|j| t[j].clamp(-m[j], m[j]));
+        }
         self.status = out.status.code();
         Ok(())
     }

@@ -47,6 +47,34 @@ impl ControllerFmu {
     }
 }
 
+/// Elements of the torque plan the FMU publishes (`tau_plan[k,i]`): 20 intervals,
+/// 50 ms at the default `mpc_dt`.
+pub const PLAN_LEN: usize = 20;
+/// Value reference of `tau_plan[1,1]`; element k (from 0), joint i (from 0) is
+/// `PLAN_VR + 3 k + i`.
+pub const PLAN_VR: u32 = 300;
+
+impl ControllerFmu {
+    fn plan(&self, k: usize, i: usize) -> f64 {
+        self.out().map_or(0.0, |c| {
+            // Past the horizon (mpc_steps < PLAN_LEN) the plan holds its last element.
+            c.plan.get(k).or(c.plan.last()).map_or(0.0, |p| p[i])
+        })
+    }
+}
+
+macro_rules! plan_outputs {
+    ($t:ident; $($k:literal)*) => {
+        $(
+            per_component!($t, I, n => Variable::real_output(
+                Box::leak(format!("tau_plan[{},{n}]", $k + 1).into_boxed_str()),
+                PLAN_VR + 3 * $k + I as u32,
+                "Torque the MPC's plan gives for interval k (from the torque map at this step; k = 1 is tau): what a plant behind a delayed link applies when the newest plan is (k - 1) mpc_dt old",
+                |m: &ControllerFmu| m.plan($k, I)).unit("N.m"));
+        )*
+    };
+}
+
 fn table() -> Vec<Variable<ControllerFmu>> {
     type V = Variable<ControllerFmu>;
     let d = ControllerSettings::default();
@@ -78,6 +106,31 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         )
         .unit("mm"),
     );
+    t.push(
+        V::real_output(
+            "plan_dt",
+            21,
+            "Interval of the torque plan tau_plan (= mpc_dt)",
+            |m| m.s.mpc.dt,
+        )
+        .unit("s"),
+    );
+    t.push(
+        V::real_output(
+            "plan_start",
+            22,
+            "Age of a result at which tau_plan[1,.] is meant to act (= latency)",
+            |m| m.s.latency,
+        )
+        .unit("s"),
+    );
+    t.push(V::integer_output(
+        "plan_len",
+        21,
+        "Elements of tau_plan that hold a planned move (min(mpc_steps, 20)); later ones repeat the last",
+        |m| m.s.mpc.steps.min(PLAN_LEN) as i32,
+    ));
+    plan_outputs!(t; 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19);
     t.push(V::integer_output(
         "mpc_status",
         20,
@@ -220,6 +273,18 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         )
         .unit("mm/s")
         .range(0.0, 1e3),
+    );
+    t.push(
+        V::real_parameter(
+            "latency",
+            114,
+            "Round-trip delay the controller compensates (a remote controller): it plans from the state its in-flight moves will have brought the arm to, for a reference that much further ahead; tau_plan then starts at this age (plan_start)",
+            d.latency,
+            |m| m.s.latency,
+            |m, v| m.s.latency = v,
+        )
+        .unit("s")
+        .range(0.0, 0.2),
     );
     t.push(
         V::real_parameter(

@@ -132,6 +132,11 @@ pub struct Mpc {
     h_inv: DMatrix<f64>,
     /// The last first move per axis, for the smoothing term.
     last: Vector3<f64>,
+    /// The last solve's whole move sequence per axis (the unconstrained optimum, its
+    /// first move replaced by the one commanded): the plan a networked plant side
+    /// follows while a newer one is on its way (Bemporad 1998).
+    #[serde(default)]
+    moves: Vec<[f64; 3]>,
 }
 
 /// One solve's answer.
@@ -190,6 +195,7 @@ impl Mpc {
             h,
             h_inv,
             last: Vector3::zeros(),
+            moves: vec![[0.0; 3]; n],
         })
     }
 
@@ -200,6 +206,11 @@ impl Mpc {
     /// Forget the last move (after a reset).
     pub fn reset(&mut self) {
         self.last = Vector3::zeros();
+    }
+
+    /// The last solve's moves (tip accelerations, m/s^2), one per interval of `dt`.
+    pub fn moves(&self) -> &[[f64; 3]] {
+        &self.moves
     }
 
     /// Linear term of the cost for one axis.
@@ -266,6 +277,11 @@ impl Mpc {
             }
         };
         self.last = out.acc;
+        self.moves.resize(self.s.steps, [0.0; 3]);
+        for (k, m) in self.moves.iter_mut().enumerate() {
+            *m = [a[0][k], a[1][k], a[2][k]];
+        }
+        self.moves[0] = [out.acc[0], out.acc[1], out.acc[2]];
         out
     }
 

@@ -113,6 +113,60 @@ pub struct Description {
     pub starts: HashMap<(Ty, u32), Value>,
     /// The target's outputs, read back after every step.
     pub outputs: Gets,
+    /// Published plans: (output X[i], the vrs of X_plan[k,i] for k = 1..), with the
+    /// vrs of `plan_dt` (Real) and `plan_len` (Integer).
+    pub plan: Option<Plan>,
+}
+
+/// How a target publishes its plan (see `bridge.compensate`).
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub outputs: Vec<(u32, Vec<u32>)>,
+    pub dt_vr: u32,
+    pub len_vr: u32,
+    /// `plan_start` (Real output, optional): the age the first element is meant for.
+    pub start_vr: Option<u32>,
+}
+
+fn find_plan(md: &Fmi2ModelDescription) -> Option<Plan> {
+    let real_out = |name: &str| {
+        md.model_variables.variables.iter().find(|v| {
+            v.name == name && v.causality == Causality::Output && matches!(v.elem, E::Real(_))
+        })
+    };
+    let dt_vr = real_out("plan_dt")?.value_reference;
+    let len_vr = md
+        .model_variables
+        .variables
+        .iter()
+        .find(|v| v.name == "plan_len" && matches!(v.elem, E::Integer(_)))?
+        .value_reference;
+    let mut outputs = Vec::new();
+    for v in &md.model_variables.variables {
+        let Some((base, idx)) = v.name.strip_suffix(']').and_then(|n| n.split_once('[')) else {
+            continue;
+        };
+        if v.causality != Causality::Output || base.ends_with("_plan") {
+            continue;
+        }
+        let mut seq = Vec::new();
+        for k in 1.. {
+            match real_out(&format!("{base}_plan[{k},{idx}]")) {
+                Some(p) => seq.push(p.value_reference),
+                None => break,
+            }
+        }
+        if !seq.is_empty() {
+            outputs.push((v.value_reference, seq));
+        }
+    }
+    let start_vr = real_out("plan_start").map(|v| v.value_reference);
+    (!outputs.is_empty()).then_some(Plan {
+        outputs,
+        dt_vr,
+        len_vr,
+        start_vr,
+    })
 }
 
 impl Description {
@@ -170,6 +224,7 @@ impl Description {
         }
         Ok(Description {
             guid: md.guid.clone(),
+            plan: find_plan(&md),
             vars,
             starts,
             outputs,
@@ -189,6 +244,7 @@ struct InFlight {
 #[derive(Debug, Clone)]
 pub struct Settings {
     pub mode: i32,
+    pub compensate: i32,
     pub link: LinkSettings,
     pub timeout: f64,
     pub endpoint: Endpoint,
@@ -213,6 +269,10 @@ pub struct Proxy {
     lost: i32,
     held: i32,
     late: i32,
+    fallback: i32,
+    rtt: f64,
+    /// Real-time mode: requests on their way.
+    waiting: VecDeque<bridge::client::Pending>,
 }
 
 impl Proxy {
@@ -235,6 +295,7 @@ impl Proxy {
         let endpoint = Endpoint::from_resources(Some(&dir))?;
         let settings = Settings {
             mode: 0,
+            compensate: 0,
             link: LinkSettings::default(),
             timeout: 2.0,
             endpoint: endpoint.clone(),
@@ -273,6 +334,9 @@ impl Proxy {
             lost: 0,
             held: 0,
             late: 0,
+            fallback: 0,
+            rtt: 0.0,
+            waiting: VecDeque::new(),
         })
     }
 
@@ -310,6 +374,9 @@ impl Proxy {
     pub fn exit_initialization_mode(&mut self) -> CallResult<()> {
         self.check(Call::ExitInitializationMode, "fmi2ExitInitializationMode")?;
         self.link = Some(Link::new(self.settings.link).map_err(|e| format!("bridge link: {e}"))?);
+        if self.settings.compensate != 0 && self.desc.plan.is_none() {
+            return Err("bridge.compensate = 1, but the target publishes no plan (outputs X_plan[k,i] with plan_dt and plan_len)".into());
+        }
         if self.settings.endpoint != self.connected {
             if let Some(c) = self.client.take() {
                 let _ = c.shutdown();
@@ -361,7 +428,12 @@ impl Proxy {
         }
         let sets = std::mem::take(&mut self.pending);
         let get = self.desc.outputs.clone();
+        let t_end = t + h;
+        if self.settings.mode == 2 {
+            return self.real_time_step(sets, t, h, get);
+        }
         let client = self.client.as_mut().ok_or("not connected")?;
+        let sent = std::time::Instant::now();
         let v = match client.step(sets, t, h, get) {
             Ok(v) => v,
             Err(e) => {
@@ -369,11 +441,12 @@ impl Proxy {
                 return Err(format!("fmi2DoStep(t = {t}): {e:#}"));
             }
         };
-        let t_end = t + h;
+        self.rtt = sent.elapsed().as_secs_f64();
         if self.settings.mode == 0 {
             self.store(&v);
             self.applied_t_end = t_end;
             self.age = 0.0;
+            self.compensate();
             return Ok(());
         }
         let link = self.link.as_mut().expect("set at exit initialization");
@@ -390,30 +463,120 @@ impl Proxy {
         let mut newest: Option<InFlight> = None;
         let mut keep = VecDeque::with_capacity(self.flight.len());
         for f in self.flight.drain(..) {
-            if f.arrival <= t_end + eps {
-                if f.t_end <= self.applied_t_end && self.applied_t_end > self.start {
-                    self.late += 1;
-                } else if newest.as_ref().is_none_or(|n| f.t_end > n.t_end) {
-                    if newest.is_some() {
-                        self.late += 1;
-                    }
-                    newest = Some(f);
-                } else {
+            if f.arrival > t_end + eps {
+                keep.push_back(f);
+            } else if newest.as_ref().is_none_or(|n| f.t_end > n.t_end) {
+                if newest.is_some() {
                     self.late += 1;
                 }
+                newest = Some(f);
             } else {
-                keep.push_back(f);
+                self.late += 1;
             }
         }
         self.flight = keep;
+        self.deliver(newest.map(|n| (n.t_end, n.values)), t_end);
+        Ok(())
+    }
+
+    /// Use `newest` (end time of its step, values) if it is newer than what is in use.
+    fn deliver(&mut self, newest: Option<(f64, Values)>, t_end: f64) {
         match newest {
-            Some(n) => {
-                self.store(&n.values);
-                self.applied_t_end = n.t_end;
+            Some((te, v)) if te > self.applied_t_end || self.applied_t_end == self.start => {
+                self.store(&v);
+                self.applied_t_end = te;
+            }
+            Some(_) => {
+                self.late += 1;
+                self.held += 1;
             }
             None => self.held += 1,
         }
         self.age = t_end - self.applied_t_end;
+        self.compensate();
+    }
+
+    /// Latency compensation: replace each planned output by the element of the newest
+    /// plan that matches its age.
+    fn compensate(&mut self) {
+        if self.settings.compensate == 0 {
+            return;
+        }
+        let Some(plan) = self.desc.plan.clone() else {
+            return;
+        };
+        let dt = match self.cache.get(&(Ty::Real, plan.dt_vr)) {
+            Some(Value::Real(d)) if *d > 0.0 => *d,
+            _ => return,
+        };
+        let len = match self.cache.get(&(Ty::Integer, plan.len_vr)) {
+            Some(Value::Integer(n)) => (*n).max(1) as usize,
+            _ => 1,
+        };
+        let start = match plan.start_vr.and_then(|v| self.cache.get(&(Ty::Real, v))) {
+            Some(Value::Real(s)) => *s,
+            _ => 0.0,
+        };
+        // A result younger than the plan expects uses its first element.
+        let k = ((self.age - start).max(0.0) / dt + 1e-9).floor() as usize;
+        let k = if k >= len {
+            self.fallback += 1;
+            len - 1
+        } else {
+            k
+        };
+        for (out, seq) in &plan.outputs {
+            let Some(&vr) = seq.get(k.min(seq.len() - 1)) else {
+                continue;
+            };
+            if let Some(v) = self.cache.get(&(Ty::Real, vr)).cloned() {
+                self.cache.insert((Ty::Real, *out), v);
+            }
+        }
+    }
+
+    /// Real time: send this step's inputs without waiting, and use the newest reply
+    /// that has arrived (the master paces the wall clock).
+    fn real_time_step(&mut self, sets: Sets, t: f64, h: f64, get: Gets) -> CallResult<()> {
+        let t_end = t + h;
+        let client = self.client.as_mut().ok_or("not connected")?;
+        let p = client
+            .send_step(sets, t, h, get)
+            .map_err(|e| format!("fmi2DoStep(t = {t}): {e:#}"))?;
+        self.waiting.push_back(p);
+        let mut newest: Option<(f64, Values)> = None;
+        let mut still = VecDeque::with_capacity(self.waiting.len());
+        let mut refused = None;
+        for p in self.waiting.drain(..) {
+            match client.poll(&p) {
+                bridge::client::Poll::Waiting => still.push_back(p),
+                bridge::client::Poll::Gone => self.lost += 1,
+                bridge::client::Poll::Ready(Err(e)) => {
+                    self.lost += 1;
+                    refused = Some(e);
+                }
+                bridge::client::Poll::Ready(Ok(v)) => {
+                    self.rtt = p.sent.elapsed().as_secs_f64();
+                    if newest.as_ref().is_none_or(|n| p.t_end > n.0) {
+                        if newest.is_some() {
+                            self.late += 1;
+                        }
+                        newest = Some((p.t_end, v));
+                    } else {
+                        self.late += 1;
+                    }
+                }
+            }
+        }
+        self.waiting = still;
+        if let Some(e) = refused {
+            self.log.log(
+                fmi2_export::logger::Level::Warning,
+                "logStatusWarning",
+                &format!("a real-time step was refused or timed out: {e:#}"),
+            );
+        }
+        self.deliver(newest, t_end);
         Ok(())
     }
 
@@ -435,7 +598,8 @@ impl Proxy {
         self.pending = Sets::default();
         self.cache.clear();
         self.flight.clear();
-        (self.age, self.lost, self.held, self.late) = (0.0, 0, 0, 0);
+        self.waiting.clear();
+        (self.age, self.lost, self.held, self.late, self.fallback) = (0.0, 0, 0, 0, 0);
         self.state = State::Instantiated;
         Ok(())
     }
@@ -527,7 +691,12 @@ impl Proxy {
                 spec::JITTER => self.settings.link.jitter = x,
                 spec::LOSS => self.settings.link.loss = x,
                 spec::BURST => self.settings.link.burst = x,
-                spec::TIMEOUT => self.settings.timeout = x,
+                spec::TIMEOUT => {
+                    self.settings.timeout = x;
+                    if let Some(c) = self.client.as_mut() {
+                        c.set_timeout(x);
+                    }
+                }
                 _ => {
                     self.cache.insert((Ty::Real, r), Value::Real(x));
                     self.pending.real.push((r, x));
@@ -553,6 +722,7 @@ impl Proxy {
         for (&r, &x) in vr.iter().zip(v) {
             match r {
                 spec::MODE => self.settings.mode = x,
+                spec::COMPENSATE => self.settings.compensate = x,
                 spec::SEED => self.settings.link.seed = x as u64,
                 _ => {
                     self.cache.insert((Ty::Integer, r), Value::Integer(x));
@@ -606,6 +776,9 @@ impl Proxy {
             let s = &self.settings;
             return Ok(match vr {
                 spec::MODE => Value::Integer(s.mode),
+                spec::COMPENSATE => Value::Integer(s.compensate),
+                spec::FALLBACK => Value::Integer(self.fallback),
+                spec::RTT => Value::Real(self.rtt),
                 spec::DELAY => Value::Real(s.link.delay),
                 spec::JITTER => Value::Real(s.link.jitter),
                 spec::LOSS => Value::Real(s.link.loss),

@@ -1,0 +1,84 @@
+"""Deployment across a real network stack: the server and the plant side in two
+network namespaces joined by a veth pair with their own addresses, made (and removed)
+by this test. Skipped, with the reason, where namespaces cannot be created."""
+
+import json
+import os
+import shutil
+import subprocess
+import time
+
+import pytest
+
+from conftest import ARMC
+
+SUFFIX = f"{os.getpid() % 100000}"
+NS_SRV, NS_CLI = f"armc_srv_{SUFFIX}", f"armc_cli_{SUFFIX}"
+NET = f"10.{200 + os.getpid() % 50}.{os.getpid() % 250}"
+SRV_IP, CLI_IP = f"{NET}.1", f"{NET}.2"
+
+
+def sh(*cmd):
+    return subprocess.run(list(cmd), capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def namespaces():
+    if shutil.which("ip") is None:
+        pytest.skip("no `ip` command (iproute2)")
+    probe = sh("ip", "netns", "add", NS_SRV)
+    if probe.returncode != 0:
+        pytest.skip(f"cannot create network namespaces here: {probe.stderr.strip()}")
+    try:
+        steps = [
+            ("ip", "netns", "add", NS_CLI),
+            ("ip", "link", "add", f"vs{SUFFIX}", "type", "veth", "peer", "name", f"vc{SUFFIX}"),
+            ("ip", "link", "set", f"vs{SUFFIX}", "netns", NS_SRV),
+            ("ip", "link", "set", f"vc{SUFFIX}", "netns", NS_CLI),
+            ("ip", "-n", NS_SRV, "addr", "add", f"{SRV_IP}/24", "dev", f"vs{SUFFIX}"),
+            ("ip", "-n", NS_CLI, "addr", "add", f"{CLI_IP}/24", "dev", f"vc{SUFFIX}"),
+            ("ip", "-n", NS_SRV, "link", "set", f"vs{SUFFIX}", "up"),
+            ("ip", "-n", NS_CLI, "link", "set", f"vc{SUFFIX}", "up"),
+            ("ip", "-n", NS_SRV, "link", "set", "lo", "up"),
+            ("ip", "-n", NS_CLI, "link", "set", "lo", "up"),
+        ]
+        for s in steps:
+            r = sh(*s)
+            if r.returncode != 0:
+                pytest.skip(f"cannot set up the veth link ({' '.join(s)}): {r.stderr.strip()}")
+        yield
+    finally:
+        sh("ip", "netns", "del", NS_CLI)
+        sh("ip", "netns", "del", NS_SRV)
+
+
+def test_the_controller_runs_across_namespaces_as_it_runs_locally(namespaces, tmp_path):
+    endpoint = f"tcp/{SRV_IP}:7447"
+    srv = subprocess.Popen(
+        ["ip", "netns", "exec", NS_SRV, str(ARMC), "serve", "--name", "deploy",
+         "--listen", endpoint, "--seconds", "120"],
+        stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            line = srv.stderr.readline()
+            if "hosting" in line or srv.poll() is not None:
+                break
+        assert srv.poll() is None, srv.stderr.read()
+        # The plant side, in the other namespace, reaches the server only over the veth.
+        out = subprocess.run(
+            ["ip", "netns", "exec", NS_CLI, str(ARMC), "latency", "--json", "--connect", endpoint,
+             "--server", "deploy", "--duration", "3", "--warmup", "1", "--delays", "0",
+             "--out", str(tmp_path)],
+            capture_output=True, text=True, timeout=300,
+        )
+        assert out.returncode == 0, out.stderr
+        rows = {(r["run"], r["compensation"]): r for r in json.loads(out.stdout)["rows"]}
+        local = rows[("local", "none")]
+        remote = rows[("remote-lockstep", "none")]
+        assert remote["rms_mm"] == local["rms_mm"]  # lock-step across the link: bit for bit
+        assert remote["steps"] == 6000 and remote["held"] == 0 and remote["lost"] == 0
+    finally:
+        srv.terminate()
+        srv.wait(timeout=10)
