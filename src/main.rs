@@ -39,6 +39,23 @@ enum Cmd {
     /// The closed loop (controller FMU + plant FMU, Rust master): end-effector error per
     /// reference source (the paper's Table I)
     Simulate(simulate::SimulateArgs),
+    /// Write the proxy FMU of any Co-Simulation FMU: the same variables and GUID, each step one request to an `armc serve` hosting it
+    Proxy {
+        /// The target FMU (.fmu)
+        fmu: std::path::PathBuf,
+        /// Output folder [default: target/fmu]
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+        /// Endpoint the proxy connects to by default (its resources/bridge.json)
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        connect: String,
+        /// Server name
+        #[arg(long, default_value = "armc")]
+        server: String,
+        /// Key prefix
+        #[arg(long, default_value = "armc")]
+        prefix: String,
+    },
     /// Host an FMU (default: the controller) for remote instances over Eclipse Zenoh (the bridge server)
     Serve(remote::ServeArgs),
     /// The closed loop with the controller FMU behind the Zenoh bridge, swept over an emulated link's round-trip delay: table and plot
@@ -133,6 +150,25 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Adapt(a) => adapt::run(&a)?,
         Cmd::Simulate(a) => simulate::run(&a)?,
         Cmd::Serve(a) => remote::serve(&a)?,
+        Cmd::Proxy {
+            fmu,
+            out,
+            connect,
+            server,
+            prefix,
+        } => {
+            if !fmus::proxy_library().exists() {
+                fmus::build_libraries(&fmus::targets())?;
+            }
+            let ep = armc::proxy_fmu::ProxyEndpoint {
+                connect,
+                server,
+                prefix,
+            };
+            let out = out.unwrap_or_else(fmus::default_fmu_dir);
+            let (path, id) = fmus::bundle_proxy(&fmu, &out, &ep)?;
+            println!("{id}: {}", path.display());
+        }
         Cmd::Latency(a) => {
             let rows = remote::latency(&a)?;
             remote::print(&a, &rows)?;

@@ -174,7 +174,7 @@ pub struct LatencyArgs {
     #[arg(long, default_value = "models/heart_default.csv")]
     pub data: PathBuf,
     /// Round-trip delays to sweep, ms, comma separated
-    #[arg(long, default_value = "0,1,2,5,10,15,20,30,50")]
+    #[arg(long, default_value = "0,5,10,15,20,30,50")]
     pub delays: String,
     /// Delay jitter (SD), ms
     #[arg(long, default_value_t = 0.0)]
@@ -194,9 +194,10 @@ pub struct LatencyArgs {
     /// Seconds at the start left out of the statistics
     #[arg(long, default_value_t = 4.0)]
     pub warmup: f64,
-    /// Simulated seconds (default: the whole record)
-    #[arg(long)]
-    pub duration: Option<f64>,
+    /// Simulated seconds (each remote run takes about half of it in wall time on
+    /// loopback); the README's table is the whole record, --duration 60
+    #[arg(long, default_value_t = 20.0)]
+    pub duration: f64,
     /// Use a running server at this endpoint instead of starting one on 127.0.0.1
     #[arg(long)]
     pub connect: Option<String>,
@@ -276,7 +277,13 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             Some(s)
         }
     };
-    let duration = a.duration.unwrap_or(data.duration());
+    let duration = a.duration.min(data.duration());
+    if duration <= a.warmup {
+        bail!(
+            "--duration {duration} s must exceed --warmup {} s",
+            a.warmup
+        );
+    }
     let run = |fmu: &Path, reference: &str, params: Vec<(String, String)>, realtime: bool| {
         let remote = fmu == proxy.as_path();
         run_loop_with(

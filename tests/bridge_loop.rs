@@ -161,4 +161,31 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     );
     drop(inst);
     hung.server.stop().unwrap();
+
+    // 6. Free releases everything: after a warm-up, ten more instances made and freed
+    // leave no thread and no socket behind (zenoh's shared runtime stays, once).
+    let srv = LocalServer::start(&ctrl, "armc").unwrap();
+    srv.export_env();
+    let count = |dir: &str| std::fs::read_dir(dir).map(|d| d.count()).unwrap_or(0);
+    let cycle = |n: usize| {
+        for i in 0..n {
+            let mut inst = import
+                .instantiate_cs(&format!("c{i}"), false, false)
+                .unwrap();
+            Common::setup_experiment(&mut inst, None, 0.0, None).unwrap();
+            Common::enter_initialization_mode(&mut inst).unwrap();
+            Common::exit_initialization_mode(&mut inst).unwrap();
+            inst.do_step(0.0, 5e-4, true).unwrap();
+            Common::terminate(&mut inst).unwrap();
+        }
+    };
+    cycle(2);
+    std::thread::sleep(Duration::from_millis(300));
+    let (threads, fds) = (count("/proc/self/task"), count("/proc/self/fd"));
+    cycle(10);
+    std::thread::sleep(Duration::from_millis(300));
+    let (threads2, fds2) = (count("/proc/self/task"), count("/proc/self/fd"));
+    assert!(threads2 <= threads + 2, "threads {threads} -> {threads2}");
+    assert!(fds2 <= fds + 2, "fds {fds} -> {fds2}");
+    srv.server.stop().unwrap();
 }

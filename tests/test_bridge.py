@@ -205,3 +205,20 @@ def test_the_latency_study_command(server, tmp_path):
     assert (tmp_path / "latency.svg").exists()
     header = (tmp_path / "latency.csv").read_text().splitlines()[0]
     assert header.startswith("run,delay_ms,compensation")
+
+
+def test_any_fmu_gets_a_proxy(tmp_path):
+    """`armc proxy` on the plant FMU: a valid FMU with the plant's variables and GUID
+    plus the bridge's, state saving off, and no plan to compensate with."""
+    subprocess.run([str(ARMC), "proxy", str(fmu_file("phantom_plant")), "--out", str(tmp_path),
+                    "--connect", "tcp/127.0.0.1:7999", "--server", "lab"], check=True,
+                   capture_output=True)
+    path = tmp_path / "phantom_plant_proxy.fmu"
+    assert validate_fmu(str(path)) == []
+    md, tmd = read_model_description(str(path)), read_model_description(str(fmu_file("phantom_plant")))
+    assert md.guid == tmd.guid and not md.coSimulation.canSerializeFMUstate
+    with zipfile.ZipFile(path) as z:
+        conf = json.loads(z.read("resources/bridge.json"))
+    assert conf == {"connect": "tcp/127.0.0.1:7999", "server": "lab", "prefix": "armc"}
+    start = {v.name: v.start for v in md.modelVariables}
+    assert start["bridge.endpoint"] == "tcp/127.0.0.1:7999"

@@ -158,7 +158,19 @@ fn main() {
     let payload = vec![3u8; req_len];
 
     let (blocks, per) = (10, 1000);
-    let (mut tb, mut tr) = (Vec::new(), Vec::new());
+    let raw_q = raw_cli
+        .declare_querier("raw/echo")
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .unwrap();
+    let (mut tb, mut tr, mut tq, mut tt) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let tau_only = Gets {
+        real: ["tau[1]", "tau[2]", "tau[3]"]
+            .iter()
+            .map(|n| vr(n))
+            .collect(),
+        ..Gets::default()
+    };
     let mut k = 0usize;
     for _ in 0..blocks {
         for _ in 0..per {
@@ -179,9 +191,25 @@ fn main() {
             assert!(rep.result().is_ok());
             tr.push(t0.elapsed().as_secs_f64() * 1e6);
         }
+        for _ in 0..per {
+            let t0 = Instant::now();
+            c.step(sets(k), k as f64 * 5e-4, 5e-4, tau_only.clone())
+                .unwrap();
+            tt.push(t0.elapsed().as_secs_f64() * 1e6);
+            k += 1;
+        }
+        for _ in 0..per {
+            let t0 = Instant::now();
+            let r = raw_q.get().payload(payload.clone()).wait().unwrap();
+            assert!(r.recv().unwrap().result().is_ok());
+            tq.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
     }
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let (mb, mr) = (mean(&tb), mean(&tr));
+    let (mb, mr, mq) = (mean(&tb), mean(&tr), mean(&tq));
+    let (q50, q99) = (pct(&mut tq, 0.5), pct(&mut tq, 0.99));
+    let mt = mean(&tt);
+    let (t50, t99) = (pct(&mut tt, 0.5), pct(&mut tt, 0.99));
     let (b50, b99) = (pct(&mut tb, 0.5), pct(&mut tb, 0.99));
     let (r50, r99) = (pct(&mut tr, 0.5), pct(&mut tr, 0.99));
     println!(
@@ -194,18 +222,39 @@ fn main() {
     );
     println!(
         "{:<40} {:>9.1} {:>9.1} {:>9.1}",
-        "raw zenoh query/reply", r50, r99, mr
+        "raw zenoh query/reply (session.get)", r50, r99, mr
     );
     println!(
         "{:<40} {:>9.1} {:>9.1} {:>9.1}",
-        "bridge step (controller FMU doStep inside)", b50, b99, mb
+        "raw zenoh query/reply (querier)", q50, q99, mq
     );
     println!(
-        "bridge / raw: p50 {:.2}, p99 {:.2}, mean {:.2}",
+        "{:<40} {:>9.1} {:>9.1} {:>9.1}",
+        "bridge step (all 85 outputs read back)", b50, b99, mb
+    );
+    println!(
+        "{:<40} {:>9.1} {:>9.1} {:>9.1}",
+        "bridge step, reading only tau[1..3]", t50, t99, mt
+    );
+    println!(
+        "bridge (all outputs) / raw session.get: p50 {:.2}, p99 {:.2}, mean {:.2}",
         b50 / r50,
         b99 / r99,
         mb / mr
     );
+    println!(
+        "bridge (all outputs) / raw querier:     p50 {:.2}, p99 {:.2}, mean {:.2}",
+        b50 / q50,
+        b99 / q99,
+        mb / mq
+    );
+    println!(
+        "bridge (tau only) / raw session.get:    p50 {:.2}, p99 {:.2}, mean {:.2}",
+        t50 / r50,
+        t99 / r99,
+        mt / mr
+    );
+    drop(raw_q);
     stop.store(true, std::sync::atomic::Ordering::SeqCst);
     echo.join().unwrap();
     c.close().unwrap();

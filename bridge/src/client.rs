@@ -58,6 +58,8 @@ pub struct Client {
     timeout: Duration,
     seq: u64,
     instance: u64,
+    /// Declared once per instance: repeated steps skip the key's parsing and routing.
+    querier: Option<zenoh::query::Querier<'static>>,
     /// Model identifier the server reported.
     pub model_identifier: String,
 }
@@ -78,6 +80,7 @@ impl Client {
             timeout: Duration::from_secs_f64(o.timeout),
             seq: 0,
             instance: 0,
+            querier: None,
             model_identifier: String::new(),
         };
         match c.exchange("ping", Request::Ping)? {
@@ -93,7 +96,23 @@ impl Client {
     pub fn set_timeout(&mut self, seconds: f64) {
         if seconds > 0.0 && seconds.is_finite() {
             self.timeout = Duration::from_secs_f64(seconds);
+            if self.querier.is_some() {
+                let _ = self.declare_querier();
+            }
         }
+    }
+
+    fn declare_querier(&mut self) -> Result<()> {
+        let key = format!("{}/{}", self.base, self.instance);
+        self.querier = None;
+        let q = self
+            .session
+            .declare_querier(key.clone())
+            .timeout(self.timeout)
+            .wait()
+            .map_err(|e| anyhow!("declaring a querier on {key}: {e}"))?;
+        self.querier = Some(q);
+        Ok(())
     }
 
     /// The instance id the server gave (0 before `open`).
@@ -113,13 +132,16 @@ impl Client {
             body,
         };
         let frame = wire::encode(&env, Encoding::Postcard);
-        let replies = self
-            .session
-            .get(format!("{}/{key}", self.base))
-            .payload(frame)
-            .timeout(self.timeout)
-            .wait()
-            .map_err(|e| anyhow!("query {}/{key}: {e}", self.base))?;
+        let replies = match &self.querier {
+            Some(q) if key != "ping" && key != "open" => q.get().payload(frame).wait(),
+            _ => self
+                .session
+                .get(format!("{}/{key}", self.base))
+                .payload(frame)
+                .timeout(self.timeout)
+                .wait(),
+        }
+        .map_err(|e| anyhow!("query {}/{key}: {e}", self.base))?;
         // The channel closes at the query's timeout; the extra margin only guards
         // against a runtime that never closes it.
         let reply = match replies.recv_timeout(self.timeout + Duration::from_millis(500)) {
@@ -181,6 +203,7 @@ impl Client {
         }
         if matches!(back.body, Reply::Opened(_)) {
             self.instance = back.instance;
+            self.declare_querier()?;
         } else if back.instance != self.instance {
             bail!(
                 "reply for instance {}, not {}",
@@ -235,13 +258,17 @@ impl Client {
             body: Request::Step { sets, t, h, get },
         };
         let key = format!("{}/{}", self.base, self.instance);
-        let rx = self
-            .session
-            .get(&key)
-            .payload(wire::encode(&env, Encoding::Postcard))
-            .timeout(self.timeout)
-            .wait()
-            .map_err(|e| anyhow!("query {key}: {e}"))?;
+        let frame = wire::encode(&env, Encoding::Postcard);
+        let rx = match &self.querier {
+            Some(q) => q.get().payload(frame).wait(),
+            None => self
+                .session
+                .get(&key)
+                .payload(frame)
+                .timeout(self.timeout)
+                .wait(),
+        }
+        .map_err(|e| anyhow!("query {key}: {e}"))?;
         Ok(Pending {
             seq: self.seq,
             t_end: t + h,
@@ -286,6 +313,7 @@ impl Client {
         let key = self.instance.to_string();
         let r = self.exchange(&key, Request::Close);
         self.instance = 0;
+        self.querier = None;
         match r? {
             Reply::Closed => Ok(()),
             r => bail!("close: unexpected reply {r:?}"),
