@@ -120,6 +120,25 @@ impl Client {
         self.instance
     }
 
+    /// Send a frame to `<base>/<key>`: through the instance's querier for its steps,
+    /// else a plain get; the replies come on the returned channel.
+    fn query(
+        &self,
+        key: &str,
+        frame: Vec<u8>,
+    ) -> Result<zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>> {
+        match &self.querier {
+            Some(q) if key != "ping" && key != "open" => q.get().payload(frame).wait(),
+            _ => self
+                .session
+                .get(format!("{}/{key}", self.base))
+                .payload(frame)
+                .timeout(self.timeout)
+                .wait(),
+        }
+        .map_err(|e| anyhow!("query {}/{key}: {e}", self.base))
+    }
+
     /// One round trip: send `body` to `<base>/<key>`, wait for the one reply, check its
     /// header. A server-side refusal comes back as an error with the server's message.
     pub fn exchange(&mut self, key: &str, body: Request) -> Result<Reply> {
@@ -131,17 +150,7 @@ impl Client {
             seq: self.seq,
             body,
         };
-        let frame = wire::encode(&env, Encoding::Postcard);
-        let replies = match &self.querier {
-            Some(q) if key != "ping" && key != "open" => q.get().payload(frame).wait(),
-            _ => self
-                .session
-                .get(format!("{}/{key}", self.base))
-                .payload(frame)
-                .timeout(self.timeout)
-                .wait(),
-        }
-        .map_err(|e| anyhow!("query {}/{key}: {e}", self.base))?;
+        let replies = self.query(key, wire::encode(&env, Encoding::Postcard))?;
         // The channel closes at the query's timeout; the extra margin only guards
         // against a runtime that never closes it.
         let reply = match replies.recv_timeout(self.timeout + Duration::from_millis(500)) {
@@ -257,18 +266,10 @@ impl Client {
             seq: self.seq,
             body: Request::Step { sets, t, h, get },
         };
-        let key = format!("{}/{}", self.base, self.instance);
-        let frame = wire::encode(&env, Encoding::Postcard);
-        let rx = match &self.querier {
-            Some(q) => q.get().payload(frame).wait(),
-            None => self
-                .session
-                .get(&key)
-                .payload(frame)
-                .timeout(self.timeout)
-                .wait(),
-        }
-        .map_err(|e| anyhow!("query {key}: {e}"))?;
+        let rx = self.query(
+            &self.instance.to_string(),
+            wire::encode(&env, Encoding::Postcard),
+        )?;
         Ok(Pending {
             seq: self.seq,
             t_end: t + h,

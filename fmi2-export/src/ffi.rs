@@ -24,7 +24,8 @@ const OK: fmi2Status = sys::fmi2Status_fmi2OK;
 const DISCARD: fmi2Status = sys::fmi2Status_fmi2Discard;
 const ERROR: fmi2Status = sys::fmi2Status_fmi2Error;
 
-fn panic_text(p: &(dyn Any + Send)) -> String {
+/// The text of a caught panic, for the log line that replaces it.
+pub fn panic_text(p: &(dyn Any + Send)) -> String {
     if let Some(s) = p.downcast_ref::<&str>() {
         (*s).to_string()
     } else if let Some(s) = p.downcast_ref::<String>() {
@@ -69,7 +70,10 @@ fn with<M: Model>(
 }
 
 /// Borrow a C array of `n` elements; null is refused unless `n` is 0.
-unsafe fn slice<'a, T>(p: *const T, n: usize, what: &str) -> CallResult<&'a [T]> {
+///
+/// # Safety
+/// `p` points to `n` valid elements (FMI contract).
+pub unsafe fn slice<'a, T>(p: *const T, n: usize, what: &str) -> CallResult<&'a [T]> {
     if n == 0 {
         Ok(&[])
     } else if p.is_null() {
@@ -79,7 +83,11 @@ unsafe fn slice<'a, T>(p: *const T, n: usize, what: &str) -> CallResult<&'a [T]>
     }
 }
 
-unsafe fn slice_mut<'a, T>(p: *mut T, n: usize, what: &str) -> CallResult<&'a mut [T]> {
+/// As [`slice`], mutable (the importer's output arrays).
+///
+/// # Safety
+/// `p` points to `n` writable elements (FMI contract).
+pub unsafe fn slice_mut<'a, T>(p: *mut T, n: usize, what: &str) -> CallResult<&'a mut [T]> {
     if n == 0 {
         Ok(&mut [])
     } else if p.is_null() {
@@ -89,7 +97,11 @@ unsafe fn slice_mut<'a, T>(p: *mut T, n: usize, what: &str) -> CallResult<&'a mu
     }
 }
 
-unsafe fn string(p: fmi2String) -> Option<String> {
+/// A C string argument; None for NULL.
+///
+/// # Safety
+/// `p` is NULL or a NUL-terminated string.
+pub unsafe fn string(p: fmi2String) -> Option<String> {
     if p.is_null() {
         None
     } else {
@@ -98,7 +110,7 @@ unsafe fn string(p: fmi2String) -> Option<String> {
 }
 
 /// `file:///path/resources` (or `file:/path`) to a path; None if absent or not a file URI.
-fn resource_dir(uri: Option<&str>) -> Option<PathBuf> {
+pub fn resource_dir(uri: Option<&str>) -> Option<PathBuf> {
     let uri = uri?;
     url::Url::parse(uri).ok()?.to_file_path().ok()
 }

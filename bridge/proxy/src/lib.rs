@@ -8,11 +8,12 @@
 
 pub mod proxy;
 
+use fmi2_export::ffi::{panic_text, resource_dir, slice, slice_mut, string};
 use fmi2_export::logger::{to_cstring, Logger};
 use fmi2_export::state::Call;
 use fmi_sys::fmi2 as sys;
 use proxy::Proxy;
-use std::ffi::{c_char, CStr, CString};
+use std::ffi::{c_char, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use sys::{
     fmi2Boolean, fmi2CallbackFunctions, fmi2Component, fmi2FMUstate, fmi2Integer, fmi2Real,
@@ -26,37 +27,6 @@ struct Component {
     proxy: Proxy,
     /// C strings handed out by fmi2GetString, alive until the next call.
     strings: Vec<CString>,
-}
-
-unsafe fn string(p: fmi2String) -> Option<String> {
-    (!p.is_null()).then(|| CStr::from_ptr(p).to_string_lossy().into_owned())
-}
-
-unsafe fn slice<'a, T>(p: *const T, n: usize, what: &str) -> Result<&'a [T], String> {
-    if n == 0 {
-        Ok(&[])
-    } else if p.is_null() {
-        Err(format!("{what} is NULL"))
-    } else {
-        Ok(std::slice::from_raw_parts(p, n))
-    }
-}
-
-unsafe fn slice_mut<'a, T>(p: *mut T, n: usize, what: &str) -> Result<&'a mut [T], String> {
-    if n == 0 {
-        Ok(&mut [])
-    } else if p.is_null() {
-        Err(format!("{what} is NULL"))
-    } else {
-        Ok(std::slice::from_raw_parts_mut(p, n))
-    }
-}
-
-fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
-    p.downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| p.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "unknown panic".into())
 }
 
 /// Run `f` on the component, turning errors and panics into a logged fmi2Error.
@@ -129,9 +99,7 @@ pub unsafe extern "C" fn fmi2Instantiate(
             log.error("fmi2Instantiate: the proxy supports Co-Simulation only");
             return std::ptr::null_mut();
         }
-        let res = string(resource_location)
-            .and_then(|u| url::Url::parse(&u).ok())
-            .and_then(|u| u.to_file_path().ok());
+        let res = resource_dir(string(resource_location).as_deref());
         let guid = string(guid).unwrap_or_default();
         // The logger goes into the proxy; a second one reports a failure.
         let log2 = Logger::new(cb.logger, cb.componentEnvironment, &name, true);
