@@ -87,6 +87,10 @@ def test_the_published_torque_plan_starts_with_tau(ctrl):
     fmu.enterInitializationMode()
     fmu.setReal([vr["step"], vr["mpc_dt"]], [H, 0.002])
     fmu.exitInitializationMode()
+    # Before the first step: a safe hold, gravity compensation at q = 0, over the plan.
+    hold = fmu.getReal([vr[f"tau[{i}]"] for i in (1, 2, 3)])
+    assert any(abs(x) > 1e-3 for x in hold)
+    assert fmu.getReal([vr[f"tau_plan[20,{i}]"] for i in (1, 2, 3)]) == hold
     tau = drive(fmu, vr, 0, 200)[-1]
     first = fmu.getReal([vr[f"tau_plan[1,{i}]"] for i in (1, 2, 3)])
     assert list(first) == list(tau)

@@ -193,6 +193,19 @@ impl Controller {
         self.reference
     }
 
+    /// Set the outputs to a safe hold: gravity compensation at joint angles `q` (from
+    /// the nominal model), the same over the whole plan.
+    pub fn hold(&mut self, q: [f64; 3]) {
+        let g = plant::dynamics::gravity(
+            &self.nominal.inertial,
+            self.nominal.gravity,
+            &Vector3::from(q),
+        );
+        let m = self.settings.mpc.tau_max;
+        self.tau = [0, 1, 2].map(|j| g[j].clamp(-m[j], m[j]));
+        self.plan.iter_mut().for_each(|p| *p = self.tau);
+    }
+
     fn load_data(&mut self) -> Result<Arc<HeartData>, String> {
         if let Some(d) = &self.data {
             return Ok(d.clone());

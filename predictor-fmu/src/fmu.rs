@@ -371,7 +371,10 @@ impl Model for ControllerFmu {
                 slope: self.slope_mm_s * 1e-3,
             };
         }
-        let c = Controller::new(s, 1.0 / self.step)?;
+        let mut c = Controller::new(s, 1.0 / self.step)?;
+        // Until the first step the outputs hold the arm against gravity at the joint
+        // angles given (what a plant behind a delayed link applies first).
+        c.hold(self.q);
         log.event(&format!(
             "controller: reference {}, MPC {} x {} s",
             c.reference().name(),
