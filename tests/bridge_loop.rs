@@ -137,6 +137,39 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     assert!(inst.do_step(10.0 * 5e-4, 5e-4, true).is_err());
     assert!(t0.elapsed() < Duration::from_secs(3), "{:?}", t0.elapsed());
     drop(inst);
+
+    // 4b. In real time the same loss is not an error: the outputs hold (the safe
+    // fallback) and the counters report it.
+    let rt = LocalServer::start(&ctrl, "armc").unwrap();
+    rt.export_env();
+    let mut inst = import.instantiate_cs("realtime", false, false).unwrap();
+    Common::setup_experiment(&mut inst, None, 0.0, None).unwrap();
+    Common::enter_initialization_mode(&mut inst).unwrap();
+    inst.set_integer(&[bridge::proxy_spec::MODE], &[2]).unwrap();
+    Common::exit_initialization_mode(&mut inst).unwrap();
+    for k in 0..20 {
+        inst.do_step(k as f64 * 5e-4, 5e-4, true).unwrap();
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    rt.server.stop().unwrap();
+    let mut before = [0; 2];
+    inst.get_integer(
+        &[bridge::proxy_spec::HELD, bridge::proxy_spec::LOST],
+        &mut before,
+    )
+    .unwrap();
+    for k in 20..60 {
+        inst.do_step(k as f64 * 5e-4, 5e-4, true).unwrap();
+    }
+    let mut after = [0; 2];
+    inst.get_integer(
+        &[bridge::proxy_spec::HELD, bridge::proxy_spec::LOST],
+        &mut after,
+    )
+    .unwrap();
+    assert!(after[0] >= before[0] + 39, "held {before:?} -> {after:?}");
+    assert!(after[1] > before[1], "lost {before:?} -> {after:?}");
+    drop(inst);
     let again = LocalServer::start(&ctrl, "armc").unwrap();
     again.export_env();
     let after = run(&proxy, LoopOptions::default());
