@@ -139,17 +139,23 @@ impl Client {
         .map_err(|e| anyhow!("query {}/{key}: {e}", self.base))
     }
 
-    /// One round trip: send `body` to `<base>/<key>`, wait for the one reply, check its
-    /// header. A server-side refusal comes back as an error with the server's message.
-    pub fn exchange(&mut self, key: &str, body: Request) -> Result<Reply> {
+    /// The envelope of the next request: this client's GUID and instance, the next
+    /// sequence number.
+    fn next(&mut self, body: Request) -> Envelope<Request> {
         self.seq += 1;
-        let env = Envelope {
+        Envelope {
             version: wire::VERSION,
             guid: self.guid.clone(),
             instance: self.instance,
             seq: self.seq,
             body,
-        };
+        }
+    }
+
+    /// One round trip: send `body` to `<base>/<key>`, wait for the one reply, check its
+    /// header. A server-side refusal comes back as an error with the server's message.
+    pub fn exchange(&mut self, key: &str, body: Request) -> Result<Reply> {
+        let env = self.next(body);
         let replies = self.query(key, wire::encode(&env, Encoding::Postcard))?;
         // The channel closes at the query's timeout; the extra margin only guards
         // against a runtime that never closes it.
@@ -258,14 +264,7 @@ impl Client {
 
     /// Send one step without waiting (real-time mode).
     pub fn send_step(&mut self, sets: Sets, t: f64, h: f64, get: Gets) -> Result<Pending> {
-        self.seq += 1;
-        let env = Envelope {
-            version: wire::VERSION,
-            guid: self.guid.clone(),
-            instance: self.instance,
-            seq: self.seq,
-            body: Request::Step { sets, t, h, get },
-        };
+        let env = self.next(Request::Step { sets, t, h, get });
         let rx = self.query(
             &self.instance.to_string(),
             wire::encode(&env, Encoding::Postcard),
