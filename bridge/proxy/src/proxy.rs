@@ -502,7 +502,8 @@ impl Proxy {
         if self.settings.compensate == 0 {
             return;
         }
-        let Some(plan) = self.desc.plan.clone() else {
+        // Borrowed, not cloned: this runs in every doStep.
+        let Some(plan) = self.desc.plan.as_ref() else {
             return;
         };
         let dt = match self.cache.get(&(Ty::Real, plan.dt_vr)) {
