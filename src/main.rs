@@ -60,10 +60,12 @@ enum Cmd {
     Serve(remote::ServeArgs),
     /// The closed loop with the controller FMU behind the Zenoh bridge, swept over an emulated link's round-trip delay: table and plot
     Latency(remote::LatencyArgs),
-    /// Print the modelDescription.xml of an FMU (phantom_plant)
+    /// Print an FMU's modelDescription.xml: one the project builds (phantom_plant,
+    /// armc_controller, armc_heart, armc_controller_proxy) or any .fmu path; without
+    /// MODEL, list the project's FMUs
     Describe {
-        #[arg(default_value = "phantom_plant")]
-        model: String,
+        /// Model identifier or path to an .fmu
+        model: Option<String>,
         /// Print the variable table as Markdown instead (as in the README)
         #[arg(long)]
         markdown: bool,
@@ -173,17 +175,7 @@ fn run(cli: Cli) -> Result<()> {
             let rows = remote::latency(&a)?;
             remote::print(&a, &rows)?;
         }
-        Cmd::Describe { model, markdown } => match model.as_str() {
-            "phantom_plant" => {
-                type M = plant::fmu::PhantomFmu;
-                if markdown {
-                    print!("{}", fmi2_export::docs::markdown_table::<M>());
-                } else {
-                    print!("{}", fmi2_export::description::model_description::<M>());
-                }
-            }
-            other => anyhow::bail!("no FMU called {other:?}; known: phantom_plant"),
-        },
+        Cmd::Describe { model, markdown } => fmus::describe(model.as_deref(), markdown)?,
         Cmd::PlantSim {
             fmu,
             duration,
@@ -195,15 +187,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             let path = match fmu {
                 Some(p) => p,
-                None => {
-                    let p = fmus::fmu_path("phantom_plant");
-                    if !p.exists() {
-                        let targets = fmus::targets();
-                        fmus::build_libraries(&targets)?;
-                        fmus::bundle(&targets, &fmus::default_fmu_dir())?;
-                    }
-                    p
-                }
+                None => fmus::project_fmu("phantom_plant")?,
             };
             let scenario = plant_sim::Scenario {
                 duration,

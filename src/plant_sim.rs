@@ -7,8 +7,8 @@
 use anyhow::{anyhow, Context as _, Result};
 use fmi::fmi2::import::Fmi2Import;
 use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
+use fmi::traits::FmiImport;
 use nalgebra::Vector3;
-use plant::fmu::vr;
 use plant::{Phantom, PhantomParams};
 use std::io::Write;
 use std::path::Path;
@@ -86,22 +86,23 @@ impl Plant for Direct {
 /// The plant FMU loaded with the `fmi` crate.
 pub struct Fmu {
     pub inst: InstanceCS,
+    /// Value references of tau[1..3], and of q_enc, qd, p_ee (what the master reads),
+    /// looked up by name in the FMU's model description.
+    pub tau_vr: [u32; 3],
+    pub read_vr: [u32; 9],
     // Keeps the unpacked FMU alive as long as the instance.
     _import: Box<Fmi2Import>,
 }
 
-const TAU: [u32; 3] = [vr::TAU, vr::TAU + 1, vr::TAU + 2];
-const READ: [u32; 9] = [
-    vr::Q_ENC,
-    vr::Q_ENC + 1,
-    vr::Q_ENC + 2,
-    vr::QD,
-    vr::QD + 1,
-    vr::QD + 2,
-    vr::P_EE,
-    vr::P_EE + 1,
-    vr::P_EE + 2,
-];
+/// The value reference of the variable called `name`.
+pub fn value_reference(md: &fmi::fmi2::schema::Fmi2ModelDescription, name: &str) -> Result<u32> {
+    md.model_variables
+        .variables
+        .iter()
+        .find(|v| v.name == name)
+        .map(|v| v.value_reference)
+        .ok_or_else(|| anyhow!("the FMU has no variable {name}"))
+}
 
 impl Fmu {
     /// Load, instantiate and initialize the plant FMU at `path`.
@@ -109,6 +110,14 @@ impl Fmu {
         let import: Box<Fmi2Import> = Box::new(
             fmi::import::from_path(path).with_context(|| format!("loading {}", path.display()))?,
         );
+        let md = import.model_description();
+        let vrs = |base: &str| -> Result<Vec<u32>> {
+            (1..=3)
+                .map(|i| value_reference(md, &format!("{base}[{i}]")))
+                .collect()
+        };
+        let tau = vrs("tau")?;
+        let read: Vec<u32> = [vrs("q_enc")?, vrs("qd")?, vrs("p_ee")?].concat();
         let mut inst = import
             .instantiate_cs("plant", false, true)
             .map_err(|e| anyhow!("fmi2Instantiate of {}: {e}", path.display()))?;
@@ -120,6 +129,8 @@ impl Fmu {
             .map_err(|e| anyhow!("fmi2ExitInitializationMode: {e}"))?;
         Ok(Fmu {
             inst,
+            tau_vr: [tau[0], tau[1], tau[2]],
+            read_vr: read.try_into().expect("nine value references"),
             _import: import,
         })
     }
@@ -129,7 +140,7 @@ impl Plant for Fmu {
     fn read(&mut self) -> Result<(Vector3<f64>, Vector3<f64>, Vector3<f64>)> {
         let mut v = [0.0; 9];
         self.inst
-            .get_real(&READ, &mut v)
+            .get_real(&self.read_vr, &mut v)
             .map_err(|e| anyhow!("fmi2GetReal: {e}"))?;
         Ok((
             Vector3::new(v[0], v[1], v[2]),
@@ -139,7 +150,7 @@ impl Plant for Fmu {
     }
     fn step(&mut self, tau: &Vector3<f64>, t: f64, h: f64) -> Result<()> {
         self.inst
-            .set_real(&TAU, tau.as_slice())
+            .set_real(&self.tau_vr, tau.as_slice())
             .map_err(|e| anyhow!("fmi2SetReal: {e}"))?;
         self.inst
             .do_step(t, h, true)

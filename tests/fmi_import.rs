@@ -33,10 +33,11 @@ fn the_fmi_crate_reads_our_model_description() {
     assert_eq!(md.model_name, "PHANToM Premium 1.5A");
     let cs = md.co_simulation.as_ref().expect("CoSimulation element");
     assert_eq!(cs.model_identifier, "phantom_plant");
-    assert_eq!(
-        md.guid,
-        fmi2_export::description::guid::<plant::fmu::PhantomFmu>()
-    );
+    // The GUID the bundler wrote is the one the binary itself answers to.
+    let lib = armc::fmus::library_path("phantom_plant");
+    let files = armc::fmus::model_files(&lib).unwrap();
+    let xml = String::from_utf8(files[0].1.clone()).unwrap();
+    assert!(xml.contains(&format!("guid=\"{}\"", md.guid)), "{}", md.guid);
 }
 
 #[test]

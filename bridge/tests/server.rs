@@ -16,6 +16,24 @@ fn plant_fmu() -> PathBuf {
     p
 }
 
+/// Value references of `base[1..3]` in the bundled plant FMU, by name.
+fn plant_vrs(base: &str) -> Vec<u32> {
+    use fmi::traits::FmiImport;
+    let import: fmi::fmi2::import::Fmi2Import = fmi::import::from_path(plant_fmu()).unwrap();
+    let md = import.model_description();
+    (1..=3)
+        .map(|i| {
+            let name = format!("{base}[{i}]");
+            md.model_variables
+                .variables
+                .iter()
+                .find(|v| v.name == name)
+                .unwrap_or_else(|| panic!("no {name}"))
+                .value_reference
+        })
+        .collect()
+}
+
 fn free_endpoint() -> String {
     let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     format!("tcp/127.0.0.1:{}", l.local_addr().unwrap().port())
@@ -75,7 +93,7 @@ fn serves_steps_and_refuses_what_is_wrong() {
     // A whole initialization and a few steps, one round trip each.
     let mut c = Client::connect(&client_options(&endpoint, "test-plant"), &guid).unwrap();
     assert_eq!(c.model_identifier, "phantom_plant");
-    let p_ee = [0, 1, 2].map(|i| plant::fmu::vr::P_EE + i);
+    let p_ee = plant_vrs("p_ee");
     let get = Gets {
         real: p_ee.to_vec(),
         ..Gets::default()
@@ -85,7 +103,7 @@ fn serves_steps_and_refuses_what_is_wrong() {
         .unwrap();
     assert_eq!(v0.real.len(), 3);
     let tau = Sets {
-        real: (0..3).map(|i| (plant::fmu::vr::TAU + i, 0.0)).collect(),
+        real: plant_vrs("tau").into_iter().map(|vr| (vr, 0.0)).collect(),
         ..Sets::default()
     };
     let mut last = v0.real.clone();

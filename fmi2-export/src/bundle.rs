@@ -20,16 +20,91 @@ pub struct FmuArchive {
     pub documentation: String,
 }
 
+/// Every file of model `M`'s FMU but its binaries, as (path in the archive, bytes):
+/// `modelDescription.xml`, `documentation/index.html` and `resources/*`, generated from
+/// the variable table after checking it against the FMI 2.0 rules (the problems if not).
+pub fn model_files<M: Model>() -> Result<Vec<(String, Vec<u8>)>, Vec<String>> {
+    crate::description::check::<M>()?;
+    let mut files = vec![
+        (
+            "modelDescription.xml".to_string(),
+            crate::description::model_description::<M>().into_bytes(),
+        ),
+        (
+            "documentation/index.html".to_string(),
+            crate::docs::index_html::<M>().into_bytes(),
+        ),
+    ];
+    for (name, bytes) in M::resources() {
+        files.push((format!("resources/{name}"), bytes));
+    }
+    Ok(files)
+}
+
+/// The C symbol through which a built FMU library hands its [`model_files`] to the
+/// bundler (so the bundler links no model: it asks the very binary it ships).
+pub const MODEL_FILES_SYMBOL: &[u8] = b"fmi2_export_model_files\0";
+
+/// The C signature behind [`MODEL_FILES_SYMBOL`]: writes the length and returns a
+/// pointer to bytes valid while the library is loaded ([`encode_model_files`]).
+pub type ModelFilesFn = unsafe extern "C" fn(len: *mut usize) -> *const u8;
+
+/// [`model_files`] as bytes (postcard), what [`MODEL_FILES_SYMBOL`] returns.
+pub fn encode_model_files<M: Model>() -> Vec<u8> {
+    postcard::to_stdvec(&model_files::<M>()).expect("encoding to memory cannot fail")
+}
+
+/// The inverse of [`encode_model_files`]: the files, or the table's problems.
+pub fn decode_model_files(bytes: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
+    let r: Result<Vec<(String, Vec<u8>)>, Vec<String>> = postcard::from_bytes(bytes)
+        .map_err(|e| format!("the library's model files do not decode: {e}"))?;
+    r.map_err(|p| format!("the variable table breaks FMI 2.0 rules:\n  {}", p.join("\n  ")))
+}
+
 impl FmuArchive {
     /// Everything an FMU of model `M` holds, given its compiled library.
     pub fn of<M: Model>(library: Vec<u8>) -> Self {
-        FmuArchive {
-            model_identifier: M::MODEL_IDENTIFIER.to_string(),
-            model_description: crate::description::model_description::<M>(),
+        let files = model_files::<M>().unwrap_or_else(|p| panic!("{p:?}"));
+        Self::from_files(M::MODEL_IDENTIFIER, files, library).expect("files of model_files")
+    }
+
+    /// An archive from the files [`model_files`] lists and the compiled library.
+    pub fn from_files(
+        model_identifier: &str,
+        files: Vec<(String, Vec<u8>)>,
+        library: Vec<u8>,
+    ) -> Result<Self, String> {
+        let mut a = FmuArchive {
+            model_identifier: model_identifier.to_string(),
+            model_description: String::new(),
             library,
-            resources: M::resources(),
-            documentation: crate::docs::index_html::<M>(),
+            resources: Vec::new(),
+            documentation: String::new(),
+        };
+        for (name, bytes) in files {
+            let text = || String::from_utf8(bytes.clone()).map_err(|e| format!("{name}: {e}"));
+            match name.as_str() {
+                "modelDescription.xml" => a.model_description = text()?,
+                "documentation/index.html" => a.documentation = text()?,
+                _ => match name.strip_prefix("resources/") {
+                    Some(r) => a.resources.push((r.to_string(), bytes)),
+                    None => return Err(format!("unexpected file {name:?} for an FMU")),
+                },
+            }
         }
+        if a.model_description.is_empty() {
+            return Err("no modelDescription.xml".into());
+        }
+        Ok(a)
+    }
+
+    /// The GUID written in the model description.
+    pub fn guid(&self) -> &str {
+        self.model_description
+            .split("guid=\"")
+            .nth(1)
+            .and_then(|s| s.split('"').next())
+            .unwrap_or_default()
     }
 
     /// The platform folder of the library: this exporter builds for the host.

@@ -73,27 +73,115 @@ modelDescription.xml and the get/set functions come from.</p>
     )
 }
 
-/// The variable table as Markdown (for the README), one row a variable.
-pub fn markdown_table<M: Model>() -> String {
+/// One variable as a model description declares it (any FMI 2.0 FMU's, read back).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DeclaredVariable {
+    pub name: String,
+    pub value_reference: String,
+    pub causality: String,
+    pub variability: String,
+    pub base_type: String,
+    pub start: String,
+    pub unit: String,
+    pub min: String,
+    pub max: String,
+    pub description: String,
+}
+
+/// The ScalarVariables of a modelDescription.xml, in order: what `armc describe`
+/// shows of any `.fmu`, ours or not.
+pub fn declared_variables(xml: &str) -> Result<Vec<DeclaredVariable>, String> {
+    use quick_xml::events::{BytesStart, Event};
+    let attrs = |e: &BytesStart| -> Result<Vec<(String, String)>, String> {
+        e.attributes()
+            .map(|a| {
+                let a = a.map_err(|e| e.to_string())?;
+                let v = a.normalized_value(quick_xml::XmlVersion::Explicit1_0).map_err(|e| e.to_string())?;
+                Ok((a.key.as_ref().to_string(), v.into_owned()))
+            })
+            .collect()
+    };
+    let mut r = quick_xml::Reader::from_str(xml);
+    let mut out = Vec::new();
+    let mut cur: Option<DeclaredVariable> = None;
+    loop {
+        let ev = r.read_event().map_err(|e| format!("modelDescription.xml: {e}"))?;
+        let (e, empty) = match &ev {
+            Event::Start(e) => (e, false),
+            Event::Empty(e) => (e, true),
+            Event::End(e) if e.name().as_ref() == "ScalarVariable" => {
+                out.extend(cur.take());
+                continue;
+            }
+            Event::Eof => break,
+            _ => continue,
+        };
+        let tag = e.name().as_ref().to_string();
+        match (tag.as_str(), cur.as_mut()) {
+            ("ScalarVariable", _) => {
+                let mut v = DeclaredVariable::default();
+                for (k, val) in attrs(e)? {
+                    match k.as_str() {
+                        "name" => v.name = val,
+                        "valueReference" => v.value_reference = val,
+                        "causality" => v.causality = val,
+                        "variability" => v.variability = val,
+                        "description" => v.description = val,
+                        _ => {}
+                    }
+                }
+                if v.causality.is_empty() {
+                    v.causality = "local".into();
+                }
+                if v.variability.is_empty() {
+                    v.variability = "continuous".into();
+                }
+                if empty {
+                    out.push(v);
+                } else {
+                    cur = Some(v);
+                }
+            }
+            ("Real" | "Integer" | "Boolean" | "String" | "Enumeration", Some(v)) => {
+                v.base_type = tag.clone();
+                for (k, val) in attrs(e)? {
+                    match k.as_str() {
+                        "start" => v.start = val,
+                        "unit" => v.unit = val,
+                        "min" => v.min = val,
+                        "max" => v.max = val,
+                        _ => {}
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(out)
+}
+
+/// The variable table of a modelDescription.xml as Markdown (the README's tables), one
+/// row a variable.
+pub fn markdown_table(xml: &str) -> Result<String, String> {
     let mut s = String::from(
         "| name | causality | variability | start | unit | range | description |\n|---|---|---|---|---|---|---|\n",
     );
-    for v in M::variables() {
-        let (lo, hi) = v.range_text();
-        let range = match (lo, hi) {
-            (Some(lo), Some(hi)) => format!("[{lo}, {hi}]"),
-            _ => String::new(),
+    for v in declared_variables(xml)? {
+        let range = if v.min.is_empty() || v.max.is_empty() {
+            String::new()
+        } else {
+            format!("[{}, {}]", v.min, v.max)
         };
         s.push_str(&format!(
             "| `{}` | {} | {} | {} | {} | {} | {} |\n",
             v.name,
-            v.causality.as_str(),
-            v.variability.as_str(),
-            v.start_text().unwrap_or_default(),
-            v.unit_name().unwrap_or(""),
+            v.causality,
+            v.variability,
+            v.start,
+            v.unit,
             range,
             v.description.replace('|', "\\|")
         ));
     }
-    s
+    Ok(s)
 }

@@ -669,8 +669,27 @@ pub unsafe fn get_status<M: Model>(
     })
 }
 
+/// The bytes behind [`crate::bundle::MODEL_FILES_SYMBOL`], made once per library.
+///
+/// # Safety
+/// `len` is NULL or writable.
+pub unsafe fn model_files<M: Model>(
+    cache: &'static std::sync::OnceLock<Vec<u8>>,
+    len: *mut usize,
+) -> *const u8 {
+    let made = catch_unwind(|| cache.get_or_init(crate::bundle::encode_model_files::<M>));
+    match (made, len.is_null()) {
+        (Ok(bytes), false) => {
+            *len = bytes.len();
+            bytes.as_ptr()
+        }
+        _ => std::ptr::null(),
+    }
+}
+
 /// Stamp out every FMI 2.0 common and Co-Simulation function for a model type, in the
-/// cdylib crate of that model (one invocation per shared library).
+/// cdylib crate of that model (one invocation per shared library), and the
+/// `fmi2_export_model_files` entry the bundler reads the model description from.
 #[macro_export]
 macro_rules! export_fmu {
     ($model:ty) => {
@@ -678,6 +697,13 @@ macro_rules! export_fmu {
             use super::*;
             use $crate::ffi::*;
             type M = $model;
+
+            /// The FMU's generated files, for the bundler (not an FMI function).
+            #[no_mangle]
+            pub unsafe extern "C" fn fmi2_export_model_files(len: *mut usize) -> *const u8 {
+                static FILES: ::std::sync::OnceLock<Vec<u8>> = ::std::sync::OnceLock::new();
+                model_files::<M>(&FILES, len)
+            }
 
             #[no_mangle]
             pub extern "C" fn fmi2GetTypesPlatform() -> *const ::std::ffi::c_char {

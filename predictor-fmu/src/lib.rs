@@ -1,11 +1,10 @@
 //! The heart-motion predictor of armc: data ([`heart`]), the RLS filter ([`rls`]), the
 //! iterated horizon ([`horizon`]), the predictor family ([`predictor`]), decimation and
-//! interpolation ([`multirate`]) and their evaluation ([`eval`]). No FMI in here; the
-//! controller FMU (issue 4) wraps it.
+//! interpolation ([`multirate`]) and their evaluation ([`eval`]). No FMI in here: the
+//! controller and heart-record FMUs are adapters in `fmu/` and `heart-fmu/`.
 
 pub mod controller;
 pub mod eval;
-pub mod fmu;
 pub mod fourier;
 pub mod heart;
 pub mod horizon;
@@ -13,4 +12,3 @@ pub mod mpc;
 pub mod multirate;
 pub mod predictor;
 pub mod rls;
-pub mod source_fmu;

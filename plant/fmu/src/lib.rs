@@ -1,4 +1,7 @@
-//! The shared library of the PHANToM plant FMU (modelIdentifier `phantom_plant`):
-//! every FMI 2.0 function, stamped out for [`plant::fmu::PhantomFmu`].
+//! The PHANToM plant FMU (modelIdentifier `phantom_plant`): its variable table and
+//! adapter ([`model`]) over the `plant` crate's physics, and every FMI 2.0 function,
+//! stamped out by the shared exporter.
 
-fmi2_export::export_fmu!(plant::fmu::PhantomFmu);
+pub mod model;
+
+fmi2_export::export_fmu!(model::PhantomFmu);

@@ -1,4 +1,7 @@
-//! The shared library of the controller FMU (modelIdentifier `armc_controller`): every
-//! FMI 2.0 function, stamped out for [`predictor::fmu::ControllerFmu`].
+//! The controller FMU (modelIdentifier `armc_controller`): its variable table and
+//! adapter ([`model`]) over the `predictor` crate's controller, and every FMI 2.0
+//! function, stamped out by the shared exporter.
 
-fmi2_export::export_fmu!(predictor::fmu::ControllerFmu);
+pub mod model;
+
+fmi2_export::export_fmu!(model::ControllerFmu);

@@ -1,3 +1,7 @@
-//! The shared library of the heart-motion record FMU (modelIdentifier `armc_heart`).
+//! The heart-motion record FMU (modelIdentifier `armc_heart`): its variable table and
+//! adapter ([`model`]) over the `predictor` crate's records, and every FMI 2.0 function,
+//! stamped out by the shared exporter.
 
-fmi2_export::export_fmu!(predictor::source_fmu::HeartSourceFmu);
+pub mod model;
+
+fmi2_export::export_fmu!(model::HeartSourceFmu);

@@ -43,6 +43,22 @@ impl std::error::Error for DataError {}
 
 const FIELDS: [&str; 4] = ["t", "x", "y", "z"];
 
+/// File name of the default record (`models/heart_default.csv`), as the FMUs ship it
+/// in their `resources/`.
+pub const DEFAULT_RECORD: &str = "heart_default.csv";
+
+/// The default record as a resource (name, bytes) for an FMU's `resources/`, read from
+/// `models/` of this source tree at bundling time; empty if it is not there.
+pub fn default_record_resource() -> Vec<(String, Vec<u8>)> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../models")
+        .join(DEFAULT_RECORD);
+    match std::fs::read(&path) {
+        Ok(bytes) => vec![(DEFAULT_RECORD.to_string(), bytes)],
+        Err(_) => Vec::new(),
+    }
+}
+
 impl HeartData {
     /// A record from times and positions; the sample rate must be constant.
     pub fn new(t: Vec<f64>, p: Vec<[f64; 3]>) -> Result<Self, String> {

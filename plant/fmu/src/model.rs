@@ -1,8 +1,7 @@
 //! The plant as an FMI 2.0 Co-Simulation model: the variable table and the adapter
-//! from FMI's calls to [`Phantom`]. The cdylib in `plant/fmu/` exports it.
+//! from FMI's calls to [`Phantom`]; the physics stays in the `plant` crate.
 
-use crate::integrate::Phantom;
-use crate::params::PhantomParams;
+use plant::{Phantom, PhantomParams};
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};

@@ -2,7 +2,7 @@
 //! signal, so co-simulation tools (and the SSP in models/) can run the loop without
 //! our scripts.
 
-use crate::heart::HeartData;
+use predictor::heart::HeartData;
 use fmi2_export::per_component;
 use fmi2_export::variable::indexed_name as name;
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
@@ -79,7 +79,7 @@ impl Model for HeartSourceFmu {
     fn initialize(&mut self, start_time: f64, log: &dyn Log) -> Result<(), String> {
         self.path = if self.data_file.is_empty() {
             let dir = self.resource_dir.clone().unwrap_or_default();
-            dir.join(crate::fmu::DEFAULT_DATA)
+            dir.join(predictor::heart::DEFAULT_RECORD)
         } else {
             PathBuf::from(&self.data_file)
         };
@@ -101,7 +101,7 @@ impl Model for HeartSourceFmu {
     }
 
     fn resources() -> Vec<(String, Vec<u8>)> {
-        crate::fmu::ControllerFmu::resources()
+        predictor::heart::default_record_resource()
     }
 }
 

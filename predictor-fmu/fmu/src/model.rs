@@ -1,8 +1,8 @@
 //! The predictor + MPC controller as an FMI 2.0 Co-Simulation model: the variable table
-//! and the adapter to [`Controller`]. The cdylib in `predictor-fmu/fmu/` exports it.
+//! and the adapter to [`Controller`]; the algorithms stay in the `predictor` crate.
 
-use crate::controller::{Controller, ControllerSettings, Reference};
-use crate::mpc::Weights;
+use predictor::controller::{Controller, ControllerSettings, Reference};
+use predictor::mpc::Weights;
 use fmi2_export::per_component;
 use fmi2_export::variable::indexed_name as name;
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 
 /// The default record shipped in the FMU's resources (for the exact reference).
-pub const DEFAULT_DATA: &str = "heart_default.csv";
+pub const DEFAULT_DATA: &str = predictor::heart::DEFAULT_RECORD;
 
 /// The model: settings (parameters), inputs, and the controller once initialized.
 #[derive(Clone, Serialize, Deserialize)]
@@ -398,13 +398,7 @@ impl Model for ControllerFmu {
     }
 
     fn resources() -> Vec<(String, Vec<u8>)> {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../models")
-            .join(DEFAULT_DATA);
-        match std::fs::read(&path) {
-            Ok(bytes) => vec![(DEFAULT_DATA.to_string(), bytes)],
-            Err(_) => Vec::new(),
-        }
+        predictor::heart::default_record_resource()
     }
 }
 
