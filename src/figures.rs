@@ -299,7 +299,9 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
             }
             if fresh && ti >= next_instant {
                 next_instant += 0.25;
-                m.horizon_at(&horizon, &mut out);
+                if !m.horizon_at(&horizon, &mut out) {
+                    continue;
+                }
                 let pts: Vec<(f64, f64)> = horizon
                     .iter()
                     .zip(&out)

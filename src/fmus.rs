@@ -44,15 +44,18 @@ pub fn model_files(lib: &Path) -> Result<Vec<(String, Vec<u8>)>> {
     // SAFETY: the library is one of this workspace's FMU cdylibs; loading it runs no
     // initialisers beyond Rust's, and the symbol has the signature ModelFilesFn.
     let bytes = unsafe {
-        let l = libloading::Library::new(lib)
-            .with_context(|| format!("loading {}", lib.display()))?;
+        let l =
+            libloading::Library::new(lib).with_context(|| format!("loading {}", lib.display()))?;
         let f: libloading::Symbol<fmi2_export::bundle::ModelFilesFn> = l
             .get(fmi2_export::bundle::MODEL_FILES_SYMBOL)
             .with_context(|| format!("{}: not an fmi2-export FMU library", lib.display()))?;
         let mut n = 0usize;
         let p = f(&mut n);
         if p.is_null() {
-            bail!("{}: the library could not make its model files", lib.display());
+            bail!(
+                "{}: the library could not make its model files",
+                lib.display()
+            );
         }
         std::slice::from_raw_parts(p, n).to_vec()
     };
@@ -197,7 +200,10 @@ pub fn project_fmu(model_identifier: &str) -> Result<PathBuf> {
 /// its variables as Markdown); without a model, one line per project FMU.
 pub fn describe(model: Option<&str>, markdown: bool) -> Result<()> {
     let Some(model) = model else {
-        println!("{:<24} {:>9} {:>7} {:>7} {:>10}  GUID", "FMU", "variables", "inputs", "outputs", "parameters");
+        println!(
+            "{:<24} {:>9} {:>7} {:>7} {:>10}  GUID",
+            "FMU", "variables", "inputs", "outputs", "parameters"
+        );
         let ids: Vec<String> = targets()
             .iter()
             .map(|t| t.model_identifier.to_string())
@@ -207,7 +213,11 @@ pub fn describe(model: Option<&str>, markdown: bool) -> Result<()> {
             let xml = crate::proxy_fmu::read_description(&project_fmu(&id)?)?;
             let vars = fmi2_export::docs::declared_variables(&xml).map_err(anyhow::Error::msg)?;
             let count = |c: &str| vars.iter().filter(|v| v.causality == c).count();
-            let guid = xml.split("guid=\"").nth(1).and_then(|s| s.split('"').next()).unwrap_or("");
+            let guid = xml
+                .split("guid=\"")
+                .nth(1)
+                .and_then(|s| s.split('"').next())
+                .unwrap_or("");
             println!(
                 "{:<24} {:>9} {:>7} {:>7} {:>10}  {guid}",
                 id,

@@ -37,7 +37,11 @@ fn the_fmi_crate_reads_our_model_description() {
     let lib = armc::fmus::library_path("phantom_plant");
     let files = armc::fmus::model_files(&lib).unwrap();
     let xml = String::from_utf8(files[0].1.clone()).unwrap();
-    assert!(xml.contains(&format!("guid=\"{}\"", md.guid)), "{}", md.guid);
+    assert!(
+        xml.contains(&format!("guid=\"{}\"", md.guid)),
+        "{}",
+        md.guid
+    );
 }
 
 #[test]

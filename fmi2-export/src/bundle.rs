@@ -58,7 +58,12 @@ pub fn encode_model_files<M: Model>() -> Vec<u8> {
 pub fn decode_model_files(bytes: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String> {
     let r: Result<Vec<(String, Vec<u8>)>, Vec<String>> = postcard::from_bytes(bytes)
         .map_err(|e| format!("the library's model files do not decode: {e}"))?;
-    r.map_err(|p| format!("the variable table breaks FMI 2.0 rules:\n  {}", p.join("\n  ")))
+    r.map_err(|p| {
+        format!(
+            "the variable table breaks FMI 2.0 rules:\n  {}",
+            p.join("\n  ")
+        )
+    })
 }
 
 impl FmuArchive {

@@ -138,7 +138,14 @@ fn write_all<M: Model>(w: &mut Writer<Vec<u8>>, guid: &str) -> io::Result<()> {
                 .with_attributes([
                     ("modelIdentifier", M::MODEL_IDENTIFIER),
                     ("needsExecutionTool", "false"),
-                    ("canHandleVariableCommunicationStepSize", "true"),
+                    (
+                        "canHandleVariableCommunicationStepSize",
+                        if M::CAN_HANDLE_VARIABLE_STEP {
+                            "true"
+                        } else {
+                            "false"
+                        },
+                    ),
                     ("canInterpolateInputs", "false"),
                     ("maxOutputDerivativeOrder", "0"),
                     ("canRunAsynchronuously", "false"),
@@ -261,8 +268,9 @@ fn write_variable<M>(w: &mut Writer<Vec<u8>>, v: &Variable<M>) -> io::Result<()>
     let mut e = w
         .create_element("ScalarVariable")
         .with_attributes([("name", v.name), ("valueReference", vr.as_str())]);
-    if !v.description.is_empty() {
-        e = e.with_attribute(("description", v.description));
+    let description = v.full_description();
+    if !description.is_empty() {
+        e = e.with_attribute(("description", description.as_str()));
     }
     e = e.with_attributes([
         ("causality", v.causality.as_str()),

@@ -29,7 +29,7 @@ fn row<M>(v: &Variable<M>) -> String {
         esc(&v.start_text().unwrap_or_default()),
         esc(v.unit_name().unwrap_or("")),
         range,
-        esc(v.description)
+        esc(&v.full_description())
     )
 }
 
@@ -96,7 +96,9 @@ pub fn declared_variables(xml: &str) -> Result<Vec<DeclaredVariable>, String> {
         e.attributes()
             .map(|a| {
                 let a = a.map_err(|e| e.to_string())?;
-                let v = a.normalized_value(quick_xml::XmlVersion::Explicit1_0).map_err(|e| e.to_string())?;
+                let v = a
+                    .normalized_value(quick_xml::XmlVersion::Explicit1_0)
+                    .map_err(|e| e.to_string())?;
                 Ok((a.key.as_ref().to_string(), v.into_owned()))
             })
             .collect()
@@ -105,7 +107,9 @@ pub fn declared_variables(xml: &str) -> Result<Vec<DeclaredVariable>, String> {
     let mut out = Vec::new();
     let mut cur: Option<DeclaredVariable> = None;
     loop {
-        let ev = r.read_event().map_err(|e| format!("modelDescription.xml: {e}"))?;
+        let ev = r
+            .read_event()
+            .map_err(|e| format!("modelDescription.xml: {e}"))?;
         let (e, empty) = match &ev {
             Event::Start(e) => (e, false),
             Event::Empty(e) => (e, true),

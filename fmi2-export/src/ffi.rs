@@ -35,17 +35,50 @@ pub fn panic_text(p: &(dyn Any + Send)) -> String {
     }
 }
 
+thread_local! {
+    /// Where the last panic on this thread happened (set by [`quiet_panics`]' hook).
+    static PANIC_AT: std::cell::RefCell<Option<String>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Replace the panic hook of this library's own runtime (a cdylib links its own std):
+/// a panic inside an FMI call prints nothing on the host's stderr (no backtrace); its
+/// location goes into the logged fmi2Error instead. Called by [`crate::export_fmu!`]'s
+/// fmi2Instantiate, so Rust code that links the exporter as a library keeps its hook.
+pub fn quiet_panics() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        std::panic::set_hook(Box::new(|info| {
+            let at = info
+                .location()
+                .map(|l| format!("{}:{}", l.file(), l.line()))
+                .unwrap_or_default();
+            PANIC_AT.with(|p| *p.borrow_mut() = Some(at));
+        }))
+    });
+}
+
+/// The text of a caught panic with its location when the hook recorded one.
+fn panic_message(p: &(dyn Any + Send)) -> String {
+    let at = PANIC_AT.with(|a| a.borrow_mut().take());
+    match at {
+        Some(at) if !at.is_empty() => format!("{} (at {at})", panic_text(p)),
+        _ => panic_text(p),
+    }
+}
+
 /// Run `f` on the instance behind `c`, turning errors and panics into a logged fmi2Error.
+/// A pointer that is not a live instance of this library is refused unread.
 fn with<M: Model>(
     c: fmi2Component,
     fname: &str,
     f: impl FnOnce(&mut Instance<M>) -> CallResult<fmi2Status>,
 ) -> fmi2Status {
-    if c.is_null() {
+    let ptr = c as *mut Instance<M>;
+    if c.is_null() || !crate::registry::is_live(ptr as *const Instance<M>) {
         return ERROR;
     }
-    let ptr = c as *mut Instance<M>;
-    // SAFETY: `c` was returned by our fmi2Instantiate and not yet freed (FMI contract).
+    // SAFETY: `c` is a live instance made by our fmi2Instantiate (registry), and FMI
+    // forbids concurrent calls on one instance.
     let result = catch_unwind(AssertUnwindSafe(|| {
         let inst = unsafe { &mut *ptr };
         inst.log.call(fname);
@@ -62,7 +95,7 @@ fn with<M: Model>(
             inst.fail();
             inst.log.error(&format!(
                 "{fname}: internal error (panic): {}",
-                panic_text(&*p)
+                panic_message(&*p)
             ));
             ERROR
         }
@@ -177,7 +210,9 @@ pub unsafe fn instantiate<M: Model>(
         match Instance::<M>::new(ctx, log, expected) {
             Ok(inst) => {
                 inst.log.event("instantiated");
-                Box::into_raw(Box::new(inst)) as fmi2Component
+                let p = Box::into_raw(Box::new(inst));
+                crate::registry::register(p as *const Instance<M>, 0);
+                p as fmi2Component
             }
             Err(e) => {
                 // The logger went into the failed instance; make a fresh one to report.
@@ -193,13 +228,19 @@ pub unsafe fn instantiate<M: Model>(
 /// # Safety
 /// `c` from fmi2Instantiate, not used afterwards.
 pub unsafe fn free_instance<M: Model>(c: fmi2Component) {
-    if c.is_null() {
+    let ptr = c as *mut Instance<M>;
+    // A NULL, foreign or already freed pointer is ignored: nothing to free.
+    if c.is_null() || !crate::registry::unregister(ptr as *const Instance<M>) {
         return;
     }
     let _ = catch_unwind(AssertUnwindSafe(|| {
-        let inst = Box::from_raw(c as *mut Instance<M>);
+        let inst = Box::from_raw(ptr);
         if let Err(e) = inst.check(Call::FreeInstance, "fmi2FreeInstance") {
             inst.log.log(Level::Warning, "logStatusWarning", &e);
+        }
+        // The states this instance made go with it.
+        for s in crate::registry::take_owned::<Snapshot<M>>(ptr as usize) {
+            drop(Box::from_raw(s));
         }
         drop(inst);
     }));
@@ -411,7 +452,8 @@ pub unsafe fn set_string<M: Model>(
     })
 }
 
-/// A snapshot behind an fmi2FMUstate pointer, checked to be one of ours.
+/// A snapshot behind an fmi2FMUstate pointer, checked against the registry before it
+/// is read: a pointer this library did not hand out (or already freed) is refused.
 unsafe fn snapshot_ref<'a, M: Model>(
     s: fmi2FMUstate,
     fname: &str,
@@ -419,11 +461,20 @@ unsafe fn snapshot_ref<'a, M: Model>(
     if s.is_null() {
         return Err(format!("{fname}: FMUstate is NULL"));
     }
-    let snap = &mut *(s as *mut Snapshot<M>);
-    if !snap.is_valid() {
-        return Err(format!("{fname}: FMUstate was not made by this FMU"));
+    let p = s as *mut Snapshot<M>;
+    if !crate::registry::is_live(p as *const Snapshot<M>) {
+        return Err(format!(
+            "{fname}: FMUstate {s:p} was not made by this FMU (or was freed already)"
+        ));
     }
-    Ok(snap)
+    Ok(&mut *p)
+}
+
+/// A new snapshot on the heap, registered as owned by instance `inst`.
+fn new_state<M: Model>(inst: &Instance<M>, snap: Snapshot<M>) -> fmi2FMUstate {
+    let p = Box::into_raw(Box::new(snap));
+    crate::registry::register(p as *const Snapshot<M>, inst as *const Instance<M> as usize);
+    p as fmi2FMUstate
 }
 
 /// # Safety
@@ -436,7 +487,7 @@ pub unsafe fn get_fmu_state<M: Model>(c: fmi2Component, state: *mut fmi2FMUstate
         }
         let snap = inst.snapshot();
         if (*state).is_null() {
-            *state = Box::into_raw(Box::new(snap)) as fmi2FMUstate;
+            *state = new_state(inst, snap);
         } else {
             *snapshot_ref::<M>(*state, "fmi2GetFMUstate")? = snap;
         }
@@ -464,6 +515,7 @@ pub unsafe fn free_fmu_state<M: Model>(c: fmi2Component, state: *mut fmi2FMUstat
             return Ok(OK);
         }
         snapshot_ref::<M>(*state, "fmi2FreeFMUstate")?;
+        crate::registry::unregister(*state as *const Snapshot<M>);
         drop(Box::from_raw(*state as *mut Snapshot<M>));
         *state = std::ptr::null_mut();
         Ok(OK)
@@ -500,15 +552,16 @@ pub unsafe fn serialize_fmu_state<M: Model>(
         inst.check(Call::FmuState, "fmi2SerializeFMUstate")?;
         let snap = snapshot_ref::<M>(state, "fmi2SerializeFMUstate")?;
         let bytes = inst.serialize(snap)?;
-        if size != bytes.len() {
+        if size < bytes.len() {
             return Err(format!(
                 "fmi2SerializeFMUstate: buffer has {size} bytes, the state needs {} \
                  (ask fmi2SerializedFMUstateSize)",
                 bytes.len()
             ));
         }
+        // A larger buffer is fine (FMI lets it be): the record says its own length.
         let out = slice_mut(buffer as *mut u8, size, "fmi2SerializeFMUstate: buffer")?;
-        out.copy_from_slice(&bytes);
+        out[..bytes.len()].copy_from_slice(&bytes);
         Ok(OK)
     })
 }
@@ -529,7 +582,7 @@ pub unsafe fn deserialize_fmu_state<M: Model>(
         let bytes = slice(buffer as *const u8, size, "fmi2DeSerializeFMUstate: buffer")?;
         let snap = inst.deserialize(bytes)?;
         if (*state).is_null() {
-            *state = Box::into_raw(Box::new(snap)) as fmi2FMUstate;
+            *state = new_state(inst, snap);
         } else {
             *snapshot_ref::<M>(*state, "fmi2DeSerializeFMUstate")? = snap;
         }
@@ -732,6 +785,7 @@ macro_rules! export_fmu {
                 visible: fmi2Boolean,
                 logging_on: fmi2Boolean,
             ) -> fmi2Component {
+                quiet_panics();
                 instantiate::<M>(name, ty, guid, res, f, visible, logging_on)
             }
             #[no_mangle]

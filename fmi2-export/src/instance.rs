@@ -5,7 +5,7 @@
 use crate::logger::Logger;
 use crate::model::{Context, Model, StepOutcome};
 use crate::state::{Call, State};
-use crate::variable::{Access, BaseType, Variable};
+use crate::variable::{Access, BaseType, Causality, Variable};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::ffi::CString;
@@ -13,11 +13,11 @@ use std::ffi::CString;
 /// The error of an FMI call: the message is logged and fmi2Error returned.
 pub type CallResult<T = ()> = Result<T, String>;
 
-/// A saved FMU state (fmi2GetFMUstate): everything needed to continue exactly.
+/// A saved FMU state (fmi2GetFMUstate): everything needed to continue exactly. The
+/// pointers handed out for snapshots are kept in [`crate::registry`], so a pointer that
+/// is not one of ours is refused before it is read.
 #[derive(Clone, Serialize, Deserialize)]
 pub struct Snapshot<M> {
-    #[serde(skip, default = "snapshot_magic")]
-    magic: u64,
     model: M,
     state: State,
     time: f64,
@@ -26,19 +26,10 @@ pub struct Snapshot<M> {
     terminated: bool,
 }
 
-const SNAPSHOT_MAGIC: u64 = 0x4152_4d43_534e_4150; // "ARMCSNAP"
-const SERIAL_MAGIC: &[u8; 8] = b"ARMCFMU2";
-
-fn snapshot_magic() -> u64 {
-    SNAPSHOT_MAGIC
-}
-
-impl<M> Snapshot<M> {
-    /// Whether this looks like a snapshot made by this exporter.
-    pub fn is_valid(&self) -> bool {
-        self.magic == SNAPSHOT_MAGIC
-    }
-}
+/// Serialized states: `ARMCFMU3`, the record's length (u32, all of it), the GUID's
+/// length (u32) and the GUID, the postcard encoding of the [`Snapshot`], and a CRC-32 of
+/// everything before it. A buffer longer than the record is accepted both ways.
+const SERIAL_MAGIC: &[u8; 8] = b"ARMCFMU3";
 
 /// An instance of model `M`.
 pub struct Instance<M: Model> {
@@ -52,6 +43,8 @@ pub struct Instance<M: Model> {
     terminated: bool,
     dirty: bool,
     index: HashMap<(BaseType, u32), usize>,
+    /// Positions in the table of the Real outputs, checked after every step.
+    real_outputs: Vec<usize>,
     guid: String,
     /// Keeps the strings returned by fmi2GetString alive until the next call.
     strings: Vec<CString>,
@@ -65,8 +58,15 @@ impl<M: Model> Instance<M> {
             .enumerate()
             .map(|(i, v)| ((v.base_type(), v.vr), i))
             .collect();
+        let real_outputs = M::variables()
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.causality == Causality::Output && v.base_type() == BaseType::Real)
+            .map(|(i, _)| i)
+            .collect();
         let model = fresh_model::<M>(&ctx)?;
         Ok(Instance {
+            real_outputs,
             log,
             ctx,
             model,
@@ -298,9 +298,22 @@ impl<M: Model> Instance<M> {
                 self.time
             ));
         }
+        if let Some(stop) = self.stop_time {
+            // Refused before anything moves: the instance stays where it was.
+            if t + h > stop + 1e-9 * stop.abs().max(1.0) {
+                return Err(format!(
+                    "fmi2DoStep: a step of {h} s from t = {t} s ends past stopTime = {stop} s \
+                     (fmi2SetupExperiment); refused, nothing changed"
+                ));
+            }
+        }
         match self.model.do_step(self.time, h, &self.log) {
             Ok(outcome) => {
                 self.time = t + h;
+                if let Err(e) = self.check_outputs() {
+                    self.state = State::Error;
+                    return Err(format!("fmi2DoStep at t = {t}: {e}"));
+                }
                 if outcome == StepOutcome::Terminate {
                     // FMI 2.0: doStep returns fmi2Discard, fmi2Terminated reads true.
                     self.terminated = true;
@@ -315,13 +328,29 @@ impl<M: Model> Instance<M> {
         }
     }
 
+    /// Every Real output finite (or NaN where the table says what NaN means): no step
+    /// reports fmi2OK with an output the model cannot vouch for.
+    fn check_outputs(&self) -> CallResult {
+        for &i in &self.real_outputs {
+            let v = &M::variables()[i];
+            let x = f64::getter(&v.access)(&self.model);
+            if !x.is_finite() && !(x.is_nan() && v.nan_meaning().is_some()) {
+                return Err(format!(
+                    "output {} = {x} is not finite: the inputs or parameters took the model \
+                     outside what it computes (the instance is now in the error state)",
+                    v.name
+                ));
+            }
+        }
+        Ok(())
+    }
+
     pub fn terminated_flag(&self) -> bool {
         self.terminated
     }
 
     pub fn snapshot(&self) -> Snapshot<M> {
         Snapshot {
-            magic: SNAPSHOT_MAGIC,
             model: self.model.clone(),
             state: self.state,
             time: self.time,
@@ -341,27 +370,51 @@ impl<M: Model> Instance<M> {
         self.dirty = true;
     }
 
-    /// Bytes of a snapshot: magic, the GUID, then the postcard encoding of the state.
+    /// Bytes of a snapshot (the format at [`SERIAL_MAGIC`]).
     pub fn serialize(&self, s: &Snapshot<M>) -> CallResult<Vec<u8>> {
-        let mut out = Vec::new();
-        out.extend_from_slice(SERIAL_MAGIC);
-        out.extend_from_slice(&(self.guid.len() as u32).to_le_bytes());
-        out.extend_from_slice(self.guid.as_bytes());
         let body =
             postcard::to_stdvec(s).map_err(|e| format!("cannot serialize the state: {e}"))?;
+        let len = 8 + 4 + 4 + self.guid.len() + body.len() + 4;
+        let len32 = u32::try_from(len).map_err(|_| "the state is over 4 GiB".to_string())?;
+        let mut out = Vec::with_capacity(len);
+        out.extend_from_slice(SERIAL_MAGIC);
+        out.extend_from_slice(&len32.to_le_bytes());
+        out.extend_from_slice(&(self.guid.len() as u32).to_le_bytes());
+        out.extend_from_slice(self.guid.as_bytes());
         out.extend_from_slice(&body);
+        let crc = crc32fast::hash(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
         Ok(out)
     }
 
-    /// The inverse of [`Instance::serialize`]; refuses bytes of another FMU or format.
+    /// The inverse of [`Instance::serialize`]: refuses bytes of another FMU or format,
+    /// truncated or corrupted ones (the checksum), before anything is decoded.
     pub fn deserialize(&self, bytes: &[u8]) -> CallResult<Snapshot<M>> {
         let err = |why: &str| format!("fmi2DeSerializeFMUstate: {why}");
-        if bytes.len() < 12 || &bytes[..8] != SERIAL_MAGIC {
+        let u32_at = |i: usize| {
+            bytes
+                .get(i..i + 4)
+                .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+        };
+        if bytes.len() < 16 + 4 || &bytes[..8] != SERIAL_MAGIC {
             return Err(err("not a serialized state of this exporter (bad magic)"));
         }
-        let n = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
-        let guid = bytes
-            .get(12..12 + n)
+        let len = u32_at(8).expect("checked length");
+        if len < 20 || len > bytes.len() {
+            return Err(err(&format!(
+                "truncated: the record says {len} bytes, the buffer has {}",
+                bytes.len()
+            )));
+        }
+        let rec = &bytes[..len];
+        let crc = u32::from_le_bytes(rec[len - 4..].try_into().expect("4 bytes"));
+        if crc32fast::hash(&rec[..len - 4]) != crc {
+            return Err(err("corrupt state: the checksum does not match"));
+        }
+        let n = u32_at(12).expect("checked length");
+        let guid = rec
+            .get(16..16 + n)
+            .filter(|_| 16 + n <= len - 4)
             .ok_or_else(|| err("truncated header"))?;
         if guid != self.guid.as_bytes() {
             return Err(err(&format!(
@@ -370,10 +423,10 @@ impl<M: Model> Instance<M> {
                 self.guid
             )));
         }
-        let (s, rest): (Snapshot<M>, _) = postcard::take_from_bytes(&bytes[12 + n..])
+        let (s, rest): (Snapshot<M>, _) = postcard::take_from_bytes(&rec[16 + n..len - 4])
             .map_err(|e| err(&format!("corrupt state: {e}")))?;
         if !rest.is_empty() {
-            return Err(err("trailing bytes after the state"));
+            return Err(err("trailing bytes inside the record"));
         }
         Ok(s)
     }
@@ -456,11 +509,26 @@ impl Scalar for f64 {
         }
     }
     fn validate<M>(a: &Access<M>, x: f64) -> Result<(), String> {
-        let Access::Real { min, max, unit, .. } = a else {
+        let Access::Real {
+            min,
+            max,
+            unit,
+            nan,
+            ..
+        } = a
+        else {
             unreachable!("the index is per base type")
         };
-        if !x.is_finite() {
+        if x.is_nan() && nan.is_none() {
+            return Err(format!(
+                "{x} refused: not a number, and this variable has no NaN meaning"
+            ));
+        }
+        if x.is_infinite() {
             return Err(format!("{x} refused: not a finite number"));
+        }
+        if x.is_nan() {
+            return Ok(());
         }
         let unit = unit.map(|u| format!(" {u}")).unwrap_or_default();
         out_of_range(x, *min, *max, &unit, crate::variable::format_real)

@@ -18,6 +18,7 @@ pub mod ffi;
 pub mod instance;
 pub mod logger;
 pub mod model;
+pub mod registry;
 pub mod state;
 pub mod units;
 pub mod variable;

@@ -1,5 +1,8 @@
 //! Routing of messages to the importer's fmi2CallbackLogger, with categories and
-//! `loggingOn`. Errors are always passed on, everything else only when enabled.
+//! `loggingOn`. Errors are always passed on, everything else only when its category is
+//! on. `loggingOn` at instantiation switches the default categories on (all but
+//! `logCalls` and `logAll`) or all off; fmi2SetDebugLogging then sets the categories it
+//! names (or, naming none, every category) to its `loggingOn`.
 
 use crate::model::{Log, LOG_CATEGORIES};
 use fmi_sys::fmi2 as sys;
@@ -32,7 +35,6 @@ pub struct Logger {
     callback: sys::fmi2CallbackLogger,
     env: sys::fmi2ComponentEnvironment,
     instance_name: CString,
-    logging_on: bool,
     /// One flag per entry of [`LOG_CATEGORIES`].
     enabled: Vec<bool>,
 }
@@ -52,21 +54,21 @@ impl Logger {
             callback,
             env,
             instance_name: to_cstring(instance_name),
-            logging_on,
-            // Every category but the per-call trace (and logAll, which includes it).
+            // With logging on, every category but the per-call trace (and logAll, which
+            // includes it); with logging off, none.
             enabled: LOG_CATEGORIES
                 .iter()
-                .map(|c| !matches!(c.name, "logCalls" | "logAll"))
+                .map(|c| logging_on && !matches!(c.name, "logCalls" | "logAll"))
                 .collect(),
         }
     }
 
-    /// fmi2SetDebugLogging: with no categories, switch logging and every category
-    /// (logCalls included); else the named ones.
+    /// fmi2SetDebugLogging: `on` for every category when none is named (FMI 2.0: "the
+    /// setting applies to all categories"), else for the named ones only. An unknown
+    /// name refuses the whole call and changes nothing.
     pub fn set_debug_logging(&mut self, on: bool, categories: &[String]) -> Result<(), String> {
         if categories.is_empty() {
-            self.logging_on = on;
-            self.enabled.iter_mut().for_each(|e| *e = true);
+            self.enabled.iter_mut().for_each(|e| *e = on);
             return Ok(());
         }
         let mut idx = Vec::with_capacity(categories.len());
@@ -76,13 +78,15 @@ impl Logger {
                 None => return Err(format!("unknown log category {c:?}")),
             }
         }
-        if on {
-            self.logging_on = true;
-        }
         for i in idx {
             self.enabled[i] = on;
         }
         Ok(())
+    }
+
+    /// Whether a message of `category` (not an error) would be passed on now.
+    pub fn is_on(&self, category: &str) -> bool {
+        self.category_on(category)
     }
 
     fn category_on(&self, category: &str) -> bool {
@@ -95,7 +99,7 @@ impl Logger {
     /// Send a message if its level and category say so.
     pub fn log(&self, level: Level, category: &str, message: &str) {
         let always = matches!(level, Level::Error | Level::Fatal);
-        if !(always || self.logging_on && self.category_on(category)) {
+        if !(always || self.category_on(category)) {
             return;
         }
         let Some(cb) = self.callback else { return };

@@ -107,6 +107,10 @@ pub trait Model: Clone + Serialize + DeserializeOwned + Send + 'static {
     const VERSION: &'static str;
     /// Default experiment written to the XML.
     const DEFAULT_EXPERIMENT: DefaultExperiment;
+    /// Whether doStep takes any communication step size (the XML's
+    /// `canHandleVariableCommunicationStepSize`). Default true; a model that runs at one
+    /// fixed step says false and refuses any other in `do_step`.
+    const CAN_HANDLE_VARIABLE_STEP: bool = true;
 
     /// The variable table: the one declaration of every variable.
     fn variables() -> &'static [Variable<Self>];

@@ -95,6 +95,10 @@ pub enum Access<M> {
         min: Option<f64>,
         max: Option<f64>,
         unit: Option<&'static str>,
+        /// What NaN means for this variable (a sensor dropout, say), if it may be NaN:
+        /// then a NaN is accepted by fmi2SetReal and allowed as an output. None: only
+        /// finite values, in and out. Infinities are never accepted.
+        nan: Option<&'static str>,
         get: fn(&M) -> f64,
         set: Option<fn(&mut M, f64)>,
     },
@@ -171,6 +175,7 @@ impl<M> Variable<M> {
                 min: None,
                 max: None,
                 unit: None,
+                nan: None,
                 get,
                 set: Some(set),
             },
@@ -196,6 +201,7 @@ impl<M> Variable<M> {
                 min: None,
                 max: None,
                 unit: None,
+                nan: None,
                 get,
                 set: None,
             },
@@ -223,6 +229,7 @@ impl<M> Variable<M> {
                 min: None,
                 max: None,
                 unit: None,
+                nan: None,
                 get,
                 set: Some(set),
             },
@@ -339,6 +346,34 @@ impl<M> Variable<M> {
             *u = Some(unit);
         }
         self
+    }
+
+    /// Declare that the Real variable may be NaN and what it means then (for example
+    /// "a sensor dropout"): the description in the XML says so, fmi2SetReal accepts NaN,
+    /// and a NaN output does not fail the step. Without it NaN is refused both ways.
+    pub const fn nan_means(mut self, meaning: &'static str) -> Self {
+        if let Access::Real { nan, .. } = &mut self.access {
+            *nan = Some(meaning);
+        }
+        self
+    }
+
+    /// What NaN means for this variable, if it may be NaN.
+    pub fn nan_meaning(&self) -> Option<&'static str> {
+        match &self.access {
+            Access::Real { nan, .. } => *nan,
+            _ => None,
+        }
+    }
+
+    /// The description as the XML and documentation give it: the table's text, plus
+    /// what NaN means where the variable may be NaN.
+    pub fn full_description(&self) -> String {
+        match self.nan_meaning() {
+            Some(m) if self.description.is_empty() => format!("NaN: {m}"),
+            Some(m) => format!("{} (NaN: {m})", self.description),
+            None => self.description.to_string(),
+        }
     }
 
     /// Attach a closed range [min, max] for a Real variable; sets outside it are refused.

@@ -114,6 +114,10 @@ pub struct Controller {
     pub poi_pred: [f64; 3],
     pub tip: [f64; 3],
     pub status: i32,
+    /// The newest complete POI measurement (data frame, mm), if any yet: what the
+    /// reference holds through a dropout before the predictor has output.
+    #[serde(default)]
+    last_poi: Option<[f64; 3]>,
     leads: Vec<f64>,
     horizon: Vec<[f64; 3]>,
     /// The MPC reference per axis in the robot frame, m (reused every step).
@@ -176,6 +180,7 @@ impl Controller {
             poi_pred: [0.0; 3],
             tip: [0.0; 3],
             status: 0,
+            last_poi: None,
             leads,
             horizon: vec![[0.0; 3]; n],
             refs: [vec![0.0; n], vec![0.0; n], vec![0.0; n]],
@@ -210,7 +215,7 @@ impl Controller {
         if let Some(d) = &self.data {
             return Ok(d.clone());
         }
-        let d = Arc::new(HeartData::read_csv(&self.settings.data_file).map_err(|e| e.to_string())?);
+        let d = HeartData::shared(&self.settings.data_file).map_err(|e| e.to_string())?;
         self.data = Some(d.clone());
         Ok(d)
     }
@@ -218,33 +223,10 @@ impl Controller {
     /// One control step at time t with the measured POI (mm, NaN for a dropout) and the
     /// joint angles and velocities; sets `tau` and the diagnostics.
     pub fn step(&mut self, t: f64, poi: [f64; 3], q: [f64; 3], qd: [f64; 3]) -> Result<(), String> {
+        // A sample with any component missing is a dropout as a whole.
+        let have = poi.iter().all(|v| v.is_finite());
+        let poi = if have { poi } else { [f64::NAN; 3] };
         self.predictor.observe(t, poi);
-        let have = poi[0].is_finite();
-        match self.reference {
-            Reference::Exact => {
-                let d = self.load_data()?;
-                let mut last = self.poi_pred;
-                for (h, l) in self.horizon.iter_mut().zip(&self.leads) {
-                    let v = d.at(t + l);
-                    // Through a dropout in the record, hold the last good point.
-                    *h = if v[0].is_finite() { v } else { last };
-                    last = *h;
-                }
-            }
-            Reference::None => {
-                let now = if have { poi } else { self.poi_pred };
-                self.horizon.iter_mut().for_each(|h| *h = now);
-            }
-            Reference::Predicted(_) => {
-                if self.predictor.has_output() {
-                    self.predictor.horizon_at(&self.leads, &mut self.horizon);
-                } else {
-                    let now = if have { poi } else { [0.0; 3] };
-                    self.horizon.iter_mut().for_each(|h| *h = now);
-                }
-            }
-        }
-        self.poi_pred = self.horizon[0];
         let qv = Vector3::from(q);
         let qdv = Vector3::from(qd);
         let l = &self.nominal.inertial;
@@ -252,6 +234,39 @@ impl Controller {
         let vel = kinematics::jacobian(l.l1, l.l2, &qv) * qdv;
         self.tip = [tip[0] * 1e3, tip[1] * 1e3, tip[2] * 1e3];
         let base = self.settings.base;
+        if have {
+            self.last_poi = Some(poi);
+        }
+        // With nothing measured yet the arm holds where it is (its tip in the data frame),
+        // never the data frame's origin.
+        let held = self
+            .last_poi
+            .unwrap_or([0, 1, 2].map(|a| self.tip[a] + base[a]));
+        match self.reference {
+            Reference::Exact => {
+                let d = self.load_data()?;
+                let mut last = held;
+                for (h, l) in self.horizon.iter_mut().zip(&self.leads) {
+                    let v = d.at(t + l);
+                    // Through a dropout in the record, hold the last good point.
+                    *h = if v.iter().all(|x| x.is_finite()) {
+                        v
+                    } else {
+                        last
+                    };
+                    last = *h;
+                }
+            }
+            Reference::None => {
+                self.horizon.iter_mut().for_each(|h| *h = held);
+            }
+            Reference::Predicted(_) => {
+                if !self.predictor.horizon_at(&self.leads, &mut self.horizon) {
+                    self.horizon.iter_mut().for_each(|h| *h = held);
+                }
+            }
+        }
+        self.poi_pred = self.horizon[0];
         for (ax, r) in self.refs.iter_mut().enumerate() {
             for (rk, h) in r.iter_mut().zip(&self.horizon) {
                 *rk = (h[ax] - base[ax]) * 1e-3;
@@ -273,9 +288,7 @@ impl Controller {
                     self.inflight.pop_front();
                 }
             }
-            let g = plant::dynamics::gravity(&self.nominal.inertial, self.nominal.gravity, &qv);
-            self.tau = [g[0], g[1], g[2]];
-            self.plan.iter_mut().for_each(|p| *p = self.tau);
+            self.hold(q);
             self.status = 3;
             return Ok(());
         };

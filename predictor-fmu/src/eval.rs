@@ -85,7 +85,9 @@ fn pass(data: &HeartData, m: &mut Multirate, spec: &EvalSpec, score: bool) -> Ve
         if !m.observe(data.t[i], data.p[i]) || !score || i < warm {
             continue;
         }
-        m.horizon_at(&spec.leads, &mut out);
+        if !m.horizon_at(&spec.leads, &mut out) {
+            continue;
+        }
         for (k, o) in out.iter().enumerate() {
             let j = i + offsets[k];
             if j >= n {
@@ -161,7 +163,9 @@ pub fn error_trace(
         if y[0].is_nan() {
             continue;
         }
-        m.horizon_at(&[lead], &mut out);
+        if !m.horizon_at(&[lead], &mut out) {
+            continue;
+        }
         let e: f64 = (0..3)
             .map(|a| (out[0][a] - y[a]).powi(2))
             .sum::<f64>()

@@ -200,8 +200,13 @@ impl<P: Predictor> Multirate<P> {
         }
     }
 
-    /// Positions at `now + lead` for each lead (s). Needs at least one decimated sample.
-    pub fn horizon_at(&mut self, leads: &[f64], out: &mut [[f64; 3]]) {
+    /// Positions at `now + lead` for each lead (s) into `out`; false (and `out` left as
+    /// it was) while no decimated sample has reached the predictor (a record that
+    /// starts with dropouts).
+    pub fn horizon_at(&mut self, leads: &[f64], out: &mut [[f64; 3]]) -> bool {
+        if self.recent.is_empty() {
+            return false;
+        }
         let t_low = self.low_rate_period();
         let max_lead = leads.iter().cloned().fold(0.0, f64::max);
         let ahead = self.now + max_lead - self.t_low;
@@ -228,6 +233,7 @@ impl<P: Predictor> Multirate<P> {
             *o = [0, 1, 2].map(|a| catmull_rom(p0[a], p1[a], p2[a], p3[a], u));
         }
         self.seq = pred;
+        true
     }
 }
 
@@ -294,10 +300,24 @@ mod tests {
         let t_low = (3989.0 - m.dec.delay()) / fs;
         let leads = [t_low - now, t_low - now - 0.004, 0.0, 0.05];
         let mut out = [[0.0; 3]; 4];
-        m.horizon_at(&leads, &mut out);
+        assert!(m.horizon_at(&leads, &mut out));
         for (o, l) in out.iter().zip(leads) {
             assert!((o[0] - (now + l)).abs() < 1e-9, "lead {l}: {o:?}");
         }
+    }
+
+    #[test]
+    fn a_record_that_starts_with_dropouts_has_no_horizon_yet() {
+        // Before any decimated sample got through, there is nothing to interpolate
+        // (this used to panic on the empty history).
+        let mut m = Multirate::new(Linear(Vec::new()), 2000.0, &MultirateSettings::default());
+        for k in 0..200 {
+            m.observe(k as f64 / 2000.0, [f64::NAN; 3]);
+        }
+        assert!(!m.has_output());
+        let mut out = [[7.0; 3]; 2];
+        assert!(!m.horizon_at(&[0.0, 0.01], &mut out));
+        assert_eq!(out, [[7.0; 3]; 2]);
     }
 
     #[test]

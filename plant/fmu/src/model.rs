@@ -1,9 +1,9 @@
 //! The plant as an FMI 2.0 Co-Simulation model: the variable table and the adapter
 //! from FMI's calls to [`Phantom`]; the physics stays in the `plant` crate.
 
-use plant::{Phantom, PhantomParams};
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
 use nalgebra::Vector3;
+use plant::{Phantom, PhantomParams};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 use std::sync::OnceLock;

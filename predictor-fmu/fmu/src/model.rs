@@ -1,12 +1,13 @@
 //! The predictor + MPC controller as an FMI 2.0 Co-Simulation model: the variable table
 //! and the adapter to [`Controller`]; the algorithms stay in the `predictor` crate.
 
-use predictor::controller::{Controller, ControllerSettings, Reference};
-use predictor::mpc::Weights;
 use fmi2_export::per_component;
 use fmi2_export::variable::indexed_name as name;
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
+use predictor::controller::{Controller, ControllerSettings, Reference};
+use predictor::mpc::Weights;
 use serde::{Deserialize, Serialize};
+use std::f64::consts::PI;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
@@ -80,14 +81,15 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     let d = ControllerSettings::default();
     let mut t: Vec<V> = Vec::new();
     per_component!(t, I, n => V::real_input(
-        name("poi", n), I as u32, "Measured POI position (data frame; NaN for a dropout)",
-        0.0, |m| m.poi[I], |m, v| m.poi[I] = v).unit("mm"));
+        name("poi", n), I as u32, "Measured POI position (data frame)",
+        0.0, |m| m.poi[I], |m, v| m.poi[I] = v).unit("mm").range(-1e3, 1e3)
+        .nan_means("a sensor dropout (any NaN component drops the whole sample; the predictor coasts)"));
     per_component!(t, I, n => V::real_input(
         name("q", n), 3 + I as u32, "Joint angle (from the encoders)",
-        0.0, |m| m.q[I], |m, v| m.q[I] = v).unit("rad"));
+        0.0, |m| m.q[I], |m, v| m.q[I] = v).unit("rad").range(-2.0 * PI, 2.0 * PI));
     per_component!(t, I, n => V::real_input(
         name("qd", n), 6 + I as u32, "Joint velocity",
-        0.0, |m| m.qd[I], |m, v| m.qd[I] = v).unit("rad/s"));
+        0.0, |m| m.qd[I], |m, v| m.qd[I] = v).unit("rad/s").range(-100.0, 100.0));
     per_component!(t, I, n => V::real_output(
         name("tau", n), 10 + I as u32, "Joint torque command (computed torque of the MPC's move, within tau_max)",
         |m| m.out().map_or(0.0, |c| c.tau[I])).unit("N.m"));
@@ -330,6 +332,8 @@ impl Model for ControllerFmu {
         stop_time: 10.0,
         step_size: 0.0005,
     };
+    /// The predictor decimates by counting samples of the `step` parameter's period.
+    const CAN_HANDLE_VARIABLE_STEP: bool = false;
 
     fn variables() -> &'static [Variable<Self>] {
         static TABLE: OnceLock<Vec<Variable<ControllerFmu>>> = OnceLock::new();
@@ -357,13 +361,19 @@ impl Model for ControllerFmu {
         let mut s = self.s.clone();
         s.reference = self.reference.clone();
         Reference::parse(&s.reference)?;
-        s.data_file = if self.data_file.is_empty() {
-            self.resource_dir
-                .as_ref()
-                .map(|d| d.join(DEFAULT_DATA))
-                .unwrap_or_else(|| PathBuf::from(DEFAULT_DATA))
-        } else {
+        s.data_file = if !self.data_file.is_empty() {
             PathBuf::from(&self.data_file)
+        } else if let Some(d) = &self.resource_dir {
+            d.join(DEFAULT_DATA)
+        } else if self.reference == "exact" {
+            // Resources come only from the FMU's own location, never the working folder.
+            return Err(
+                "reference = exact needs a record: fmi2Instantiate gave no fmuResourceLocation \
+                 (where the default record ships), so set data_file"
+                    .into(),
+            );
+        } else {
+            PathBuf::new()
         };
         if self.reliability {
             s.mpc.weights = Weights::Reliability {
@@ -388,7 +398,8 @@ impl Model for ControllerFmu {
     fn do_step(&mut self, t: f64, h: f64, _log: &dyn Log) -> Result<StepOutcome, String> {
         if (h - self.step).abs() > 1e-9 * self.step {
             return Err(format!(
-                "communication step {h} s differs from the parameter step = {} s the controller runs at",
+                "communication step {h} s differs from the parameter step = {} s the controller \
+                 runs at (canHandleVariableCommunicationStepSize = false)",
                 self.step
             ));
         }

@@ -2,10 +2,10 @@
 //! signal, so co-simulation tools (and the SSP in models/) can run the loop without
 //! our scripts.
 
-use predictor::heart::HeartData;
 use fmi2_export::per_component;
 use fmi2_export::variable::indexed_name as name;
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
+use predictor::heart::HeartData;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
@@ -17,6 +17,10 @@ pub struct HeartSourceFmu {
     pub poi: [f64; 3],
     resource_dir: Option<PathBuf>,
     path: PathBuf,
+    /// Whether playing past the record's last sample was logged (once per run).
+    #[serde(default)]
+    past_end_logged: bool,
+    /// One immutable copy per record, shared by every instance that plays it.
     #[serde(skip)]
     data: Option<Arc<HeartData>>,
 }
@@ -26,7 +30,7 @@ impl HeartSourceFmu {
         if let Some(d) = &self.data {
             return Ok(d.clone());
         }
-        let d = Arc::new(HeartData::read_csv(&self.path).map_err(|e| e.to_string())?);
+        let d = HeartData::shared(&self.path).map_err(|e| e.to_string())?;
         self.data = Some(d.clone());
         Ok(d)
     }
@@ -36,8 +40,8 @@ fn table() -> Vec<Variable<HeartSourceFmu>> {
     type V = Variable<HeartSourceFmu>;
     let mut t: Vec<V> = Vec::new();
     per_component!(t, I, n => V::real_output(
-        name("poi", n), I as u32, "POI position from the record (NaN during a dropout)",
-        |m| m.poi[I]).unit("mm"));
+        name("poi", n), I as u32, "POI position from the record",
+        |m| m.poi[I]).unit("mm").nan_means("a dropout in the record"));
     t.push(V::string_parameter(
         "data_file",
         0,
@@ -72,18 +76,26 @@ impl Model for HeartSourceFmu {
             poi: [0.0; 3],
             resource_dir: ctx.resource_dir.clone(),
             path: PathBuf::new(),
+            past_end_logged: false,
             data: None,
         })
     }
 
     fn initialize(&mut self, start_time: f64, log: &dyn Log) -> Result<(), String> {
-        self.path = if self.data_file.is_empty() {
-            let dir = self.resource_dir.clone().unwrap_or_default();
+        self.path = if !self.data_file.is_empty() {
+            PathBuf::from(&self.data_file)
+        } else if let Some(dir) = &self.resource_dir {
             dir.join(predictor::heart::DEFAULT_RECORD)
         } else {
-            PathBuf::from(&self.data_file)
+            // Resources come only from the FMU's own location, never the working folder.
+            return Err(
+                "no record to play: fmi2Instantiate gave no fmuResourceLocation (where the \
+                 default record ships), so set data_file"
+                    .into(),
+            );
         };
         self.data = None;
+        self.past_end_logged = false;
         let d = self.data()?;
         self.poi = d.at(start_time);
         log.event(&format!(
@@ -94,8 +106,16 @@ impl Model for HeartSourceFmu {
         Ok(())
     }
 
-    fn do_step(&mut self, t: f64, h: f64, _log: &dyn Log) -> Result<StepOutcome, String> {
+    fn do_step(&mut self, t: f64, h: f64, log: &dyn Log) -> Result<StepOutcome, String> {
         let d = self.data()?;
+        let end = d.t[d.len() - 1];
+        if t + h > end && !self.past_end_logged {
+            self.past_end_logged = true;
+            log.warning(&format!(
+                "t = {} s is past the record's last sample at {end} s: holding that sample",
+                t + h
+            ));
+        }
         self.poi = d.at(t + h);
         Ok(StepOutcome::Complete)
     }

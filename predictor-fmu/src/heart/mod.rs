@@ -3,9 +3,16 @@
 
 pub mod generate;
 
+use std::collections::HashMap;
 use std::fmt;
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, Weak};
+
+/// The largest record file read, bytes (512 MiB: about 5 hours of `t,x,y,z` at 2 kHz).
+/// Anything larger, and anything that is not a regular file (a device, a FIFO), is
+/// refused before it is read.
+pub const MAX_RECORD_BYTES: u64 = 512 << 20;
 
 /// A record of POI positions at a constant sample rate. NaN marks a sensor dropout.
 #[derive(Debug, Clone, PartialEq)]
@@ -115,8 +122,53 @@ impl HeartData {
         self.t[self.t.len() - 1] - self.t[0]
     }
 
+    /// The record at `path`, shared: every caller that reads the same unchanged file
+    /// (same path, size and modification time) while another still holds it gets the
+    /// same immutable copy, so 200 FMU instances of one record hold it once.
+    pub fn shared(path: &Path) -> Result<Arc<Self>, DataError> {
+        type Key = (PathBuf, u64, Option<std::time::SystemTime>);
+        static CACHE: Mutex<Option<HashMap<Key, Weak<HeartData>>>> = Mutex::new(None);
+        let meta = Self::check_file(path)?;
+        let canonical = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        let key = (canonical, meta.len(), meta.modified().ok());
+        let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
+        let map = cache.get_or_insert_with(HashMap::new);
+        map.retain(|_, w| w.strong_count() > 0);
+        if let Some(d) = map.get(&key).and_then(Weak::upgrade) {
+            return Ok(d);
+        }
+        let d = Arc::new(Self::read_csv(path)?);
+        map.insert(key, Arc::downgrade(&d));
+        Ok(d)
+    }
+
+    /// Refuse what must not be read: a missing path, anything but a regular file, or a
+    /// file over [`MAX_RECORD_BYTES`].
+    fn check_file(path: &Path) -> Result<std::fs::Metadata, DataError> {
+        let err = |message: String| DataError {
+            file: path.to_path_buf(),
+            line: None,
+            field: None,
+            message,
+        };
+        let meta = std::fs::metadata(path).map_err(|e| err(format!("cannot open: {e}")))?;
+        if !meta.is_file() {
+            return Err(err(
+                "not a regular file (a device, FIFO or folder is not a record)".into(),
+            ));
+        }
+        if meta.len() > MAX_RECORD_BYTES {
+            return Err(err(format!(
+                "{} bytes: over the {} MiB a record may have",
+                meta.len(),
+                MAX_RECORD_BYTES >> 20
+            )));
+        }
+        Ok(meta)
+    }
+
     /// Read a `t,x,y,z` CSV. Empty or `nan` positions are dropouts; times must be
-    /// numbers at a constant rate.
+    /// numbers at a constant rate. Only regular files up to [`MAX_RECORD_BYTES`].
     pub fn read_csv(path: &Path) -> Result<Self, DataError> {
         let err = |line: Option<u64>, field: Option<&'static str>, message: String| DataError {
             file: path.to_path_buf(),
@@ -124,12 +176,15 @@ impl HeartData {
             field,
             message,
         };
+        Self::check_file(path)?;
+        let file =
+            std::fs::File::open(path).map_err(|e| err(None, None, format!("cannot open: {e}")))?;
+        // Bounded even if the file grows while it is read.
         let mut rdr = csv::ReaderBuilder::new()
             .has_headers(true)
             .trim(csv::Trim::All)
             .flexible(true)
-            .from_path(path)
-            .map_err(|e| err(None, None, format!("cannot open: {e}")))?;
+            .from_reader(file.take(MAX_RECORD_BYTES + 1));
         let header = rdr
             .headers()
             .map_err(|e| err(Some(1), None, format!("cannot read the header: {e}")))?
@@ -183,6 +238,13 @@ impl HeartData {
             }
             t.push(v[0]);
             p.push([v[1], v[2], v[3]]);
+        }
+        if rdr.position().byte() > MAX_RECORD_BYTES {
+            return Err(err(
+                None,
+                None,
+                "grew past the size limit while read".into(),
+            ));
         }
         HeartData::new(t, p).map_err(|m| err(None, Some("t"), m))
     }
