@@ -334,7 +334,8 @@ impl<M: Model> Instance<M> {
         for &i in &self.real_outputs {
             let v = &M::variables()[i];
             let x = f64::getter(&v.access)(&self.model);
-            if !x.is_finite() && !(x.is_nan() && v.nan_meaning().is_some()) {
+            let allowed = x.is_finite() || (x.is_nan() && v.nan_meaning().is_some());
+            if !allowed {
                 return Err(format!(
                     "output {} = {x} is not finite: the inputs or parameters took the model \
                      outside what it computes (the instance is now in the error state)",

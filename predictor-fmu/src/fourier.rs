@@ -59,6 +59,17 @@ pub struct FourierEkf {
     p: DMatrix<f64>,
     q: DVector<f64>,
     started: bool,
+    /// Work space of the measurement update (H, H P, the gain), made once.
+    #[serde(skip)]
+    work: EkfWork,
+}
+
+/// The buffers of one EKF update, kept so an update allocates nothing.
+#[derive(Debug, Clone, Default)]
+struct EkfWork {
+    h: DMatrix<f64>,
+    hp: DMatrix<f64>,
+    k: DMatrix<f64>,
 }
 
 const TH: usize = 0; // heart phase
@@ -97,6 +108,7 @@ impl FourierEkf {
             p: DMatrix::from_diagonal(&p0),
             q,
             started: false,
+            work: EkfWork::default(),
         }
     }
 
@@ -176,18 +188,53 @@ impl Predictor for FourierEkf {
         self.propagate();
         let Some(y) = y else { return };
         let n = self.x.len();
-        let mut h = DMatrix::zeros(3, n);
-        let pred = self.measure(self.x[TH], self.x[TR], Some(&mut h));
-        let ph = &self.p * h.transpose(); // n x 3
-        let s = &h * &ph + Matrix3::from_diagonal_element(self.s.noise.powi(2));
-        let Some(s_inv) = s.try_inverse() else { return };
-        let k = &ph * s_inv; // n x 3
-        let innov = DVector::from_vec((0..3).map(|a| y[a] - pred[a]).collect());
-        self.x += &k * innov;
+        let mut w = std::mem::take(&mut self.work);
+        if w.h.ncols() != n {
+            // Once per predictor (or after its state was restored), never per sample.
+            w = EkfWork {
+                h: DMatrix::zeros(3, n),
+                hp: DMatrix::zeros(3, n),
+                k: DMatrix::zeros(n, 3),
+            };
+        }
+        w.h.fill(0.0);
+        let pred = self.measure(self.x[TH], self.x[TR], Some(&mut w.h));
+        // H P (3 x n); P is symmetric, so P H^T is its transpose.
+        w.hp.gemm(1.0, &w.h, &self.p, 0.0);
+        let mut s = Matrix3::from_diagonal_element(self.s.noise.powi(2));
+        for a in 0..3 {
+            for b in 0..3 {
+                s[(a, b)] += (0..n).map(|j| w.hp[(a, j)] * w.h[(b, j)]).sum::<f64>();
+            }
+        }
+        let Some(s_inv) = s.try_inverse() else {
+            self.work = w;
+            return;
+        };
+        // K = P H^T S^-1 (n x 3).
+        for i in 0..n {
+            for b in 0..3 {
+                w.k[(i, b)] = (0..3).map(|a| w.hp[(a, i)] * s_inv[(a, b)]).sum();
+            }
+        }
+        let innov = [0, 1, 2].map(|a| y[a] - pred[a]);
+        for i in 0..n {
+            self.x[i] += (0..3).map(|a| w.k[(i, a)] * innov[a]).sum::<f64>();
+        }
         // P = P - K H P, symmetrized.
-        self.p -= &k * ph.transpose();
-        let sym = (&self.p + self.p.transpose()) * 0.5;
-        self.p = sym;
+        for j in 0..n {
+            for i in 0..n {
+                self.p[(i, j)] -= (0..3).map(|a| w.k[(i, a)] * w.hp[(a, j)]).sum::<f64>();
+            }
+        }
+        for j in 0..n {
+            for i in 0..j {
+                let m = 0.5 * (self.p[(i, j)] + self.p[(j, i)]);
+                self.p[(i, j)] = m;
+                self.p[(j, i)] = m;
+            }
+        }
+        self.work = w;
     }
 
     fn predict(&mut self, out: &mut [[f64; 3]]) {

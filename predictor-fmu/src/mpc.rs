@@ -11,8 +11,11 @@
 //! factored once. The joint torque limits, mapped through the model
 //! (tau = A a + b, [`plant::control::TorqueMap`]), are linear constraints coupling the
 //! axes. Each solve first takes the unconstrained optimum (a closed form); for this
-//! convex QP, if it satisfies the constraints it *is* the constrained optimum. Only
-//! otherwise is the QP solved, with Clarabel. SI units inside (m, s).
+//! convex QP, if it satisfies the constraints it *is* the constrained optimum.
+//! Otherwise, with only the first move constrained (the default), the answer is the
+//! projection of the unconstrained first move onto the torque box, solved exactly by
+//! enumerating its active sets ([`project`]); with every move constrained the QP goes
+//! to Clarabel. A solve allocates nothing once the controller runs. SI units inside.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
@@ -137,6 +140,17 @@ pub struct Mpc {
     /// follows while a newer one is on its way (Bemporad 1998).
     #[serde(default)]
     moves: Vec<[f64; 3]>,
+    /// Per-solve work space (gradients and moves per axis, steps long), made once.
+    #[serde(skip)]
+    work: Work,
+}
+
+/// The buffers of one solve, kept so a solve allocates nothing.
+#[derive(Debug, Clone, Default)]
+struct Work {
+    f: [Vec<f64>; 3],
+    a: [Vec<f64>; 3],
+    free: Vec<f64>,
 }
 
 /// One solve's answer.
@@ -196,6 +210,7 @@ impl Mpc {
             h_inv,
             last: Vector3::zeros(),
             moves: vec![[0.0; 3]; n],
+            work: Work::default(),
         })
     }
 
@@ -213,12 +228,35 @@ impl Mpc {
         &self.moves
     }
 
-    /// Linear term of the cost for one axis.
-    fn gradient(&self, p0: f64, v0: f64, r: &[f64], last: f64) -> DVector<f64> {
-        let free = &self.sx_p * p0 + &self.sx_v * v0 - DVector::from_column_slice(r);
-        let mut f = self.su.transpose() * free.component_mul(&self.w);
+    /// Linear term of the cost for one axis, into `f` (steps long), `free` as work:
+    /// f = Su^T W (Sx x0 - r), less the smoothing term of the last move.
+    fn gradient_into(
+        &self,
+        p0: f64,
+        v0: f64,
+        r: &[f64],
+        last: f64,
+        free: &mut [f64],
+        f: &mut [f64],
+    ) {
+        let n = self.s.steps;
+        for k in 0..n {
+            free[k] = (self.sx_p[k] * p0 + self.sx_v[k] * v0 - r[k]) * self.w[k];
+        }
+        // Su is lower triangular: column j has rows j..n.
+        for (j, fj) in f.iter_mut().enumerate().take(n) {
+            *fj = (j..n).map(|k| self.su[(k, j)] * free[k]).sum();
+        }
         f[0] -= self.s.smooth * last;
-        f
+    }
+
+    /// The gradient of one axis as a vector (for tests).
+    #[cfg(test)]
+    fn gradient(&self, p0: f64, v0: f64, r: &[f64], last: f64) -> DVector<f64> {
+        let n = self.s.steps;
+        let (mut free, mut f) = (vec![0.0; n], vec![0.0; n]);
+        self.gradient_into(p0, v0, r, last, &mut free, &mut f);
+        DVector::from_vec(f)
     }
 
     /// Cost of moves `a` (3 x steps, axis-major) given the gradients, up to a constant.
@@ -237,14 +275,30 @@ impl Mpc {
         reference: &[Vec<f64>; 3],
         map: &TorqueMap,
     ) -> MpcOutput {
-        let f: [DVector<f64>; 3] =
-            [0, 1, 2].map(|i| self.gradient(p[i], v[i], &reference[i], self.last[i]));
-        let a: [DVector<f64>; 3] = [0, 1, 2].map(|i| -(&self.h_inv * &f[i]));
-        let moves = if self.s.constrain_all {
-            self.s.steps
-        } else {
-            1
-        };
+        let n = self.s.steps;
+        let mut w = std::mem::take(&mut self.work);
+        if w.free.len() != n {
+            // Once per controller (or after its state was restored), never per step.
+            w.free = vec![0.0; n];
+            w.f = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+            w.a = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+        }
+        for i in 0..3 {
+            self.gradient_into(
+                p[i],
+                v[i],
+                &reference[i],
+                self.last[i],
+                &mut w.free,
+                &mut w.f[i],
+            );
+            // a = -H^-1 f
+            for (r, ar) in w.a[i].iter_mut().enumerate() {
+                *ar = -(0..n).map(|c| self.h_inv[(r, c)] * w.f[i][c]).sum::<f64>();
+            }
+        }
+        let a = &w.a;
+        let moves = if self.s.constrain_all { n } else { 1 };
         let feasible = (0..moves).all(|k| {
             let tau = map.torque(&Vector3::new(a[0][k], a[1][k], a[2][k]));
             (0..3).all(|j| tau[j].abs() <= self.s.tau_max[j])
@@ -256,6 +310,7 @@ impl Mpc {
             }
         } else {
             let qp = if self.s.constrain_all {
+                let f = [0, 1, 2].map(|i| DVector::from_column_slice(&w.f[i]));
                 self.solve_qp(&f, map, moves)
             } else {
                 let first = Vector3::new(a[0][0], a[1][0], a[2][0]);
@@ -277,11 +332,12 @@ impl Mpc {
             }
         };
         self.last = out.acc;
-        self.moves.resize(self.s.steps, [0.0; 3]);
+        self.moves.resize(n, [0.0; 3]);
         for (k, m) in self.moves.iter_mut().enumerate() {
             *m = [a[0][k], a[1][k], a[2][k]];
         }
         self.moves[0] = [out.acc[0], out.acc[1], out.acc[2]];
+        self.work = w;
         out
     }
 
@@ -307,8 +363,8 @@ impl Mpc {
             .flat_map(|ax| f[ax].iter().map(|v| v * scale).collect::<Vec<_>>())
             .collect();
         let (a, b) = torque_limits(map, &self.s.tau_max, moves, nv, |k, ax| ax * n + k);
-        let pc = dense_to_csc(&p, true);
-        let ac = dense_to_csc(&a, false);
+        let pc = CscMatrix::from(p.row_iter()).to_triu();
+        let ac = CscMatrix::from(a.row_iter());
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
             .max_iter(100)
@@ -331,33 +387,110 @@ impl Mpc {
 /// given first move a0 the best ones are linear in a0) leaves, per axis,
 /// h0/2 (a0 - a_u)^2 + const with h0 = H00 - H01 H11^-1 H10 the same on every axis and
 /// a_u the unconstrained first move. So the answer is the Euclidean projection of a_u
-/// onto {a : |A a + b| <= tau_max}: a 3-variable QP with 6 constraints, for Clarabel,
-/// instead of the 3 x steps one.
+/// onto {a : |A a + b| <= tau_max}. In torque coordinates (tau = A a + b) that is the
+/// box |tau_j| <= tau_max_j under the metric G = (A A^T)^-1: a strictly convex QP in
+/// three variables whose optimum lies on exactly one face of the box. Each of the 27
+/// faces (every joint free, at its lower or at its upper limit) has a closed-form
+/// minimizer; the feasible one of least cost is the optimum. Exact and deterministic,
+/// no iterations, no allocation. None only when A is singular.
 fn project(map: &TorqueMap, a_u: &Vector3<f64>, tau_max: &[f64; 3]) -> Option<Vector3<f64>> {
-    let p = CscMatrix::new(3, 3, vec![0, 1, 2, 3], vec![0, 1, 2], vec![1.0, 1.0, 1.0]);
-    let q = vec![-a_u[0], -a_u[1], -a_u[2]];
-    let (a, b) = torque_limits(map, tau_max, 1, 3, |_, ax| ax);
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .max_iter(50)
-        .build()
-        .ok()?;
-    let mut solver = DefaultSolver::new(
-        &p,
-        &q,
-        &dense_to_csc(&a, false),
-        &b,
-        &[NonnegativeConeT(6)],
-        settings,
-    )
-    .ok()?;
-    solver.solve();
-    match solver.solution.status {
-        SolverStatus::Solved | SolverStatus::AlmostSolved => {
-            let x = &solver.solution.x;
-            Some(Vector3::new(x[0], x[1], x[2]))
+    let a_inv = map.a.try_inverse()?;
+    let g = a_inv.transpose() * a_inv;
+    let t_u = map.torque(a_u);
+    let cost = |t: &Vector3<f64>| {
+        let d = t - t_u;
+        d.dot(&(g * d))
+    };
+    let mut best: Option<(f64, Vector3<f64>)> = None;
+    for code in 0..27usize {
+        // Per joint: 0 free, 1 at -tau_max, 2 at +tau_max.
+        let side = [code % 3, code / 3 % 3, code / 9];
+        let mut t = t_u;
+        let free: Vec3Set = Vec3Set::from_fn(|j| side[j] == 0);
+        for j in 0..3 {
+            match side[j] {
+                1 => t[j] = -tau_max[j],
+                2 => t[j] = tau_max[j],
+                _ => {}
+            }
         }
-        _ => None,
+        // Free joints: minimize (t - t_u)^T G (t - t_u) with the fixed ones fixed:
+        // G_UU (t_U - t_u,U) = -G_UF (t_F - t_u,F).
+        let d = t - t_u;
+        let rhs = |i: usize| -> f64 {
+            -(0..3)
+                .filter(|&k| !free.has(k))
+                .map(|k| g[(i, k)] * d[k])
+                .sum::<f64>()
+        };
+        let u = free.members();
+        match u.len() {
+            0 => {}
+            1 => t[u[0]] = t_u[u[0]] + rhs(u[0]) / g[(u[0], u[0])],
+            2 => {
+                let (i, k) = (u[0], u[1]);
+                let m = nalgebra::Matrix2::new(g[(i, i)], g[(i, k)], g[(k, i)], g[(k, k)]);
+                let x = m.try_inverse()? * nalgebra::Vector2::new(rhs(i), rhs(k));
+                t[i] = t_u[i] + x[0];
+                t[k] = t_u[k] + x[1];
+            }
+            _ => continue, // all free: the unconstrained optimum, infeasible here
+        }
+        let tol = 1e-12;
+        if (0..3).any(|j| t[j].abs() > tau_max[j] * (1.0 + tol)) {
+            continue;
+        }
+        let c = cost(&t);
+        if best.is_none_or(|(bc, _)| c < bc) {
+            best = Some((c, t));
+        }
+    }
+    let (_, t) = best?;
+    Some(a_inv * (t - map.b))
+}
+
+/// A subset of the three joints (the free ones of a face), without allocating.
+#[derive(Clone, Copy)]
+struct Vec3Set([bool; 3]);
+
+impl Vec3Set {
+    fn from_fn(f: impl Fn(usize) -> bool) -> Self {
+        Vec3Set([f(0), f(1), f(2)])
+    }
+    fn has(&self, j: usize) -> bool {
+        self.0[j]
+    }
+    /// The members in order (at most three), as a fixed-capacity list.
+    fn members(&self) -> Members {
+        let mut m = Members {
+            idx: [0; 3],
+            len: 0,
+        };
+        for j in 0..3 {
+            if self.0[j] {
+                m.idx[m.len] = j;
+                m.len += 1;
+            }
+        }
+        m
+    }
+}
+
+struct Members {
+    idx: [usize; 3],
+    len: usize,
+}
+
+impl Members {
+    fn len(&self) -> usize {
+        self.len
+    }
+}
+
+impl std::ops::Index<usize> for Members {
+    type Output = usize;
+    fn index(&self, i: usize) -> &usize {
+        &self.idx[..self.len][i]
     }
 }
 
@@ -405,28 +538,6 @@ fn scale_into(map: &TorqueMap, acc: &Vector3<f64>, tau_max: &[f64; 3]) -> Vector
         }
     }
     acc * lo
-}
-
-/// A dense matrix as CSC (only the upper triangle when `upper`).
-fn dense_to_csc(m: &DMatrix<f64>, upper: bool) -> CscMatrix<f64> {
-    let (rows, cols) = m.shape();
-    let mut colptr = vec![0];
-    let mut rowval = Vec::new();
-    let mut nzval = Vec::new();
-    for c in 0..cols {
-        for r in 0..rows {
-            if upper && r > c {
-                break;
-            }
-            let v = m[(r, c)];
-            if v != 0.0 {
-                rowval.push(r);
-                nzval.push(v);
-            }
-        }
-        colptr.push(rowval.len());
-    }
-    CscMatrix::new(rows, cols, colptr, rowval, nzval)
 }
 
 #[cfg(test)]
@@ -615,6 +726,73 @@ mod tests {
             ..Default::default()
         })
         .is_err());
+    }
+
+    /// The projection as a Clarabel QP (what the closed form replaced), the reference.
+    fn project_by_clarabel(
+        map: &TorqueMap,
+        a_u: &Vector3<f64>,
+        tau_max: &[f64; 3],
+    ) -> Option<Vector3<f64>> {
+        let p = CscMatrix::new(3, 3, vec![0, 1, 2, 3], vec![0, 1, 2], vec![1.0, 1.0, 1.0]);
+        let q = vec![-a_u[0], -a_u[1], -a_u[2]];
+        let (a, b) = torque_limits(map, tau_max, 1, 3, |_, ax| ax);
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .tol_gap_abs(1e-12)
+            .tol_gap_rel(1e-12)
+            .tol_feas(1e-12)
+            .build()
+            .ok()?;
+        let ac = CscMatrix::from(a.row_iter());
+        let mut solver =
+            DefaultSolver::new(&p, &q, &ac, &b, &[NonnegativeConeT(6)], settings).ok()?;
+        solver.solve();
+        let x = &solver.solution.x;
+        Some(Vector3::new(x[0], x[1], x[2]))
+    }
+
+    #[test]
+    fn the_closed_form_projection_is_the_qp_optimum() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        let mut active = [0usize; 4];
+        for _ in 0..2000 {
+            let m =
+                Matrix3::from_fn(|i, j| rng.random::<f64>() - 0.5 + if i == j { 1.0 } else { 0.0 });
+            let map = TorqueMap {
+                a: m,
+                b: Vector3::from_fn(|_, _| 0.2 * (rng.random::<f64>() - 0.5)),
+            };
+            let tau_max = [0.3 + rng.random::<f64>(), 0.3 + rng.random::<f64>(), 0.5];
+            let a_u = Vector3::from_fn(|_, _| 4.0 * (rng.random::<f64>() - 0.5));
+            let tau_u = map.torque(&a_u);
+            if (0..3).all(|j| tau_u[j].abs() <= tau_max[j]) {
+                continue;
+            }
+            let x = project(&map, &a_u, &tau_max).expect("A is invertible");
+            let tau = map.torque(&x);
+            let on = (0..3)
+                .filter(|&j| (tau[j].abs() - tau_max[j]).abs() < 1e-9)
+                .count();
+            active[on] += 1;
+            for j in 0..3 {
+                assert!(
+                    tau[j].abs() <= tau_max[j] * (1.0 + 1e-9),
+                    "{tau} {tau_max:?}"
+                );
+            }
+            let r = project_by_clarabel(&map, &a_u, &tau_max).unwrap();
+            // Clarabel is an interior-point method: optimal to about 1e-8; the closed
+            // form is exact, so it is never further from a_u than Clarabel's answer.
+            assert!((x - r).norm() < 1e-6 * (1.0 + r.norm()), "{x} vs {r}");
+            assert!((x - a_u).norm() <= (r - a_u).norm() + 1e-9);
+        }
+        // Faces of every dimension were exercised: one, two and three active limits.
+        assert!(
+            active[1] > 50 && active[2] > 50 && active[3] > 5,
+            "{active:?}"
+        );
     }
 
     #[test]

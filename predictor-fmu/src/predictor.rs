@@ -308,8 +308,17 @@ impl Predictor for RlsPredictor {
                 }
                 y
             }
-            // Dropout: coast on the model, do not adapt to our own guess.
-            None if self.window.is_full() => self.one_step(),
+            // Dropout: coast on the model, do not adapt to our own guess; the forecast
+            // this sample would have been scored against is dropped with it, so the
+            // detector's queue stays `lead` long.
+            None if self.window.is_full() => {
+                if let Some(d) = &mut self.detector {
+                    if d.pending.len() >= d.a.lead {
+                        d.pending.pop_front();
+                    }
+                }
+                self.one_step()
+            }
             None => match self.window.newest() {
                 Some(last) => last,
                 None => return,
@@ -444,11 +453,110 @@ pub struct PreviousCycle {
     beats: Vec<f64>,
     /// Time of the newest sample, s.
     t: f64,
+    /// The sliding autocorrelation of the differenced signal (see [`Autocorrelation`]).
+    acf: Autocorrelation,
+}
+
+/// Normalized autocorrelation of the differenced signal (summed over the axes) over a
+/// sliding window of `k` differences, for every lag in [lo, hi], kept up to date one
+/// sample at a time: O(hi - lo) per sample and no allocation, where recomputing it
+/// every 0.5 s cost window x lags work in one step (20 M multiply-adds at 2 kHz).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct Autocorrelation {
+    lo: usize,
+    hi: usize,
+    /// Window length in differences.
+    k: usize,
+    /// The last k + hi + 1 differences, a ring; `n` counts differences pushed.
+    ring: Vec<f64>,
+    n: usize,
+    /// Per lag l (index l - lo): sum d[j] d[j-l], sum d[j]^2, sum d[j-l]^2 over the
+    /// pairs (j - l, j) inside the window.
+    s: Vec<f64>,
+    e1: Vec<f64>,
+    e2: Vec<f64>,
+}
+
+impl Autocorrelation {
+    fn new(lo: usize, hi: usize, k: usize) -> Self {
+        let lags = hi + 1 - lo;
+        Autocorrelation {
+            lo,
+            hi,
+            k,
+            ring: vec![0.0; k + hi + 1],
+            n: 0,
+            s: vec![0.0; lags],
+            e1: vec![0.0; lags],
+            e2: vec![0.0; lags],
+        }
+    }
+
+    /// Difference number `j` (j < n, not older than the ring).
+    fn d(&self, j: usize) -> f64 {
+        self.ring[j % self.ring.len()]
+    }
+
+    /// Add the newest difference; the window drops its oldest.
+    fn push(&mut self, v: f64) {
+        let len = self.ring.len();
+        self.ring[self.n % len] = v;
+        let j = self.n;
+        self.n += 1;
+        for (i, l) in (self.lo..=self.hi).enumerate() {
+            // The pair (j - l, j) enters the window ...
+            if j >= l {
+                let w = self.d(j - l);
+                self.s[i] += v * w;
+                self.e1[i] += v * v;
+                self.e2[i] += w * w;
+            }
+            // ... and the pair whose older element just left it goes: the window holds
+            // differences j - k + 1 ..= j.
+            if j >= self.k {
+                let (a, b) = (self.d(j - self.k + l), self.d(j - self.k));
+                self.s[i] -= a * b;
+                self.e1[i] -= a * a;
+                self.e2[i] -= b * b;
+            }
+        }
+    }
+
+    /// Whether the window is full.
+    fn ready(&self) -> bool {
+        self.n >= self.k
+    }
+
+    /// The normalized autocorrelation at lag index i.
+    fn r(&self, i: usize) -> f64 {
+        self.s[i] / (self.e1[i] * self.e2[i]).sqrt().max(1e-12)
+    }
+
+    /// The period: the first local maximum within 90% of the best lag (multiples of the
+    /// period correlate as well).
+    fn period(&self) -> Option<usize> {
+        let lags = self.s.len();
+        let best = (0..lags).map(|i| self.r(i)).fold(f64::MIN, f64::max);
+        (0..lags)
+            .find(|&i| {
+                let r = self.r(i);
+                r >= 0.9 * best
+                    && (i == 0 || r >= self.r(i - 1))
+                    && (i + 1 == lags || r >= self.r(i + 1))
+            })
+            .map(|i| self.lo + i)
+    }
 }
 
 impl PreviousCycle {
-    /// For samples at `rate` Hz; periods between 0.25 s and 2 s are considered.
+    /// For samples at `rate` Hz; periods between 0.25 s and 2 s are considered, from the
+    /// autocorrelation over the last 4 s.
     pub fn new(rate: f64) -> Self {
+        let (lo, hi) = (
+            ((0.25 * rate) as usize).max(1),
+            ((2.0 * rate) as usize).max(2),
+        );
+        let win = ((4.0 * rate) as usize).max(2 * hi);
         PreviousCycle {
             rate,
             hist: Vec::new(),
@@ -456,6 +564,7 @@ impl PreviousCycle {
             since_estimate: 0,
             beats: Vec::new(),
             t: f64::NAN,
+            acf: Autocorrelation::new(lo, hi.max(lo), win - 1),
         }
     }
 
@@ -482,45 +591,6 @@ impl PreviousCycle {
     fn capacity(&self) -> usize {
         (6.0 * self.rate) as usize
     }
-
-    /// The lag in [0.25 s, 2 s] with the largest normalized autocorrelation of the
-    /// de-trended last 4 s (sum over the axes).
-    fn estimate_period(&mut self) {
-        let n = self.hist.len();
-        let win = ((4.0 * self.rate) as usize).min(n);
-        let (lo, hi) = ((0.25 * self.rate) as usize, (2.0 * self.rate) as usize);
-        if win < 2 * hi.max(2) {
-            return;
-        }
-        let x = &self.hist[n - win..];
-        // Differences remove most of the slow respiratory drift.
-        let d: Vec<f64> = x
-            .windows(2)
-            .map(|p| (0..3).map(|a| p[1][a] - p[0][a]).sum())
-            .collect();
-        let r: Vec<f64> = (lo.max(1)..=hi)
-            .map(|lag| {
-                let m = d.len() - lag;
-                let (mut s, mut e1, mut e2) = (0.0, 0.0, 0.0);
-                for i in 0..m {
-                    s += d[i] * d[i + lag];
-                    e1 += d[i] * d[i];
-                    e2 += d[i + lag] * d[i + lag];
-                }
-                s / (e1 * e2).sqrt().max(1e-12)
-            })
-            .collect();
-        // Multiples of the period correlate as well: take the first local maximum
-        // within 90% of the best.
-        let best = r.iter().cloned().fold(f64::MIN, f64::max);
-        if let Some(i) = (0..r.len()).find(|&i| {
-            r[i] >= 0.9 * best
-                && (i == 0 || r[i] >= r[i - 1])
-                && (i + 1 == r.len() || r[i] >= r[i + 1])
-        }) {
-            self.period = lo.max(1) + i;
-        }
-    }
 }
 
 impl Predictor for PreviousCycle {
@@ -537,9 +607,16 @@ impl Predictor for PreviousCycle {
             (None, Some(&l)) => l,
             (None, None) => return,
         };
+        if let Some(last) = self.hist.last() {
+            if self.beats.is_empty() {
+                // Differences remove most of the slow respiratory drift.
+                self.acf.push((0..3).map(|a| y[a] - last[a]).sum());
+            }
+        }
         self.hist.push(y);
         let cap = self.capacity();
         if self.hist.len() > 2 * cap {
+            // Amortized: the capacity stays, nothing is allocated.
             self.hist.drain(..self.hist.len() - cap);
         }
         self.t += 1.0 / self.rate;
@@ -550,7 +627,11 @@ impl Predictor for PreviousCycle {
         self.since_estimate += 1;
         if self.since_estimate as f64 >= 0.5 * self.rate {
             self.since_estimate = 0;
-            self.estimate_period();
+            if self.acf.ready() {
+                if let Some(p) = self.acf.period() {
+                    self.period = p;
+                }
+            }
         }
     }
     fn predict(&mut self, out: &mut [[f64; 3]]) {
@@ -865,6 +946,29 @@ mod tests {
     }
 
     #[test]
+    fn the_change_detector_queue_stays_bounded_through_dropouts() {
+        let f = |k: usize| [(0.1 * k as f64).sin(), (0.07 * k as f64).cos(), 0.1];
+        let a = Adaptation::at_rate(100.0);
+        let mut p =
+            RlsPredictor::new(Structure::Correlated, 4, settings()).with_adaptation(a, settings());
+        for k in 0..3000 {
+            // One sample in three missing.
+            p.observe((k % 3 != 0).then(|| f(k)));
+            let d = p.detector.as_ref().unwrap();
+            assert!(d.pending.len() <= a.lead, "{} at {k}", d.pending.len());
+        }
+        for _ in 0..500 {
+            p.observe(None);
+        }
+        assert!(p.detector.as_ref().unwrap().pending.len() <= a.lead);
+        // After the gap, y_t is scored against the forecast made `lead` samples before.
+        for k in 3500..3600 {
+            p.observe(Some(f(k)));
+        }
+        assert_eq!(p.detector.as_ref().unwrap().pending.len(), a.lead);
+    }
+
+    #[test]
     fn previous_cycle_finds_the_period() {
         let rate = 100.0;
         let f = |k: usize| {
@@ -886,6 +990,61 @@ mod tests {
         let mut h = vec![[0.0; 3]; 10];
         p.predict(&mut h);
         assert!((h[9][0] - f(1009)[0]).abs() < 0.1);
+    }
+
+    /// The batch computation the sliding autocorrelation replaced, as the reference.
+    fn batch_period(hist: &[[f64; 3]], rate: f64) -> Option<usize> {
+        let n = hist.len();
+        let (lo, hi) = (((0.25 * rate) as usize).max(1), (2.0 * rate) as usize);
+        let win = (4.0 * rate) as usize;
+        if n < win {
+            return None;
+        }
+        let x = &hist[n - win..];
+        let d: Vec<f64> = x
+            .windows(2)
+            .map(|p| (0..3).map(|a| p[1][a] - p[0][a]).sum())
+            .collect();
+        let r: Vec<f64> = (lo..=hi)
+            .map(|lag| {
+                let m = d.len() - lag;
+                let (mut s, mut e1, mut e2) = (0.0, 0.0, 0.0);
+                for i in 0..m {
+                    s += d[i] * d[i + lag];
+                    e1 += d[i + lag] * d[i + lag];
+                    e2 += d[i] * d[i];
+                }
+                s / (e1 * e2).sqrt().max(1e-12)
+            })
+            .collect();
+        let best = r.iter().cloned().fold(f64::MIN, f64::max);
+        (0..r.len())
+            .find(|&i| {
+                r[i] >= 0.9 * best
+                    && (i == 0 || r[i] >= r[i - 1])
+                    && (i + 1 == r.len() || r[i] >= r[i + 1])
+            })
+            .map(|i| lo + i)
+    }
+
+    #[test]
+    fn the_sliding_autocorrelation_equals_the_batch_one() {
+        // A beat whose rate drifts from 1.4 to 2.2 Hz, a breathing drift and noise.
+        let rate = 133.3;
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let nd = Normal::new(0.0, 0.02).unwrap();
+        let mut p = PreviousCycle::new(rate);
+        let mut phase: f64 = 0.0;
+        for k in 0..(40.0 * rate) as usize {
+            let t = k as f64 / rate;
+            phase += 2.0 * std::f64::consts::PI * (1.4 + 0.02 * t) / rate;
+            let v = phase.sin() + 0.3 * (2.0 * phase).cos() + 0.5 * (0.6 * t).sin();
+            p.observe(Some([v + nd.sample(&mut rng), 0.5 * v, 0.1 * v]));
+            if p.acf.ready() && k % 67 == 0 {
+                let inc = p.acf.period();
+                assert_eq!(inc, batch_period(&p.hist, rate), "at sample {k}");
+            }
+        }
     }
 
     #[test]

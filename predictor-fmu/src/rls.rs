@@ -139,9 +139,16 @@ impl Rls {
         let n = self.n;
         let o = self.outputs;
         debug_assert_eq!(phi.len(), n);
+        // Anti-windup: while P is too large this update does not forget (lambda = 1),
+        // in the gain as in the covariance update, exactly as the inverse QR form does.
+        let lambda = if self.trace > self.max_trace {
+            1.0
+        } else {
+            self.settings.lambda
+        };
         // u = P phi, as a sum of rows (P is symmetric): no serial reduction chain.
         kernels::sym_mat_vec(&self.p, phi, &mut self.u);
-        let alpha = self.settings.lambda + dot(&self.u, phi);
+        let alpha = lambda + dot(&self.u, phi);
         // g = u / sqrt(alpha): P - g g^T is exactly symmetric (g_i g_j = g_j g_i).
         let s = alpha.sqrt().recip();
         self.u.iter_mut().for_each(|v| *v *= s);
@@ -156,13 +163,8 @@ impl Rls {
                 *wj += k * ej;
             }
         }
-        // P = (P - g g^T) / lambda, without forgetting while P is too large (windup).
-        let forget = if self.trace > self.max_trace {
-            1.0
-        } else {
-            1.0 / self.settings.lambda
-        };
-        self.trace = kernels::sym_rank_one(&mut self.p, &self.u, forget);
+        // P = (P - g g^T) / lambda.
+        self.trace = kernels::sym_rank_one(&mut self.p, &self.u, 1.0 / lambda);
     }
 }
 
@@ -588,6 +590,46 @@ mod tests {
         }
         for (x, y) in a.p().iter().zip(b.p()) {
             assert!((x - y).abs() < 1e-9 * (1.0 + x.abs()), "{x} vs {y}");
+        }
+    }
+
+    #[test]
+    fn both_forms_agree_while_the_anti_windup_is_engaged() {
+        // Two of six regressors excited: the others' variance grows until trace(P)
+        // passes its bound, and from then on most updates do not forget. Both forms
+        // must then use lambda = 1 in the gain as well as in P.
+        let (n, o) = (6, 2);
+        let set = RlsSettings {
+            lambda: 0.98,
+            delta: 0.01,
+            max_trace_factor: 1.0,
+        };
+        let mut a = Rls::new(n, o, set);
+        let mut b = InverseQrRls::new(n, o, set);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let (mut ea, mut eb) = (vec![0.0; o], vec![0.0; o]);
+        let mut engaged = 0;
+        for _ in 0..4000 {
+            let mut phi = vec![0.0; n];
+            phi[0] = rng.random::<f64>() - 0.5;
+            phi[1] = rng.random::<f64>() - 0.5;
+            phi[2] = 1e-3 * (rng.random::<f64>() - 0.5);
+            let y: Vec<f64> = (0..o).map(|_| rng.random::<f64>()).collect();
+            if a.trace > a.max_trace {
+                engaged += 1;
+            }
+            a.update(&phi, &y, &mut ea);
+            b.update(&phi, &y, &mut eb);
+        }
+        assert!(
+            engaged > 1000,
+            "the anti-windup engaged only {engaged} times"
+        );
+        for (x, y) in a.weights().iter().zip(b.weights()) {
+            assert!((x - y).abs() < 1e-8 * (1.0 + x.abs()), "{x} vs {y}");
+        }
+        for (x, y) in a.p().iter().zip(b.p()) {
+            assert!((x - y).abs() < 1e-8 * (1.0 + x.abs()), "{x} vs {y}");
         }
     }
 }
