@@ -88,9 +88,13 @@ def test_simulate_60_s_at_2_khz_falls_onto_its_stops(plant_fmu):
     assert res["time"][-1] == pytest.approx(60.0)
     q = columns(res, "q")
     assert np.all(np.isfinite(q))
-    # N2 < 0 lifts the upper arm onto q_max[2]; the lower arm falls onto q_min[3].
+    # N2 < 0 lifts the upper arm onto q_max[2]; the coupled stop (q2 - q3 <= 65 deg)
+    # pushes the lower arm over its balance point, and its counterweight takes it onto
+    # q_max[3]. (Without the coupled stop it fell onto q_min[3], q2 - q3 = 1.7 rad,
+    # a pose the parallelogram cannot take.)
     assert q[-1, 1] == pytest.approx(1.2, abs=0.01)
-    assert q[-1, 2] == pytest.approx(-0.7, abs=0.01)
+    assert q[-1, 2] == pytest.approx(1.1, abs=0.01)
+    assert np.all(q[:, 1] - q[:, 2] <= np.radians(65) + 0.01)
     assert abs(q[-1, 0]) < 1e-12
     # p_ee is the forward kinematics of q at every sample.
     np.testing.assert_allclose(columns(res, "p_ee"), forward(q), atol=1e-9)

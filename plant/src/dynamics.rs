@@ -18,9 +18,12 @@ struct Coeffs {
     m33: f64,
 }
 
+/// A point mass m at the tip adds m J^T J: m r^2 on M11 (r = l1 c2 + l2 s3), m l1^2,
+/// m l2^2 and m l1 l2 sin(q3 - q2) on the lower block, which is the same form as the
+/// lower arm's own terms, so it enters as coefficients.
 fn coeffs(p: &Inertial) -> Coeffs {
     let (l1, l2, l3) = (p.l1, p.l2, p.l3);
-    let (ma, mc) = (p.ma, p.mc);
+    let (ma, mc, mt) = (p.ma, p.mc, p.tip_mass);
     let [iaxx, iayy, iazz] = p.ia;
     let [icxx, icyy, iczz] = p.ic;
     let [ibexx, ibeyy, ibezz] = p.ibe;
@@ -39,16 +42,19 @@ fn coeffs(p: &Inertial) -> Coeffs {
             + l2 * l2 * ma
             + l1 * l1 * mc
             + 4.0 * l3 * l3 * mc)
-            / 8.0,
-        a2: (4.0 * ibeyy - 4.0 * ibezz + 4.0 * icyy - 4.0 * iczz + l1 * l1 * (4.0 * ma + mc)) / 8.0,
+            / 8.0
+            + mt * (l1 * l1 + l2 * l2) / 2.0,
+        a2: (4.0 * ibeyy - 4.0 * ibezz + 4.0 * icyy - 4.0 * iczz + l1 * l1 * (4.0 * ma + mc)) / 8.0
+            + mt * l1 * l1 / 2.0,
         a3: (4.0 * iayy - 4.0 * iazz + 4.0 * idfyy
             - 4.0 * idfzz
             - l2 * l2 * ma
             - 4.0 * l3 * l3 * mc)
-            / 8.0,
-        b: l1 * (l2 * ma + l3 * mc),
-        m22: (4.0 * (ibexx + icxx + l1 * l1 * ma) + l1 * l1 * mc) / 4.0,
-        m33: (4.0 * iaxx + 4.0 * idfxx + l2 * l2 * ma + 4.0 * l3 * l3 * mc) / 4.0,
+            / 8.0
+            - mt * l2 * l2 / 2.0,
+        b: l1 * (l2 * ma + l3 * mc) + 2.0 * mt * l1 * l2,
+        m22: (4.0 * (ibexx + icxx + l1 * l1 * ma) + l1 * l1 * mc) / 4.0 + mt * l1 * l1,
+        m33: (4.0 * iaxx + 4.0 * idfxx + l2 * l2 * ma + 4.0 * l3 * l3 * mc) / 4.0 + mt * l2 * l2,
     }
 }
 
@@ -107,10 +113,11 @@ pub fn gravity(p: &Inertial, g: f64, q: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new(0.0, n2 * q[1].cos(), n3 * q[2].sin())
 }
 
+/// N2 / cos q2 and N3 / sin q3; the tip mass weighs m g at height l1 s2 - l2 c3.
 fn gravity_coeffs(p: &Inertial, g: f64) -> (f64, f64) {
     (
-        0.5 * g * (2.0 * p.l1 * p.ma + 2.0 * p.l5 * p.mbe + p.l1 * p.mc),
-        0.5 * g * (p.l2 * p.ma + 2.0 * p.l3 * p.mc - 2.0 * p.l6 * p.mdf),
+        0.5 * g * (2.0 * p.l1 * p.ma + 2.0 * p.l5 * p.mbe + p.l1 * p.mc) + g * p.tip_mass * p.l1,
+        0.5 * g * (p.l2 * p.ma + 2.0 * p.l3 * p.mc - 2.0 * p.l6 * p.mdf) + g * p.tip_mass * p.l2,
     )
 }
 
@@ -131,6 +138,11 @@ mod tests {
     use crate::params::{Actuation, Stops};
 
     const P: Inertial = Inertial::PHANTOM_1_5A;
+    /// The arm with a 30 g tool at the tip, for the tip-mass terms.
+    const PT: Inertial = Inertial {
+        tip_mass: 0.03,
+        ..Inertial::PHANTOM_1_5A
+    };
 
     /// A grid over the default joint limits.
     fn workspace() -> Vec<Vector3<f64>> {
@@ -176,12 +188,28 @@ mod tests {
 
     #[test]
     fn partials_match_finite_differences() {
-        for q in workspace().into_iter().step_by(7) {
-            let d = mass_matrix_partials(&P, &q);
-            for (i, di) in d.iter().enumerate() {
-                let fd = central(|q| mass_matrix(&P, &[0.0; 3], q), &q, i);
-                assert!((fd - di).abs().max() < 1e-9, "dM/dq{}: {fd} vs {di}", i + 1);
+        for p in [P, PT] {
+            for q in workspace().into_iter().step_by(7) {
+                let d = mass_matrix_partials(&p, &q);
+                for (i, di) in d.iter().enumerate() {
+                    let fd = central(|q| mass_matrix(&p, &[0.0; 3], q), &q, i);
+                    assert!((fd - di).abs().max() < 1e-9, "dM/dq{}: {fd} vs {di}", i + 1);
+                }
             }
+        }
+    }
+
+    #[test]
+    fn a_tip_mass_adds_m_jt_j_and_its_weight() {
+        for q in workspace().into_iter().step_by(13) {
+            let j = crate::kinematics::jacobian(P.l1, P.l2, &q);
+            let dm = mass_matrix(&PT, &[0.0; 3], &q) - mass_matrix(&P, &[0.0; 3], &q);
+            let expected = j.transpose() * j * PT.tip_mass;
+            assert!((dm - expected).abs().max() < 1e-15, "{dm} vs {expected}");
+            // Its weight: m g times the gradient of the tip's height (y up).
+            let dn = gravity(&PT, 9.81, &q) - gravity(&P, 9.81, &q);
+            let expected = j.row(1).transpose() * (PT.tip_mass * 9.81);
+            assert!((dn - expected).norm() < 1e-14, "{dn} vs {expected}");
         }
     }
 
@@ -198,11 +226,13 @@ mod tests {
 
     #[test]
     fn gravity_is_the_gradient_of_the_potential() {
-        for q in workspace().into_iter().step_by(11) {
-            let n = gravity(&P, 9.81, &q);
-            for i in 0..3 {
-                let fd = central(|q| potential_energy(&P, 9.81, q), &q, i);
-                assert!((fd - n[i]).abs() < 1e-8);
+        for p in [P, PT] {
+            for q in workspace().into_iter().step_by(11) {
+                let n = gravity(&p, 9.81, &q);
+                for i in 0..3 {
+                    let fd = central(|q| potential_energy(&p, 9.81, q), &q, i);
+                    assert!((fd - n[i]).abs() < 1e-8);
+                }
             }
         }
     }

@@ -45,18 +45,24 @@ impl Phantom {
         Vector3::from_fn(|i, _| -f.viscous[i] * qd[i] - f.coulomb[i] * (qd[i] / f.velocity).tanh())
     }
 
-    /// Hard-stop torque: a spring-damper past a limit that only pushes back.
+    /// Hard-stop torque: a spring-damper past a limit that only pushes back; the
+    /// coupled stop on q2 - q3 pushes q2 and q3 apart (or together), equal and opposite.
     pub fn stops(&self, q: &Vector3<f64>, qd: &Vector3<f64>) -> Vector3<f64> {
         let s = &self.params.stops;
-        Vector3::from_fn(|i, _| {
-            if q[i] > s.q_max[i] {
-                (-s.stiffness * (q[i] - s.q_max[i]) - s.damping * qd[i]).min(0.0)
-            } else if q[i] < s.q_min[i] {
-                (-s.stiffness * (q[i] - s.q_min[i]) - s.damping * qd[i]).max(0.0)
+        let push = |x: f64, v: f64, lo: f64, hi: f64| {
+            if x > hi {
+                (-s.stiffness * (x - hi) - s.damping * v).min(0.0)
+            } else if x < lo {
+                (-s.stiffness * (x - lo) - s.damping * v).max(0.0)
             } else {
                 0.0
             }
-        })
+        };
+        let mut t = Vector3::from_fn(|i, _| push(q[i], qd[i], s.q_min[i], s.q_max[i]));
+        let c = push(q[1] - q[2], qd[1] - qd[2], s.q23_min, s.q23_max);
+        t[1] += c;
+        t[2] -= c;
+        t
     }
 
     /// Joint accelerations for state (q, qd) under applied motor torque `tau`.
@@ -72,16 +78,21 @@ impl Phantom {
         let c = dynamics::coriolis(&p.inertial, q, qd);
         let n = dynamics::gravity(&p.inertial, p.gravity, q);
         let rhs = tau + self.friction(qd) + self.stops(q, qd) - c * qd - n;
-        m.cholesky()
-            .expect("the mass matrix is positive definite")
-            .solve(&rhs)
+        match m.cholesky() {
+            Some(ch) => ch.solve(&rhs),
+            // M is positive definite for every finite q (a test checks it over the
+            // workspace); only a state that has already diverged gets here. NaN makes
+            // the step report that, instead of a panic.
+            None => Vector3::repeat(f64::NAN),
+        }
     }
 
     /// Advance by `h` seconds holding the torque command (zero-order hold), with
-    /// `params.substeps` classical RK4 steps.
+    /// `params.substeps` classical RK4 steps, more if a sub-step would exceed
+    /// `params.max_substep`.
     pub fn step(&mut self, h: f64, tau_command: &Vector3<f64>) {
         let tau = self.saturate(tau_command);
-        let n = self.params.substeps.max(1);
+        let n = self.substeps_for(h);
         let dt = h / n as f64;
         let f = |x: &Vector6<f64>| -> Vector6<f64> {
             let q = x.fixed_rows::<3>(0).into_owned();
@@ -102,6 +113,17 @@ impl Phantom {
             q: x.fixed_rows::<3>(0).into_owned(),
             qd: x.fixed_rows::<3>(3).into_owned(),
         };
+    }
+
+    /// The RK4 sub-steps a communication step of `h` seconds takes.
+    pub fn substeps_for(&self, h: f64) -> u32 {
+        let need = (h / self.params.max_substep).ceil();
+        let need = if need.is_finite() {
+            need.min(1e9) as u32
+        } else {
+            1
+        };
+        self.params.substeps.max(1).max(need)
     }
 
     /// Joint angles as the encoders report them: counted in whole steps of the
@@ -245,6 +267,60 @@ mod tests {
         let over = r.state.q[0] - p.stops.q_max[0];
         // Pushing with 0.38 N m into a 50 N m/rad stop: about 7.6 mrad of penetration.
         assert!(over > 0.0 && over < 0.01, "{over}");
+    }
+
+    #[test]
+    fn unpowered_the_arm_comes_to_rest_within_the_coupled_stop() {
+        // No torque: the counterweights lift the upper arm onto its stop; the lower
+        // arm must not fold past q2 - q3 = 65 deg (it went to 109 deg before the
+        // coupled stop was modelled).
+        let mut r = Phantom::new(PhantomParams::DEFAULT, Vector3::zeros(), Vector3::zeros());
+        for _ in 0..20_000 {
+            r.step(H, &Vector3::zeros());
+        }
+        let s = PhantomParams::DEFAULT.stops;
+        let q = r.state.q;
+        assert!(r.state.qd.norm() < 1e-3, "still moving: {}", r.state.qd);
+        // Resting on stops: within the penetration a 50 N m/rad stop allows.
+        assert!(q[1] - q[2] < s.q23_max + 0.01, "q2 - q3 = {}", q[1] - q[2]);
+        assert!(q[1] > s.q_max[1] - 0.01, "q2 = {}", q[1]);
+    }
+
+    #[test]
+    fn a_long_step_takes_more_substeps_and_stays_finite() {
+        // One step of 1 s (it used to panic: RK4 at 0.25 s diverged) against 2000 steps of
+        // 0.5 ms, through the arm's fall onto its stops.
+        let run = |max_substep: f64, h: f64, n: usize| {
+            let p = PhantomParams {
+                max_substep,
+                ..PhantomParams::DEFAULT
+            };
+            let mut r = Phantom::new(p, Vector3::zeros(), Vector3::zeros());
+            for _ in 0..n {
+                r.step(h, &Vector3::zeros());
+            }
+            r
+        };
+        let d = PhantomParams::DEFAULT.max_substep;
+        assert_eq!(run(d, H, 0).substeps_for(H), 4);
+        assert_eq!(run(d, H, 0).substeps_for(1.0), 1000);
+        let (long, short) = (run(d, 1.0, 1), run(d, H, 2000));
+        assert!(long
+            .state
+            .q
+            .iter()
+            .chain(long.state.qd.iter())
+            .all(|x| x.is_finite()));
+        // 1 ms sub-steps against 0.125 ms: the same pose to a few mrad (stop contact).
+        assert!((long.state.q - short.state.q).norm() < 1e-2);
+        // With the same sub-step (0.125 ms) the two are the same integration.
+        let fine = run(H / 4.0, 1.0, 1);
+        assert!(
+            (fine.state.q - short.state.q).norm() < 1e-9,
+            "{} vs {}",
+            fine.state.q,
+            short.state.q
+        );
     }
 
     #[test]

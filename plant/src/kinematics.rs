@@ -36,7 +36,10 @@ pub fn jacobian(l1: f64, l2: f64, q: &Vector3<f64>) -> Matrix3<f64> {
 
 /// Joint angles that put the tip at `p`, or None when `p` is out of reach of the two
 /// links. Of the two elbow solutions it returns the one with |q2 - q3| < pi/2, the
-/// PHANToM's (the elbow between folded and stretched), which contains q = 0.
+/// PHANToM's (the elbow between folded and stretched), which contains q = 0; and of
+/// the two base angles, the one with the tip in front of the joint-1 axis
+/// (r = l1 c2 + l2 s3 > 0). Every pose the stops allow has r > 0 (tested over the
+/// limits, the coupled q2 - q3 stop included), so this is the whole workspace.
 pub fn inverse(l1: f64, l2: f64, p: &Vector3<f64>) -> Option<Vector3<f64>> {
     let q1 = p[0].atan2(p[2] + l1);
     let r = (p[0] * p[0] + (p[2] + l1) * (p[2] + l1)).sqrt();
@@ -56,6 +59,34 @@ pub fn inverse(l1: f64, l2: f64, p: &Vector3<f64>) -> Option<Vector3<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::params::Stops;
+
+    #[test]
+    fn every_allowed_pose_has_the_tip_in_front_and_inverts() {
+        let (l1, l2) = (0.215, 0.170);
+        let s = Stops::DEFAULT;
+        let mut n = 0;
+        for i in 0..=12 {
+            for j in 0..=24 {
+                for k in 0..=24 {
+                    let f = |n: usize, a: usize, of: usize| {
+                        s.q_min[a] + (s.q_max[a] - s.q_min[a]) * n as f64 / of as f64
+                    };
+                    let q = [f(i, 0, 12), f(j, 1, 24), f(k, 2, 24)];
+                    if !s.contains(&q) {
+                        continue;
+                    }
+                    n += 1;
+                    let q = Vector3::from(q);
+                    let r = l1 * q[1].cos() + l2 * q[2].sin();
+                    assert!(r > 0.01, "q = {q:?}: r = {r}");
+                    let back = inverse(l1, l2, &forward(l1, l2, &q)).expect("reachable");
+                    assert!((back - q).norm() < 1e-9, "{q:?} -> {back:?}");
+                }
+            }
+        }
+        assert!(n > 2000, "{n} poses");
+    }
     use crate::params::Inertial;
     use std::f64::consts::FRAC_PI_2;
 

@@ -1,17 +1,30 @@
-//! Parameters of the PHANToM Premium 1.5A, SI units throughout.
+//! Parameters of the PHANToM Premium 1.5A, SI units throughout, each with its source.
 //!
-//! Inertial parameters and the dynamic model are those of Cavusoglu, Feygin and Tendick,
-//! "A critical study of the mechanical and electrical properties of the PHANToM haptic
-//! interface and improvements for high performance control", Presence 11(6), 2002.
-//! Motor figures are the Maxon RE25 data sheet values that paper uses. Friction, joint
-//! limits and hard-stop stiffness are not identified values: they are order-of-magnitude
-//! defaults, documented as such, and parameters of the FMU.
+//! - Masses, inertias and lengths, and the form of M(q) and N(q): Cavusoglu, Feygin and
+//!   Tendick, "A critical study of the mechanical and electrical properties of the
+//!   PHANToM haptic interface and improvements for high performance control", Presence
+//!   11(6), 2002 (its table of link parameters; the same numbers are transcribed in the
+//!   mahilab/Phantom rebuild, `PhantomModel.cpp`, `step_dynamics_cavusoglu`). They are
+//!   that paper's estimates for the 1.5A, not measurements of any one robot.
+//! - Motors: Maxon RE 25 (the motor the 1.5A carries; mahilab/Phantom's documentation
+//!   names order number 118743): torque constant, continuous torque and rotor inertia
+//!   from the RE 25 catalogue data as the Cavusoglu paper uses them; capstan ratios
+//!   13.3 / 11.2 / 11.2 (the paper, and mahilab/Phantom's `Eta`).
+//! - Joint limits: q1 within +-90 deg and the coupled limit -55 deg <= q2 - q3 <= 65 deg
+//!   from mahilab/Phantom (`PhantomModel.hpp`: `Q_min`, `Q_max`, `Q23_max`, `Q32_max`);
+//!   q2 and q3 on their own are estimated from the Premium 1.5's workspace
+//!   (381 x 267 x 191 mm), inside mahilab's wider software limits.
+//! - Friction, hard-stop stiffness and damping: order-of-magnitude estimates, not
+//!   identified; parameters of the FMU.
 
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-/// Masses, inertias and lengths of the links (a: upper arm, c: lower arm, be: the
-/// upper-arm drive with its counterweight, df: the lower-arm drive, base).
+/// Masses, inertias and lengths of the links, named as in Cavusoglu et al. 2002:
+/// a the lower arm (elbow to tip, length l2), c the parallelogram's coupler (driven by
+/// the crank of length l3), be the upper arm (length l1) with its drive and
+/// counterweight, df the lower arm's drive (crank and counterweight), and the base
+/// turning about the vertical axis; plus an optional point mass at the tip.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Inertial {
     /// Link masses, kg.
@@ -26,12 +39,21 @@ pub struct Inertial {
     pub idf: [f64; 3],
     /// Base inertia about its vertical axis, kg m^2.
     pub ibase_yy: f64,
-    /// Lengths, m: l1 upper arm, l2 lower arm, l3/l5/l6 centre-of-mass offsets.
+    /// Lengths, m: l1 the upper arm (shoulder to elbow), l2 the lower arm (elbow to
+    /// tip), l3 the crank that drives the coupler c; l5 and l6 the centre-of-mass
+    /// offsets of be and df from the shoulder axis (l5 < 0: be's centre of mass lies
+    /// behind it, the counterweight).
     pub l1: f64,
     pub l2: f64,
     pub l3: f64,
     pub l5: f64,
     pub l6: f64,
+    /// A point mass at the tip, kg: a gimbal, thimble or tool. Default 0: the cited
+    /// model has none and no published mass of the 1.5A's gimbal was found; set it for
+    /// the end effector in use (it adds m J^T J to M(q) and m g to the tip's weight,
+    /// against the counterweights). Range [0, 0.5].
+    #[serde(default)]
+    pub tip_mass: f64,
 }
 
 impl Inertial {
@@ -51,6 +73,7 @@ impl Inertial {
         l3: 0.0325,
         l5: -0.0368,
         l6: 0.0527,
+        tip_mass: 0.0,
     };
 
     /// The same robot with every mass and inertia scaled by `k` (lengths kept): the
@@ -67,6 +90,7 @@ impl Inertial {
             ibe: s3(self.ibe),
             idf: s3(self.idf),
             ibase_yy: self.ibase_yy * k,
+            tip_mass: self.tip_mass * k,
             ..*self
         }
     }
@@ -137,13 +161,21 @@ impl Friction {
     };
 }
 
-/// Joint limits as stiff spring-dampers that only push (hard stops).
+/// Joint limits as stiff spring-dampers that only push (hard stops): each joint's own,
+/// and the parallelogram's coupled stop on q2 - q3 (the angle between the upper and
+/// lower arm's drives), which acts on both joints, equal and opposite.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Stops {
     /// Lower joint limits, rad.
     pub q_min: [f64; 3],
     /// Upper joint limits, rad.
     pub q_max: [f64; 3],
+    /// Coupled limits on q2 - q3, rad: [-55 deg, 65 deg] (mahilab/Phantom). Past the
+    /// upper one the arm would fold through the parallelogram's singularity at pi/2.
+    #[serde(default = "Stops::default_q23_min")]
+    pub q23_min: f64,
+    #[serde(default = "Stops::default_q23_max")]
+    pub q23_max: f64,
     /// Stop stiffness, N m/rad. Default 50.
     pub stiffness: f64,
     /// Stop damping while in contact, N m s/rad. Default 0.1.
@@ -151,13 +183,31 @@ pub struct Stops {
 }
 
 impl Stops {
-    /// Estimated from the Premium 1.5 workspace (381 x 267 x 191 mm), not measured.
+    /// q1 +-90 deg and the coupled q2 - q3 limits from mahilab/Phantom; q2 in
+    /// [-0.35, 1.2] and q3 up to 1.1 rad estimated from the workspace; q3 down to
+    /// -29 deg (mahilab's). Stiffness and damping: estimates.
     pub const DEFAULT: Stops = Stops {
-        q_min: [-1.0, -0.35, -0.7],
-        q_max: [1.0, 1.2, 1.1],
+        q_min: [-std::f64::consts::FRAC_PI_2, -0.35, -29.0 * PI / 180.0],
+        q_max: [std::f64::consts::FRAC_PI_2, 1.2, 1.1],
+        q23_min: -55.0 * PI / 180.0,
+        q23_max: 65.0 * PI / 180.0,
         stiffness: 50.0,
         damping: 0.1,
     };
+
+    fn default_q23_min() -> f64 {
+        Self::DEFAULT.q23_min
+    }
+
+    fn default_q23_max() -> f64 {
+        Self::DEFAULT.q23_max
+    }
+
+    /// Whether `q` lies within every limit, the coupled one included.
+    pub fn contains(&self, q: &[f64; 3]) -> bool {
+        (0..3).all(|i| (self.q_min[i]..=self.q_max[i]).contains(&q[i]))
+            && (self.q23_min..=self.q23_max).contains(&(q[1] - q[2]))
+    }
 }
 
 /// Everything the plant model needs.
@@ -169,12 +219,19 @@ pub struct PhantomParams {
     pub stops: Stops,
     /// Gravitational acceleration along -y, m/s^2. Default 9.81.
     pub gravity: f64,
-    /// Joint torque saturation, N m. Default: the motors' continuous torque at the joint.
+    /// Joint torque limit, N m. Default: the motors' continuous rating (RE 25,
+    /// 28.6 mN m) through the capstans, a thermal limit; the amplifiers and motors give
+    /// about 4.5 times that for short times, which this model does not offer.
     pub tau_max: [f64; 3],
     /// Whether the encoder output is quantized. Default true.
     pub quantize: bool,
     /// RK4 sub-steps per communication step. Default 4 (8 kHz at a 2 kHz step).
     pub substeps: u32,
+    /// Longest RK4 sub-step, s: a longer communication step takes more sub-steps, so
+    /// any step size integrates stably (the stops' stiffest mode needs well under 17 ms).
+    /// Default 1 ms. Range [1e-6, 0.01].
+    #[serde(default = "PhantomParams::default_max_substep")]
+    pub max_substep: f64,
 }
 
 impl PhantomParams {
@@ -188,7 +245,12 @@ impl PhantomParams {
         tau_max: [0.38038, 0.32032, 0.32032],
         quantize: true,
         substeps: 4,
+        max_substep: 1e-3,
     };
+
+    fn default_max_substep() -> f64 {
+        Self::DEFAULT.max_substep
+    }
 
     /// A conservative robot for checks: no friction, no gravity, no stops, no saturation.
     pub fn frictionless() -> PhantomParams {
@@ -198,6 +260,8 @@ impl PhantomParams {
             stops: Stops {
                 q_min: [-10.0; 3],
                 q_max: [10.0; 3],
+                q23_min: -20.0,
+                q23_max: 20.0,
                 stiffness: 0.0,
                 damping: 0.0,
             },
@@ -221,8 +285,24 @@ impl PhantomParams {
                 return Err(format!("joint {}: tau_max must be >= 0", i + 1));
             }
         }
+        let s = &self.stops;
+        if s.q23_min.is_nan() || s.q23_max.is_nan() || s.q23_min >= s.q23_max {
+            return Err(format!(
+                "q23_min = {} rad must be below q23_max = {} rad",
+                s.q23_min, s.q23_max
+            ));
+        }
         if self.substeps == 0 {
             return Err("substeps must be >= 1".into());
+        }
+        if !(self.max_substep > 0.0) {
+            return Err("max_substep must be > 0".into());
+        }
+        if !(0.0..=0.5).contains(&self.inertial.tip_mass) {
+            return Err(format!(
+                "tip_mass = {} kg must be in [0, 0.5]",
+                self.inertial.tip_mass
+            ));
         }
         if self.friction.velocity <= 0.0 {
             return Err("friction_velocity must be > 0".into());

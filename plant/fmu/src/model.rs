@@ -41,7 +41,15 @@ pub mod vr {
     pub const SUBSTEPS: u32 = 130;
     pub const ENCODER_LINES: u32 = 131;
     pub const QUANTIZE: u32 = 132;
+    pub const Q23_MIN: u32 = 133;
+    pub const Q23_MAX: u32 = 134;
+    pub const TIP_MASS: u32 = 135;
+    pub const MAX_SUBSTEP: u32 = 136;
 }
+
+/// The most RK4 sub-steps one communication step may take (a step of h seconds takes
+/// max(substeps, h / max_substep)); a longer step is refused rather than run for hours.
+pub const MAX_SUBSTEPS_PER_STEP: u32 = 1_000_000;
 
 const D: PhantomParams = PhantomParams::DEFAULT;
 
@@ -53,7 +61,7 @@ fn table() -> Vec<Variable<PhantomFmu>> {
     type V = Variable<PhantomFmu>;
     per_joint!(t, I, n => V::real_input(
         name("tau", n), vr::TAU + I as u32,
-        "Joint torque command (saturated at tau_max by the motor amplifiers)",
+        "Joint torque command (limited to tau_max, the motors' continuous rating)",
         0.0, |m| m.tau[I], |m, v| m.tau[I] = v).unit("N.m"));
     per_joint!(t, I, n => V::real_output(
         name("q", n), vr::Q + I as u32, "Joint angle, exact", |m| m.robot.state.q[I]).unit("rad"));
@@ -103,7 +111,7 @@ fn table() -> Vec<Variable<PhantomFmu>> {
     );
     per_joint!(t, I, n => V::real_parameter(
         name("tau_max", n), vr::TAU_MAX + I as u32,
-        "Joint torque saturation (default: 28.6 mN m continuous motor torque x capstan ratio)",
+        "Joint torque limit (default: the RE 25's continuous 28.6 mN m x capstan ratio, a thermal rating; the motors' short-time peak, about 4.5x, is not modelled)",
         D.tau_max[I], |m| m.robot.params.tau_max[I], |m, v| m.robot.params.tau_max[I] = v)
         .unit("N.m").range(0.0, 10.0));
     per_joint!(t, I, n => V::real_parameter(
@@ -130,12 +138,12 @@ fn table() -> Vec<Variable<PhantomFmu>> {
     );
     per_joint!(t, I, n => V::real_parameter(
         name("q_min", n), vr::Q_MIN + I as u32,
-        "Lower joint limit (hard stop; estimated from the workspace)",
+        "Lower joint limit, a hard stop (q1: -90 deg, mahilab/Phantom; q2: estimated from the workspace; q3: -29 deg, mahilab/Phantom)",
         D.stops.q_min[I], |m| m.robot.params.stops.q_min[I],
         |m, v| m.robot.params.stops.q_min[I] = v).unit("rad").range(-PI, PI));
     per_joint!(t, I, n => V::real_parameter(
         name("q_max", n), vr::Q_MAX + I as u32,
-        "Upper joint limit (hard stop; estimated from the workspace)",
+        "Upper joint limit, a hard stop (q1: 90 deg, mahilab/Phantom; q2, q3: estimated from the workspace)",
         D.stops.q_max[I], |m| m.robot.params.stops.q_max[I],
         |m, v| m.robot.params.stops.q_max[I] = v).unit("rad").range(-PI, PI));
     t.push(
@@ -183,6 +191,54 @@ fn table() -> Vec<Variable<PhantomFmu>> {
             |m, v| m.robot.params.actuation.encoder_lines = v as u32,
         )
         .int_range(1, 1_000_000),
+    );
+    t.push(
+        V::real_parameter(
+            "q23_min",
+            vr::Q23_MIN,
+            "Coupled stop: lowest q2 - q3 (-55 deg, mahilab/Phantom)",
+            D.stops.q23_min,
+            |m| m.robot.params.stops.q23_min,
+            |m, v| m.robot.params.stops.q23_min = v,
+        )
+        .unit("rad")
+        .range(-PI, PI),
+    );
+    t.push(
+        V::real_parameter(
+            "q23_max",
+            vr::Q23_MAX,
+            "Coupled stop: highest q2 - q3 (65 deg, mahilab/Phantom; the parallelogram folds at 90 deg)",
+            D.stops.q23_max,
+            |m| m.robot.params.stops.q23_max,
+            |m, v| m.robot.params.stops.q23_max = v,
+        )
+        .unit("rad")
+        .range(-PI, PI),
+    );
+    t.push(
+        V::real_parameter(
+            "tip_mass",
+            vr::TIP_MASS,
+            "Point mass at the tip (gimbal, thimble or tool); 0: the cited model has none and no published gimbal mass was found",
+            D.inertial.tip_mass,
+            |m| m.robot.params.inertial.tip_mass,
+            |m, v| m.robot.params.inertial.tip_mass = v,
+        )
+        .unit("kg")
+        .range(0.0, 0.5),
+    );
+    t.push(
+        V::real_parameter(
+            "max_substep",
+            vr::MAX_SUBSTEP,
+            "Longest RK4 sub-step: a longer communication step takes more sub-steps (any step size integrates stably)",
+            D.max_substep,
+            |m| m.robot.params.max_substep,
+            |m, v| m.robot.params.max_substep = v,
+        )
+        .unit("s")
+        .range(1e-6, 0.01),
     );
     t.push(V::boolean_parameter(
         "quantize",
@@ -248,6 +304,13 @@ impl Model for PhantomFmu {
                 ));
             }
         }
+        let d = self.q_start[1] - self.q_start[2];
+        if !p.stops.contains(&self.q_start) {
+            return Err(format!(
+                "q_start[2] - q_start[3] = {d} rad lies outside the coupled stop [{}, {}]",
+                p.stops.q23_min, p.stops.q23_max
+            ));
+        }
         self.apply_start();
         log.event(&format!(
             "PHANToM at q = {:?} rad, gravity {} m/s^2, {} RK4 sub-steps, quantize {}",
@@ -257,10 +320,22 @@ impl Model for PhantomFmu {
     }
 
     fn do_step(&mut self, _t: f64, h: f64, _log: &dyn Log) -> Result<StepOutcome, String> {
+        let n = self.robot.substeps_for(h);
+        if n > MAX_SUBSTEPS_PER_STEP {
+            return Err(format!(
+                "a communication step of {h} s needs {n} RK4 sub-steps of at most max_substep = \
+                 {} s, over the {MAX_SUBSTEPS_PER_STEP} one step may take; take shorter steps",
+                self.robot.params.max_substep
+            ));
+        }
         self.robot.step(h, &Vector3::from(self.tau));
         let s = self.robot.state;
         if !(s.q.iter().chain(s.qd.iter()).all(|x| x.is_finite())) {
-            return Err("the state is no longer finite (step too large for the stops?)".into());
+            return Err(format!(
+                "the joint state is no longer finite after a step of {h} s (q = {:?}, qd = {:?})",
+                s.q.as_slice(),
+                s.qd.as_slice()
+            ));
         }
         Ok(StepOutcome::Complete)
     }
