@@ -295,7 +295,7 @@ impl PhantomParams {
         if self.substeps == 0 {
             return Err("substeps must be >= 1".into());
         }
-        if !(self.max_substep > 0.0) {
+        if self.max_substep.is_nan() || self.max_substep <= 0.0 {
             return Err("max_substep must be > 0".into());
         }
         if !(0.0..=0.5).contains(&self.inertial.tip_mass) {
