@@ -13,7 +13,6 @@ use anyhow::Result;
 use predictor::eval::error_trace;
 use predictor::heart::generate::{generate, HeartParams, RateChange};
 use predictor::predictor::Kind;
-use predictor::rls::Form;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -83,8 +82,14 @@ fn settle(roll: &[(f64, f64)], at: f64, until: f64, limit: f64) -> f64 {
         .map_or(until - at, |p| p.0 - at)
 }
 
-pub fn run(a: &AdaptArgs) -> Result<()> {
+pub fn run(a: &AdaptArgs, m: &clap::ArgMatches) -> Result<()> {
     let c = &a.common;
+    crate::predict::refuse_given(
+        m,
+        &["data", "beats", "warmup", "batch"],
+        "adapt makes its own records (a heart-rate step, premature beats) and adapts on line",
+    )?;
+    let form = c.form();
     let lead = a.lead_ms * 1e-3;
     let settings = c.settings(predictor::eval::Mode::Online)?;
     let ms = c.multirate(c.factor)?;
@@ -94,7 +99,7 @@ pub fn run(a: &AdaptArgs) -> Result<()> {
             Box::new(k.build(
                 a.order,
                 settings,
-                Form::Standard,
+                form,
                 c.adaptation(rate),
                 None,
                 rate,

@@ -272,11 +272,15 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let order = 12;
     let settings = c.settings(Mode::Online)?;
     let low = fs / c.factor as f64;
-    let mut m = Multirate::new(
-        Kind::RlsCorrelated.make(order, settings, low),
-        fs,
-        &c.multirate(c.factor)?,
+    let p = Kind::RlsCorrelated.build(
+        order,
+        settings,
+        c.form(),
+        c.adaptation(low),
+        None,
+        low,
     );
+    let mut m = Multirate::new(Box::new(p) as Box<dyn predictor::predictor::Predictor>, fs, &c.multirate(c.factor)?);
     let horizon: Vec<f64> = (0..=40).map(|k| k as f64 * 0.0025).collect(); // 0 to 100 ms
     let mut out = vec![[0.0; 3]; horizon.len()];
     let mut t = Table::new(
@@ -339,7 +343,24 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     Ok(())
 }
 
-pub fn run(a: &FigureArgs) -> Result<()> {
+pub fn run(a: &FigureArgs, m: &clap::ArgMatches) -> Result<()> {
+    use crate::predict::{refuse_given, DETECT_OPTIONS};
+    refuse_given(m, &["beats"], "no figure runs previous-cycle")?;
+    refuse_given(m, &DETECT_OPTIONS, "no figure runs rls-adaptive")?;
+    match a.figure {
+        1 => refuse_given(
+            m,
+            &["batch", "warmup", "lead_ms"],
+            "Figure 1 draws on-line horizons of 0 to 100 ms, no statistics",
+        )?,
+        5 => refuse_given(m, &["batch"], "Figure 5 shows both fits, batch and on-line")?,
+        6 => refuse_given(m, &["lead_ms"], "Figure 6 sweeps the lead time")?,
+        7 => {
+            refuse_given(m, &["batch"], "Figure 7 shows both fits, batch and on-line")?;
+            refuse_given(m, &["factor"], "Figure 7 sweeps the factor from 1 to 40")?;
+        }
+        _ => {}
+    }
     let data = a.common.load()?;
     match a.figure {
         1 => figure1(a, &data),

@@ -9,9 +9,14 @@ use std::path::{Path, PathBuf};
 /// Command-line options of `armc generate`.
 #[derive(clap::Args, Debug)]
 pub struct GenerateArgs {
-    /// Output CSV (t,x,y,z in s and mm); FILE.beats.csv and FILE.json are written beside it
-    #[arg(long, default_value = "models/heart_default.csv")]
+    /// Output CSV (t,x,y,z in s and mm); FILE.beats.csv and FILE.json are written beside it.
+    /// An existing file is not overwritten without --force
+    #[arg(long, default_value = "out/heart.csv")]
     pub out: PathBuf,
+    /// Overwrite the output files if they exist (models/heart_default.csv is the record
+    /// every tool and test uses: regenerate it with --config models/heart_default.json)
+    #[arg(long)]
+    pub force: bool,
     /// Settings as JSON (the FILE.json of an earlier run); flags below override it
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -115,6 +120,15 @@ pub fn beats_path(csv: &Path) -> PathBuf {
 /// Generate and write; returns (samples, beats).
 pub fn run(a: &GenerateArgs) -> Result<(usize, usize)> {
     let p = params(a)?;
+    let outputs = [a.out.clone(), beats_path(&a.out), a.out.with_extension("json")];
+    if !a.force {
+        if let Some(f) = outputs.iter().find(|f| f.exists()) {
+            bail!(
+                "{} exists: not overwritten without --force (choose another --out)",
+                f.display()
+            );
+        }
+    }
     let g = generate(&p).map_err(anyhow::Error::msg)?;
     if let Some(dir) = a.out.parent() {
         std::fs::create_dir_all(dir).ok();

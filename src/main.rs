@@ -89,14 +89,21 @@ enum Cmd {
 }
 
 fn main() {
+    use clap::{CommandFactory, FromArgMatches};
+    let matches = Cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    let sub = matches
+        .subcommand()
+        .map(|(_, m)| m.clone())
+        .unwrap_or_default();
     // Errors are for people: the message chain, no backtrace, a non-zero exit.
-    if let Err(e) = run(Cli::parse()) {
+    if let Err(e) = run(cli, &sub) {
         eprintln!("armc: error: {e:#}");
         std::process::exit(1);
     }
 }
 
-fn run(cli: Cli) -> Result<()> {
+fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
     match cli.command {
         Cmd::Bundle { out, no_build } => {
             let targets = fmus::targets();
@@ -147,9 +154,9 @@ fn run(cli: Cli) -> Result<()> {
                 a.out.with_extension("json").display()
             );
         }
-        Cmd::Predict(a) => predict::run(&a)?,
-        Cmd::Figure(a) => figures::run(&a)?,
-        Cmd::Adapt(a) => adapt::run(&a)?,
+        Cmd::Predict(a) => predict::run(&a, m)?,
+        Cmd::Figure(a) => figures::run(&a, m)?,
+        Cmd::Adapt(a) => adapt::run(&a, m)?,
         Cmd::Simulate(a) => simulate::run(&a)?,
         Cmd::Serve(a) => remote::serve(&a)?,
         Cmd::Proxy {
@@ -206,7 +213,7 @@ fn run(cli: Cli) -> Result<()> {
                 println!(
                     "{{\"duration_s\": {duration}, \"step_s\": {h}, \"steps\": {}, \
                      \"fmu\": {{\"wall_s\": {:.6}, \"realtime_factor\": {:.1}, \"rms_joint_error_rad\": {:e}, \"max_torque_nm\": {}}}, \
-                     \"library\": {{\"wall_s\": {:.6}, \"realtime_factor\": {:.1}, \"rms_joint_error_rad\": {:e}}}, \
+                     \"library\": {{\"wall_s\": {:.6}, \"realtime_factor\": {:.1}, \"rms_joint_error_rad\": {:e}, \"max_torque_nm\": {}}}, \
                      \"identical\": {identical}}}",
                     via_fmu.steps,
                     via_fmu.wall_seconds,
@@ -215,7 +222,8 @@ fn run(cli: Cli) -> Result<()> {
                     via_fmu.max_torque,
                     direct.wall_seconds,
                     direct.realtime_factor(h),
-                    direct.rms_joint_error
+                    direct.rms_joint_error,
+                    direct.max_torque
                 );
             } else {
                 println!(

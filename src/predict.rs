@@ -56,7 +56,41 @@ pub struct PredictorArgs {
     pub batch: bool,
 }
 
+/// Whether option `id` (a field name) was given on the command line.
+pub fn given(m: &clap::ArgMatches, id: &str) -> bool {
+    m.value_source(id) == Some(clap::parser::ValueSource::CommandLine)
+}
+
+/// Refuse the options of `ids` that were given: they would not act here (`why`).
+/// Every option either acts or is refused.
+pub fn refuse_given(m: &clap::ArgMatches, ids: &[&str], why: &str) -> Result<()> {
+    for id in ids {
+        if given(m, id) {
+            bail!("--{}: {why}", id.replace('_', "-"));
+        }
+    }
+    Ok(())
+}
+
+/// The options of change detection (they act on rls-adaptive only).
+pub const DETECT_OPTIONS: [&str; 5] = [
+    "detect_ratio",
+    "detect_short",
+    "detect_long",
+    "boost_lambda",
+    "boost_s",
+];
+
 impl PredictorArgs {
+    /// The RLS form of `--form`.
+    pub fn form(&self) -> Form {
+        if self.form == "inverse-qr" {
+            Form::InverseQr
+        } else {
+            Form::Standard
+        }
+    }
+
     pub fn settings(&self, mode: Mode) -> Result<RlsSettings> {
         let s = RlsSettings {
             lambda: if mode == Mode::Batch {
@@ -170,11 +204,7 @@ impl PredictorArgs {
             multirate: self.multirate(factor)?,
             mode,
         };
-        let form = if self.form == "inverse-qr" {
-            Form::InverseQr
-        } else {
-            Form::Standard
-        };
+        let form = self.form();
         let beats = self.load_beats()?;
         let t0 = data.t[0];
         Ok(evaluate(
@@ -210,7 +240,7 @@ pub struct PredictArgs {
     pub json: bool,
 }
 
-pub fn run(a: &PredictArgs) -> Result<()> {
+pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
     let c = &a.common;
     if !(1..=200).contains(&a.order) {
         bail!("--order {}: must be in [1, 200]", a.order);
@@ -225,6 +255,16 @@ pub fn run(a: &PredictArgs) -> Result<()> {
         .collect::<Result<_, _>>()
         .map_err(anyhow::Error::msg)
         .context("--predictor")?;
+    if !kinds.contains(&Kind::PreviousCycle) {
+        refuse_given(m, &["beats"], "beat marks act on previous-cycle only, not in --predictor")?;
+    }
+    if !kinds.contains(&Kind::RlsAdaptive) {
+        refuse_given(
+            m,
+            &DETECT_OPTIONS,
+            "change detection acts on rls-adaptive only, not in --predictor",
+        )?;
+    }
     let data = c.load()?;
     let low = data.sample_rate / c.factor as f64;
     let leads: Vec<f64> = (1..=a.horizon).map(|k| k as f64 / low).collect();

@@ -78,6 +78,46 @@ pub struct LoopOptions {
     pub report: Vec<String>,
 }
 
+/// Refuse `--param NAME=VALUE` outside the range the controller's model description
+/// declares, saying the range and what the parameter is (the FMU would refuse it too,
+/// but its message goes to its logger, not to the command line).
+fn check_param(
+    declared: &[fmi2_export::docs::DeclaredVariable],
+    name: &str,
+    value: &str,
+) -> Result<()> {
+    let Some(v) = declared.iter().find(|v| v.name == name) else {
+        return Ok(()); // set_param names the missing variable
+    };
+    if v.causality != "parameter" {
+        bail!(
+            "--param {name}: a {} of the controller, not a parameter",
+            v.causality
+        );
+    }
+    let (Ok(x), Ok(lo), Ok(hi)) = (
+        value.parse::<f64>(),
+        v.min.parse::<f64>(),
+        v.max.parse::<f64>(),
+    ) else {
+        return Ok(());
+    };
+    if !(lo..=hi).contains(&x) {
+        bail!(
+            "--param {name}={value}: outside the controller's range [{}, {}]{} ({})",
+            v.min,
+            v.max,
+            if v.unit.is_empty() {
+                String::new()
+            } else {
+                format!(" {}", v.unit)
+            },
+            v.description
+        );
+    }
+    Ok(())
+}
+
 /// Set a parameter of any base type by name, the value parsed as that type.
 fn set_param(
     inst: &mut InstanceCS,
@@ -236,8 +276,15 @@ pub fn run_loop_with(
             .set_integer(&[vr(cmd, "factor")?], &[f])
             .map_err(e("controller factor"))?;
     }
-    for (name, value) in &opt.params {
-        set_param(&mut ctrl.inst, cmd, name, value)?;
+    if !opt.params.is_empty() {
+        let declared = fmi2_export::docs::declared_variables(
+            &crate::proxy_fmu::read_description(ctrl_fmu)?,
+        )
+        .map_err(anyhow::Error::msg)?;
+        for (name, value) in &opt.params {
+            check_param(&declared, name, value)?;
+            set_param(&mut ctrl.inst, cmd, name, value)?;
+        }
     }
     for (inst, what) in [(&mut plant.inst, "plant"), (&mut ctrl.inst, "controller")] {
         Common::exit_initialization_mode(inst).map_err(e(what))?;
@@ -340,32 +387,6 @@ fn parse_params(items: &[String]) -> Result<Vec<(String, String)>> {
         .collect()
 }
 
-/// Two-sided 95% quantile of Student's t with `df` degrees of freedom (for the
-/// confidence interval of a mean over a few seeds, as the paper's Table I gives).
-pub fn t95(df: usize) -> f64 {
-    const T: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-        2.052, 2.048, 2.045, 2.042,
-    ];
-    match df {
-        0 => f64::NAN,
-        1..=30 => T[df - 1],
-        _ => 1.96,
-    }
-}
-
-/// Mean and 95% confidence half-width of a sample.
-pub fn mean_ci(x: &[f64]) -> (f64, f64) {
-    let n = x.len() as f64;
-    let m = x.iter().sum::<f64>() / n;
-    if x.len() < 2 {
-        return (m, f64::NAN);
-    }
-    let var = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0);
-    (m, t95(x.len() - 1) * (var / n).sqrt())
-}
-
 /// One record the loop runs on: the data and the file the controller's exact
 /// reference reads.
 struct Record {
@@ -431,13 +452,8 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         bail!("--seeds runs Table I only; sweeps and Figure 8 run on --data");
     }
     let recs = records(a)?;
-    let plant = crate::fmus::fmu_path("phantom_plant");
-    let ctrl = crate::fmus::fmu_path("armc_controller");
-    if !plant.exists() || !ctrl.exists() {
-        let t = crate::fmus::targets();
-        crate::fmus::build_libraries(&t)?;
-        crate::fmus::bundle(&t, &crate::fmus::default_fmu_dir())?;
-    }
+    let plant = crate::fmus::project_fmu("phantom_plant")?;
+    let ctrl = crate::fmus::project_fmu("armc_controller")?;
     let duration = a.duration.unwrap_or(recs[0].data.duration());
     let params = parse_params(&a.params)?;
     let refs: Vec<&str> = a.reference.split(',').map(str::trim).collect();
@@ -446,8 +462,7 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             .map_err(anyhow::Error::msg)
             .context("--reference")?;
     }
-    // rows[reference][record]
-    let mut rows: Vec<Vec<LoopResult>> = Vec::new();
+    let mut rows = Vec::new();
     for r in &refs {
         let mut per = Vec::new();
         for rec in &recs {
@@ -459,7 +474,7 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
                 &plant, &ctrl, &rec.data, &rec.path, r, a.warmup, duration, opt,
             )?);
         }
-        rows.push(per);
+        rows.push(Summary::of(r, per, recs[0].data.sample_rate));
     }
     let data = &recs[0].data;
     if let Some(list) = &a.sweep_factor {
@@ -471,92 +486,134 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     if a.figure8 {
         figure8(a, &plant, &ctrl, data, duration, &params)?;
     }
-    let rate = data.sample_rate;
-    let summary = |per: &[LoopResult]| {
-        let rms: Vec<f64> = per.iter().map(|r| r.rms_mm).collect();
-        let max = per.iter().map(|r| r.max_mm).fold(0.0, f64::max);
-        let steps: usize = per.iter().map(|r| r.steps).sum();
-        let wall: f64 = per.iter().map(|r| r.wall_s).sum();
-        let cons: usize = per.iter().map(|r| r.constrained_steps).sum();
-        (
-            rms,
-            max,
-            steps as f64 / rate / wall,
-            cons as f64 / steps.max(1) as f64,
-        )
-    };
-    // The table and plot, in --out.
-    use crate::report::{Bar, Table};
-    let seeded = a.seeds.is_some();
-    let mut table = Table::new(
-        "Table I: RMS end-effector error (mm) per reference source",
-        &["rms_mm", "ci95_mm", "max_mm"],
-    );
-    let mut bars = Vec::new();
-    for (r, per) in refs.iter().zip(&rows) {
-        let (rms, max, _, _) = summary(per);
-        let (m, ci) = mean_ci(&rms);
-        table.rows.push(vec![m, ci, max]);
-        bars.push(Bar {
-            label: r.to_string(),
-            value: m,
-            interval: seeded.then_some((m - ci, m + ci)),
-        });
+    write_table1(a, &rows, duration)?;
+    if a.json {
+        print_table1_json(a, &rows, duration)
+    } else {
+        print_table1(a, &rows, duration);
+        Ok(())
     }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let what = match a.seeds {
+}
+
+/// One reference's runs (one per record) and what Table I shows of them.
+struct Summary {
+    reference: String,
+    runs: Vec<LoopResult>,
+    /// RMS per record, mm; their mean and 95% half-width (NaN for one record).
+    rms: Vec<f64>,
+    mean: f64,
+    ci95: f64,
+    /// The largest error of any step, mm.
+    max: f64,
+    /// Simulated seconds per wall second, and the share of steps with a limit active.
+    realtime: f64,
+    constrained: f64,
+}
+
+impl Summary {
+    fn of(reference: &str, runs: Vec<LoopResult>, rate: f64) -> Self {
+        let rms: Vec<f64> = runs.iter().map(|r| r.rms_mm).collect();
+        let (mean, ci95) = crate::report::mean_ci(&rms);
+        let steps: usize = runs.iter().map(|r| r.steps).sum();
+        let wall: f64 = runs.iter().map(|r| r.wall_s).sum();
+        let cons: usize = runs.iter().map(|r| r.constrained_steps).sum();
+        Summary {
+            reference: reference.to_string(),
+            max: runs.iter().map(|r| r.max_mm).fold(0.0, f64::max),
+            realtime: steps as f64 / rate / wall,
+            constrained: cons as f64 / steps.max(1) as f64,
+            runs,
+            rms,
+            mean,
+            ci95,
+        }
+    }
+}
+
+/// What Table I ran on, for its titles.
+fn table1_source(a: &SimulateArgs) -> String {
+    match a.seeds {
         Some(n) => format!("{n} seeded records"),
         None => a.data.display().to_string(),
-    };
-    let mut csv = String::from("reference,rms_mm,ci95_mm,max_mm\n");
-    for (r, row) in refs.iter().zip(&table.rows) {
-        csv += &format!("{r},{},{},{}\n", row[0], row[1], row[2]);
+    }
+}
+
+/// `table1.csv` (the 95% column only over seeds) and `table1.svg` in `--out`.
+fn write_table1(a: &SimulateArgs, rows: &[Summary], duration: f64) -> Result<()> {
+    use crate::report::Bar;
+    let seeded = a.seeds.is_some();
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let mut csv = String::from(if seeded {
+        "reference,rms_mm,ci95_mm,max_mm\n"
+    } else {
+        "reference,rms_mm,max_mm\n"
+    });
+    for r in rows {
+        csv += &if seeded {
+            format!("{},{},{},{}\n", r.reference, r.mean, r.ci95, r.max)
+        } else {
+            format!("{},{},{}\n", r.reference, r.mean, r.max)
+        };
     }
     let csv_path = a.out.join("table1.csv");
     std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
+    let bars = rows
+        .iter()
+        .map(|r| Bar {
+            label: r.reference.clone(),
+            value: r.mean,
+            interval: seeded.then_some((r.mean - r.ci95, r.mean + r.ci95)),
+        })
+        .collect();
     let svg = a.out.join("table1.svg");
     table1_plot(
         &svg,
         &format!(
-            "Table I: closed loop, {what}, {duration:.0} s, after {} s",
+            "Table I: closed loop, {}, {duration:.0} s, after {} s",
+            table1_source(a),
             a.warmup
         ),
         bars,
     )?;
     eprintln!("wrote {}, {}", csv_path.display(), svg.display());
-    if a.json {
-        let v: Vec<serde_json::Value> = refs
-            .iter()
-            .zip(&rows)
-            .map(|(r, per)| {
-                let (rms, max, rtf, cons) = summary(per);
-                let (m, ci) = mean_ci(&rms);
-                let mut o = serde_json::json!({"reference": r, "rms_mm": m, "max_mm": max,
-                    "steps": per[0].steps, "wall_s": per.iter().map(|p| p.wall_s).sum::<f64>(),
-                    "realtime_factor": rtf, "constrained_fraction": cons});
-                if seeded {
-                    o["rms_mm_ci95"] = serde_json::json!(ci);
-                    o["rms_mm_per_seed"] = serde_json::json!(rms);
-                }
-                o
-            })
-            .collect();
-        let data_name = match a.seeds {
-            Some(_) => serde_json::Value::Null,
-            None => serde_json::json!(a.data.display().to_string()),
-        };
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({
-            "data": data_name, "seeds": a.seeds, "duration_s": duration, "warmup_s": a.warmup,
-            "results": v}))?
-        );
-        return Ok(());
-    }
+    Ok(())
+}
+
+fn print_table1_json(a: &SimulateArgs, rows: &[Summary], duration: f64) -> Result<()> {
+    let v: Vec<serde_json::Value> = rows
+        .iter()
+        .map(|r| {
+            let mut o = serde_json::json!({"reference": r.reference, "rms_mm": r.mean,
+                "max_mm": r.max, "steps": r.runs[0].steps,
+                "wall_s": r.runs.iter().map(|p| p.wall_s).sum::<f64>(),
+                "realtime_factor": r.realtime, "constrained_fraction": r.constrained});
+            if a.seeds.is_some() {
+                o["rms_mm_ci95"] = serde_json::json!(r.ci95);
+                o["rms_mm_per_seed"] = serde_json::json!(r.rms);
+            }
+            o
+        })
+        .collect();
+    let data_name = match a.seeds {
+        Some(_) => serde_json::Value::Null,
+        None => serde_json::json!(a.data.display().to_string()),
+    };
     println!(
-        "Table I. Closed loop, {what} ({duration:.0} s at 2 kHz, error after {} s): end-effector error |p_ee - poi|, mm",
+        "{}",
+        serde_json::to_string_pretty(&serde_json::json!({
+        "data": data_name, "seeds": a.seeds, "duration_s": duration, "warmup_s": a.warmup,
+        "results": v}))?
+    );
+    Ok(())
+}
+
+fn print_table1(a: &SimulateArgs, rows: &[Summary], duration: f64) {
+    println!(
+        "Table I. Closed loop, {} ({duration:.0} s at 2 kHz, error after {} s): end-effector error |p_ee - poi|, mm",
+        table1_source(a),
         a.warmup
     );
+    let seeded = a.seeds.is_some();
     if seeded {
         println!(
             "{:<16} {:>9} {:>9} {:>9} {:>14} {:>12}",
@@ -568,31 +625,30 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             "reference", "RMS", "max", "limits active", "sim s/wall s"
         );
     }
-    for (r, per) in refs.iter().zip(&rows) {
-        let (rms, max, rtf, cons) = summary(per);
-        let (m, ci) = mean_ci(&rms);
-        if seeded {
-            println!(
-                "{:<16} {:>9.4} {:>9.4} {:>9.4} {:>13.1}% {:>12.1}",
-                r,
-                m,
-                ci,
-                max,
-                100.0 * cons,
-                rtf
-            );
+    for r in rows {
+        let ci = if seeded {
+            format!(" {:>9.4}", r.ci95)
         } else {
-            println!(
-                "{:<16} {:>9.4} {:>9.4} {:>13.1}% {:>12.1}",
-                r,
-                m,
-                max,
-                100.0 * cons,
-                rtf
-            );
-        }
+            String::new()
+        };
+        println!(
+            "{:<16} {:>9.4}{ci} {:>9.4} {:>13.1}% {:>12.1}",
+            r.reference,
+            r.mean,
+            r.max,
+            100.0 * r.constrained,
+            r.realtime
+        );
     }
-    Ok(())
+}
+
+/// Where a sweep's table goes: stdout, unless stdout carries `--json`.
+fn print_sweep(a: &SimulateArgs, text: &str) {
+    if a.json {
+        eprint!("{text}");
+    } else {
+        print!("{text}");
+    }
 }
 
 /// Every reference against one controller parameter: `NAME=v1,v2,...` (e.g. how much
@@ -680,7 +736,7 @@ fn sweep_param(
         "RMS end-effector error (mm)",
         &series,
     )?;
-    eprint!("{}", t.to_text());
+    print_sweep(a, &t.to_text());
     eprintln!("wrote {}/{stem}.csv, {stem}.svg", a.out.display());
     Ok(())
 }
@@ -753,7 +809,7 @@ fn sweep(
             dotted: false,
         }],
     )?;
-    eprint!("{}", t.to_text());
+    print_sweep(a, &t.to_text());
     Ok(())
 }
 
