@@ -96,14 +96,8 @@ pub fn run(a: &AdaptArgs, m: &clap::ArgMatches) -> Result<()> {
     let low = 2000.0 / c.factor as f64;
     let make = |k: Kind| {
         move |rate: f64| {
-            Box::new(k.build(
-                a.order,
-                settings,
-                form,
-                c.adaptation(rate),
-                None,
-                rate,
-            )) as Box<dyn predictor::predictor::Predictor>
+            Box::new(k.build(a.order, settings, form, c.adaptation(rate), None, rate))
+                as Box<dyn predictor::predictor::Predictor>
         }
     };
     std::fs::create_dir_all(&a.out)?;

@@ -272,15 +272,12 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let order = 12;
     let settings = c.settings(Mode::Online)?;
     let low = fs / c.factor as f64;
-    let p = Kind::RlsCorrelated.build(
-        order,
-        settings,
-        c.form(),
-        c.adaptation(low),
-        None,
-        low,
+    let p = Kind::RlsCorrelated.build(order, settings, c.form(), c.adaptation(low), None, low);
+    let mut m = Multirate::new(
+        Box::new(p) as Box<dyn predictor::predictor::Predictor>,
+        fs,
+        &c.multirate(c.factor)?,
     );
-    let mut m = Multirate::new(Box::new(p) as Box<dyn predictor::predictor::Predictor>, fs, &c.multirate(c.factor)?);
     let horizon: Vec<f64> = (0..=40).map(|k| k as f64 * 0.0025).collect(); // 0 to 100 ms
     let mut out = vec![[0.0; 3]; horizon.len()];
     let mut t = Table::new(

@@ -120,7 +120,11 @@ pub fn beats_path(csv: &Path) -> PathBuf {
 /// Generate and write; returns (samples, beats).
 pub fn run(a: &GenerateArgs) -> Result<(usize, usize)> {
     let p = params(a)?;
-    let outputs = [a.out.clone(), beats_path(&a.out), a.out.with_extension("json")];
+    let outputs = [
+        a.out.clone(),
+        beats_path(&a.out),
+        a.out.with_extension("json"),
+    ];
     if !a.force {
         if let Some(f) = outputs.iter().find(|f| f.exists()) {
             bail!(

@@ -256,7 +256,11 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
         .map_err(anyhow::Error::msg)
         .context("--predictor")?;
     if !kinds.contains(&Kind::PreviousCycle) {
-        refuse_given(m, &["beats"], "beat marks act on previous-cycle only, not in --predictor")?;
+        refuse_given(
+            m,
+            &["beats"],
+            "beat marks act on previous-cycle only, not in --predictor",
+        )?;
     }
     if !kinds.contains(&Kind::RlsAdaptive) {
         refuse_given(

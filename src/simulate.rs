@@ -277,10 +277,9 @@ pub fn run_loop_with(
             .map_err(e("controller factor"))?;
     }
     if !opt.params.is_empty() {
-        let declared = fmi2_export::docs::declared_variables(
-            &crate::proxy_fmu::read_description(ctrl_fmu)?,
-        )
-        .map_err(anyhow::Error::msg)?;
+        let declared =
+            fmi2_export::docs::declared_variables(&crate::proxy_fmu::read_description(ctrl_fmu)?)
+                .map_err(anyhow::Error::msg)?;
         for (name, value) in &opt.params {
             check_param(&declared, name, value)?;
             set_param(&mut ctrl.inst, cmd, name, value)?;

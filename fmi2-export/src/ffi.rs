@@ -1,13 +1,15 @@
-//! The FMI 2.0 C entry points, generic over the model. [`crate::export_fmu!`] stamps
-//! them out as `#[no_mangle] extern "C"` functions in a model's cdylib.
+//! The FMI 2.0 C entry points, generic over the [`Component`] behind `fmi2Component`
+//! (a model's [`crate::instance::Instance`], or the bridge's proxy).
+//! [`crate::export_fmu!`] and [`crate::export_component!`] stamp them out as
+//! `#[no_mangle] extern "C"` functions in a cdylib.
 //!
 //! Every function here catches panics (none crosses the C boundary), checks its
 //! pointers, logs why it refuses a call, and returns fmi2Error rather than guessing.
 
-use crate::description;
-use crate::instance::{CallResult, Instance, Snapshot};
+use crate::component::{Component, Instantiation};
+use crate::instance::CallResult;
 use crate::logger::{Level, Logger};
-use crate::model::{Context, Log, Model, StepOutcome};
+use crate::model::{Model, StepOutcome};
 use crate::state::Call;
 use fmi_sys::fmi2 as sys;
 use std::any::Any;
@@ -68,32 +70,32 @@ fn panic_message(p: &(dyn Any + Send)) -> String {
 
 /// Run `f` on the instance behind `c`, turning errors and panics into a logged fmi2Error.
 /// A pointer that is not a live instance of this library is refused unread.
-fn with<M: Model>(
+fn with<C: Component>(
     c: fmi2Component,
     fname: &str,
-    f: impl FnOnce(&mut Instance<M>) -> CallResult<fmi2Status>,
+    f: impl FnOnce(&mut C) -> CallResult<fmi2Status>,
 ) -> fmi2Status {
-    let ptr = c as *mut Instance<M>;
-    if c.is_null() || !crate::registry::is_live(ptr as *const Instance<M>) {
+    let ptr = c as *mut C;
+    if c.is_null() || !crate::registry::is_live(ptr as *const C) {
         return ERROR;
     }
     // SAFETY: `c` is a live instance made by our fmi2Instantiate (registry), and FMI
     // forbids concurrent calls on one instance.
     let result = catch_unwind(AssertUnwindSafe(|| {
         let inst = unsafe { &mut *ptr };
-        inst.log.call(fname);
+        inst.log().call(fname);
         f(inst)
     }));
     let inst = unsafe { &mut *ptr };
     match result {
         Ok(Ok(status)) => status,
         Ok(Err(msg)) => {
-            inst.log.error(&msg);
+            inst.log().error(&msg);
             ERROR
         }
         Err(p) => {
             inst.fail();
-            inst.log.error(&format!(
+            inst.log().error(&format!(
                 "{fname}: internal error (panic): {}",
                 panic_message(&*p)
             ));
@@ -156,12 +158,13 @@ pub fn get_version() -> *const c_char {
     c"2.0".as_ptr()
 }
 
-/// fmi2Instantiate: NULL (with a log line) unless the GUID matches and the type is CS.
+/// fmi2Instantiate: NULL (with a log line) unless the name is given, the type is
+/// Co-Simulation and the component accepts the GUID and resources.
 ///
 /// # Safety
 /// Pointers as the FMI 2.0 standard defines them.
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn instantiate<M: Model>(
+pub unsafe fn instantiate<C: Component>(
     instance_name: fmi2String,
     fmu_type: fmi2Type,
     guid: fmi2String,
@@ -183,41 +186,37 @@ pub unsafe fn instantiate<M: Model>(
         }
         if fmu_type != sys::fmi2Type_fmi2CoSimulation {
             log.error(&format!(
-                "fmi2Instantiate: {} supports Co-Simulation only, not fmuType {fmu_type}",
-                M::MODEL_IDENTIFIER
-            ));
-            return std::ptr::null_mut();
-        }
-        let expected = description::guid::<M>();
-        let given = string(guid).unwrap_or_default();
-        if given != expected {
-            log.error(&format!(
-                "fmi2Instantiate: GUID {given:?} does not match this binary's {expected}"
+                "fmi2Instantiate: this FMU supports Co-Simulation only, not fmuType {fmu_type}"
             ));
             return std::ptr::null_mut();
         }
         let uri = string(resource_location);
-        let ctx = Context {
-            instance_name: name,
-            resource_dir: resource_dir(uri.as_deref()),
-        };
-        if uri.is_some() && ctx.resource_dir.is_none() {
-            log.warning(&format!(
-                "fmi2Instantiate: fmuResourceLocation {:?} is not a file URI; no resources",
-                uri.unwrap_or_default()
-            ));
+        let dir = resource_dir(uri.as_deref());
+        if uri.is_some() && dir.is_none() {
+            crate::model::Log::warning(
+                &log,
+                &format!(
+                    "fmi2Instantiate: fmuResourceLocation {:?} is not a file URI; no resources",
+                    uri.clone().unwrap_or_default()
+                ),
+            );
         }
-        match Instance::<M>::new(ctx, log, expected) {
+        // The logger goes into the instance; a second one reports a refusal.
+        let report = Logger::new(cb.logger, cb.componentEnvironment, &name, true);
+        let args = Instantiation {
+            instance_name: name,
+            guid: string(guid).unwrap_or_default(),
+            resource_dir: dir,
+            log,
+        };
+        match C::instantiate(args) {
             Ok(inst) => {
-                inst.log.event("instantiated");
                 let p = Box::into_raw(Box::new(inst));
-                crate::registry::register(p as *const Instance<M>, 0);
+                crate::registry::register(p as *const C, 0);
                 p as fmi2Component
             }
             Err(e) => {
-                // The logger went into the failed instance; make a fresh one to report.
-                let log = Logger::new(cb.logger, cb.componentEnvironment, "?", true);
-                log.error(&format!("fmi2Instantiate: {e}"));
+                report.error(&e);
                 std::ptr::null_mut()
             }
         }
@@ -227,19 +226,20 @@ pub unsafe fn instantiate<M: Model>(
 
 /// # Safety
 /// `c` from fmi2Instantiate, not used afterwards.
-pub unsafe fn free_instance<M: Model>(c: fmi2Component) {
-    let ptr = c as *mut Instance<M>;
+pub unsafe fn free_instance<C: Component>(c: fmi2Component) {
+    let ptr = c as *mut C;
     // A NULL, foreign or already freed pointer is ignored: nothing to free.
-    if c.is_null() || !crate::registry::unregister(ptr as *const Instance<M>) {
+    if c.is_null() || !crate::registry::unregister(ptr as *const C) {
         return;
     }
     let _ = catch_unwind(AssertUnwindSafe(|| {
-        let inst = Box::from_raw(ptr);
+        let mut inst = Box::from_raw(ptr);
         if let Err(e) = inst.check(Call::FreeInstance, "fmi2FreeInstance") {
-            inst.log.log(Level::Warning, "logStatusWarning", &e);
+            inst.log().log(Level::Warning, "logStatusWarning", &e);
         }
+        inst.on_free();
         // The states this instance made go with it.
-        for s in crate::registry::take_owned::<Snapshot<M>>(ptr as usize) {
+        for s in crate::registry::take_owned::<C::State>(ptr as usize) {
             drop(Box::from_raw(s));
         }
         drop(inst);
@@ -248,20 +248,20 @@ pub unsafe fn free_instance<M: Model>(c: fmi2Component) {
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn set_debug_logging<M: Model>(
+pub unsafe fn set_debug_logging<C: Component>(
     c: fmi2Component,
     on: fmi2Boolean,
     n: usize,
     categories: *const fmi2String,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2SetDebugLogging", |inst| {
+    with::<C>(c, "fmi2SetDebugLogging", |inst| {
         inst.check(Call::SetDebugLogging, "fmi2SetDebugLogging")?;
         let cats = slice(categories, n, "fmi2SetDebugLogging: categories")?;
         let mut names = Vec::with_capacity(n);
         for &p in cats {
             names.push(string(p).ok_or("fmi2SetDebugLogging: a category is NULL")?);
         }
-        inst.log
+        inst.log_mut()
             .set_debug_logging(on != 0, &names)
             .map_err(|e| format!("fmi2SetDebugLogging: {e}"))?;
         Ok(OK)
@@ -270,7 +270,7 @@ pub unsafe fn set_debug_logging<M: Model>(
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn setup_experiment<M: Model>(
+pub unsafe fn setup_experiment<C: Component>(
     c: fmi2Component,
     _tolerance_defined: fmi2Boolean,
     _tolerance: fmi2Real,
@@ -278,7 +278,7 @@ pub unsafe fn setup_experiment<M: Model>(
     stop_defined: fmi2Boolean,
     stop: fmi2Real,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2SetupExperiment", |inst| {
+    with::<C>(c, "fmi2SetupExperiment", |inst| {
         inst.setup_experiment(start, (stop_defined != 0).then_some(stop))?;
         Ok(OK)
     })
@@ -289,8 +289,8 @@ macro_rules! simple {
         $(#[$doc])*
         /// # Safety
         /// `c` from fmi2Instantiate.
-        pub unsafe fn $fn_name<M: Model>(c: fmi2Component) -> fmi2Status {
-            with::<M>(c, $c_name, |inst| {
+        pub unsafe fn $fn_name<C: Component>(c: fmi2Component) -> fmi2Status {
+            with::<C>(c, $c_name, |inst| {
                 inst.$method()?;
                 Ok(OK)
             })
@@ -313,49 +313,49 @@ simple!(reset, "fmi2Reset", reset);
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn get_real<M: Model>(
+pub unsafe fn get_real<C: Component>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     n: usize,
     value: *mut fmi2Real,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2GetReal", |inst| {
+    with::<C>(c, "fmi2GetReal", |inst| {
         let vr = slice(vr, n, "fmi2GetReal: vr[]")?;
         let out = slice_mut(value, n, "fmi2GetReal: value[]")?;
-        inst.get(vr, out)?;
+        inst.get_real(vr, out)?;
         Ok(OK)
     })
 }
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn get_integer<M: Model>(
+pub unsafe fn get_integer<C: Component>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     n: usize,
     value: *mut fmi2Integer,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2GetInteger", |inst| {
+    with::<C>(c, "fmi2GetInteger", |inst| {
         let vr = slice(vr, n, "fmi2GetInteger: vr[]")?;
         let out = slice_mut(value, n, "fmi2GetInteger: value[]")?;
-        inst.get(vr, out)?;
+        inst.get_integer(vr, out)?;
         Ok(OK)
     })
 }
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn get_boolean<M: Model>(
+pub unsafe fn get_boolean<C: Component>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     n: usize,
     value: *mut fmi2Boolean,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2GetBoolean", |inst| {
+    with::<C>(c, "fmi2GetBoolean", |inst| {
         let vr = slice(vr, n, "fmi2GetBoolean: vr[]")?;
         let out = slice_mut(value, n, "fmi2GetBoolean: value[]")?;
         let mut b = vec![false; n];
-        inst.get(vr, &mut b)?;
+        inst.get_boolean(vr, &mut b)?;
         for (o, b) in out.iter_mut().zip(b) {
             *o = b as fmi2Boolean;
         }
@@ -365,13 +365,13 @@ pub unsafe fn get_boolean<M: Model>(
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn get_string<M: Model>(
+pub unsafe fn get_string<C: Component>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     n: usize,
     value: *mut fmi2String,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2GetString", |inst| {
+    with::<C>(c, "fmi2GetString", |inst| {
         let vr = slice(vr, n, "fmi2GetString: vr[]")?;
         let out = slice_mut(value, n, "fmi2GetString: value[]")?;
         let strings = inst.get_string(vr)?;
@@ -384,64 +384,64 @@ pub unsafe fn get_string<M: Model>(
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn set_real<M: Model>(
+pub unsafe fn set_real<C: Component>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     n: usize,
     value: *const fmi2Real,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2SetReal", |inst| {
+    with::<C>(c, "fmi2SetReal", |inst| {
         let vr = slice(vr, n, "fmi2SetReal: vr[]")?;
         let v = slice(value, n, "fmi2SetReal: value[]")?;
-        inst.set(vr, v)?;
+        inst.set_real(vr, v)?;
         Ok(OK)
     })
 }
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn set_integer<M: Model>(
+pub unsafe fn set_integer<C: Component>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     n: usize,
     value: *const fmi2Integer,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2SetInteger", |inst| {
+    with::<C>(c, "fmi2SetInteger", |inst| {
         let vr = slice(vr, n, "fmi2SetInteger: vr[]")?;
         let v = slice(value, n, "fmi2SetInteger: value[]")?;
-        inst.set(vr, v)?;
+        inst.set_integer(vr, v)?;
         Ok(OK)
     })
 }
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn set_boolean<M: Model>(
+pub unsafe fn set_boolean<C: Component>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     n: usize,
     value: *const fmi2Boolean,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2SetBoolean", |inst| {
+    with::<C>(c, "fmi2SetBoolean", |inst| {
         let vr = slice(vr, n, "fmi2SetBoolean: vr[]")?;
         let v: Vec<bool> = slice(value, n, "fmi2SetBoolean: value[]")?
             .iter()
             .map(|&b| b != 0)
             .collect();
-        inst.set(vr, &v)?;
+        inst.set_boolean(vr, &v)?;
         Ok(OK)
     })
 }
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn set_string<M: Model>(
+pub unsafe fn set_string<C: Component>(
     c: fmi2Component,
     vr: *const fmi2ValueReference,
     n: usize,
     value: *const fmi2String,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2SetString", |inst| {
+    with::<C>(c, "fmi2SetString", |inst| {
         let vr = slice(vr, n, "fmi2SetString: vr[]")?;
         let mut v = Vec::with_capacity(n);
         for &p in slice(value, n, "fmi2SetString: value[]")? {
@@ -454,15 +454,15 @@ pub unsafe fn set_string<M: Model>(
 
 /// A snapshot behind an fmi2FMUstate pointer, checked against the registry before it
 /// is read: a pointer this library did not hand out (or already freed) is refused.
-unsafe fn snapshot_ref<'a, M: Model>(
+unsafe fn snapshot_ref<'a, C: Component>(
     s: fmi2FMUstate,
     fname: &str,
-) -> CallResult<&'a mut Snapshot<M>> {
+) -> CallResult<&'a mut C::State> {
     if s.is_null() {
         return Err(format!("{fname}: FMUstate is NULL"));
     }
-    let p = s as *mut Snapshot<M>;
-    if !crate::registry::is_live(p as *const Snapshot<M>) {
+    let p = s as *mut C::State;
+    if !crate::registry::is_live(p as *const C::State) {
         return Err(format!(
             "{fname}: FMUstate {s:p} was not made by this FMU (or was freed already)"
         ));
@@ -471,25 +471,28 @@ unsafe fn snapshot_ref<'a, M: Model>(
 }
 
 /// A new snapshot on the heap, registered as owned by instance `inst`.
-fn new_state<M: Model>(inst: &Instance<M>, snap: Snapshot<M>) -> fmi2FMUstate {
+fn new_state<C: Component>(inst: &C, snap: C::State) -> fmi2FMUstate {
     let p = Box::into_raw(Box::new(snap));
-    crate::registry::register(p as *const Snapshot<M>, inst as *const Instance<M> as usize);
+    crate::registry::register(p as *const C::State, inst as *const C as usize);
     p as fmi2FMUstate
 }
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn get_fmu_state<M: Model>(c: fmi2Component, state: *mut fmi2FMUstate) -> fmi2Status {
-    with::<M>(c, "fmi2GetFMUstate", |inst| {
+pub unsafe fn get_fmu_state<C: Component>(
+    c: fmi2Component,
+    state: *mut fmi2FMUstate,
+) -> fmi2Status {
+    with::<C>(c, "fmi2GetFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2GetFMUstate")?;
         if state.is_null() {
             return Err("fmi2GetFMUstate: FMUstate* is NULL".into());
         }
-        let snap = inst.snapshot();
+        let snap = inst.get_state()?;
         if (*state).is_null() {
             *state = new_state(inst, snap);
         } else {
-            *snapshot_ref::<M>(*state, "fmi2GetFMUstate")? = snap;
+            *snapshot_ref::<C>(*state, "fmi2GetFMUstate")? = snap;
         }
         Ok(OK)
     })
@@ -497,26 +500,29 @@ pub unsafe fn get_fmu_state<M: Model>(c: fmi2Component, state: *mut fmi2FMUstate
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn set_fmu_state<M: Model>(c: fmi2Component, state: fmi2FMUstate) -> fmi2Status {
-    with::<M>(c, "fmi2SetFMUstate", |inst| {
+pub unsafe fn set_fmu_state<C: Component>(c: fmi2Component, state: fmi2FMUstate) -> fmi2Status {
+    with::<C>(c, "fmi2SetFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2SetFMUstate")?;
-        let snap = snapshot_ref::<M>(state, "fmi2SetFMUstate")?;
-        inst.restore(snap);
+        let snap = snapshot_ref::<C>(state, "fmi2SetFMUstate")?;
+        inst.set_state(snap)?;
         Ok(OK)
     })
 }
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn free_fmu_state<M: Model>(c: fmi2Component, state: *mut fmi2FMUstate) -> fmi2Status {
-    with::<M>(c, "fmi2FreeFMUstate", |inst| {
+pub unsafe fn free_fmu_state<C: Component>(
+    c: fmi2Component,
+    state: *mut fmi2FMUstate,
+) -> fmi2Status {
+    with::<C>(c, "fmi2FreeFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2FreeFMUstate")?;
         if state.is_null() || (*state).is_null() {
             return Ok(OK);
         }
-        snapshot_ref::<M>(*state, "fmi2FreeFMUstate")?;
-        crate::registry::unregister(*state as *const Snapshot<M>);
-        drop(Box::from_raw(*state as *mut Snapshot<M>));
+        snapshot_ref::<C>(*state, "fmi2FreeFMUstate")?;
+        crate::registry::unregister(*state as *const C::State);
+        drop(Box::from_raw(*state as *mut C::State));
         *state = std::ptr::null_mut();
         Ok(OK)
     })
@@ -524,17 +530,17 @@ pub unsafe fn free_fmu_state<M: Model>(c: fmi2Component, state: *mut fmi2FMUstat
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn serialized_fmu_state_size<M: Model>(
+pub unsafe fn serialized_fmu_state_size<C: Component>(
     c: fmi2Component,
     state: fmi2FMUstate,
     size: *mut usize,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2SerializedFMUstateSize", |inst| {
+    with::<C>(c, "fmi2SerializedFMUstateSize", |inst| {
         inst.check(Call::FmuState, "fmi2SerializedFMUstateSize")?;
         if size.is_null() {
             return Err("fmi2SerializedFMUstateSize: size is NULL".into());
         }
-        let snap = snapshot_ref::<M>(state, "fmi2SerializedFMUstateSize")?;
+        let snap = snapshot_ref::<C>(state, "fmi2SerializedFMUstateSize")?;
         *size = inst.serialize(snap)?.len();
         Ok(OK)
     })
@@ -542,15 +548,15 @@ pub unsafe fn serialized_fmu_state_size<M: Model>(
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn serialize_fmu_state<M: Model>(
+pub unsafe fn serialize_fmu_state<C: Component>(
     c: fmi2Component,
     state: fmi2FMUstate,
     buffer: *mut fmi2Byte,
     size: usize,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2SerializeFMUstate", |inst| {
+    with::<C>(c, "fmi2SerializeFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2SerializeFMUstate")?;
-        let snap = snapshot_ref::<M>(state, "fmi2SerializeFMUstate")?;
+        let snap = snapshot_ref::<C>(state, "fmi2SerializeFMUstate")?;
         let bytes = inst.serialize(snap)?;
         if size < bytes.len() {
             return Err(format!(
@@ -568,13 +574,13 @@ pub unsafe fn serialize_fmu_state<M: Model>(
 
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn deserialize_fmu_state<M: Model>(
+pub unsafe fn deserialize_fmu_state<C: Component>(
     c: fmi2Component,
     buffer: *const fmi2Byte,
     size: usize,
     state: *mut fmi2FMUstate,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2DeSerializeFMUstate", |inst| {
+    with::<C>(c, "fmi2DeSerializeFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2DeSerializeFMUstate")?;
         if state.is_null() {
             return Err("fmi2DeSerializeFMUstate: FMUstate* is NULL".into());
@@ -584,7 +590,7 @@ pub unsafe fn deserialize_fmu_state<M: Model>(
         if (*state).is_null() {
             *state = new_state(inst, snap);
         } else {
-            *snapshot_ref::<M>(*state, "fmi2DeSerializeFMUstate")? = snap;
+            *snapshot_ref::<C>(*state, "fmi2DeSerializeFMUstate")? = snap;
         }
         Ok(OK)
     })
@@ -594,8 +600,8 @@ pub unsafe fn deserialize_fmu_state<M: Model>(
 ///
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn get_directional_derivative<M: Model>(c: fmi2Component) -> fmi2Status {
-    with::<M>(c, "fmi2GetDirectionalDerivative", |inst| {
+pub unsafe fn get_directional_derivative<C: Component>(c: fmi2Component) -> fmi2Status {
+    with::<C>(c, "fmi2GetDirectionalDerivative", |inst| {
         inst.check(
             Call::GetDirectionalDerivative,
             "fmi2GetDirectionalDerivative",
@@ -603,7 +609,7 @@ pub unsafe fn get_directional_derivative<M: Model>(c: fmi2Component) -> fmi2Stat
         Err(format!(
             "fmi2GetDirectionalDerivative: {} does not provide directional derivatives \
              (providesDirectionalDerivative=false)",
-            M::MODEL_IDENTIFIER
+            "this FMU"
         ))
     })
 }
@@ -612,8 +618,8 @@ pub unsafe fn get_directional_derivative<M: Model>(c: fmi2Component) -> fmi2Stat
 ///
 /// # Safety
 /// `c` from fmi2Instantiate.
-pub unsafe fn set_real_input_derivatives<M: Model>(c: fmi2Component) -> fmi2Status {
-    with::<M>(c, "fmi2SetRealInputDerivatives", |inst| {
+pub unsafe fn set_real_input_derivatives<C: Component>(c: fmi2Component) -> fmi2Status {
+    with::<C>(c, "fmi2SetRealInputDerivatives", |inst| {
         inst.check(Call::SetRealInputDerivatives, "fmi2SetRealInputDerivatives")?;
         Err(
             "fmi2SetRealInputDerivatives: this FMU cannot interpolate inputs \
@@ -627,8 +633,8 @@ pub unsafe fn set_real_input_derivatives<M: Model>(c: fmi2Component) -> fmi2Stat
 ///
 /// # Safety
 /// `c` from fmi2Instantiate.
-pub unsafe fn get_real_output_derivatives<M: Model>(c: fmi2Component) -> fmi2Status {
-    with::<M>(c, "fmi2GetRealOutputDerivatives", |inst| {
+pub unsafe fn get_real_output_derivatives<C: Component>(c: fmi2Component) -> fmi2Status {
+    with::<C>(c, "fmi2GetRealOutputDerivatives", |inst| {
         inst.check(
             Call::GetRealOutputDerivatives,
             "fmi2GetRealOutputDerivatives",
@@ -643,16 +649,16 @@ pub unsafe fn get_real_output_derivatives<M: Model>(c: fmi2Component) -> fmi2Sta
 
 /// # Safety
 /// `c` from fmi2Instantiate.
-pub unsafe fn do_step<M: Model>(
+pub unsafe fn do_step<C: Component>(
     c: fmi2Component,
     t: fmi2Real,
     h: fmi2Real,
     _no_set_prior: fmi2Boolean,
 ) -> fmi2Status {
-    with::<M>(c, "fmi2DoStep", |inst| match inst.do_step(t, h)? {
+    with::<C>(c, "fmi2DoStep", |inst| match inst.do_step(t, h)? {
         StepOutcome::Complete => Ok(OK),
         StepOutcome::Terminate => {
-            inst.log.log(
+            inst.log().log(
                 Level::Discard,
                 "logStatusDiscard",
                 &format!(
@@ -669,8 +675,8 @@ pub unsafe fn do_step<M: Model>(
 ///
 /// # Safety
 /// `c` from fmi2Instantiate.
-pub unsafe fn cancel_step<M: Model>(c: fmi2Component) -> fmi2Status {
-    with::<M>(c, "fmi2CancelStep", |inst| {
+pub unsafe fn cancel_step<C: Component>(c: fmi2Component) -> fmi2Status {
+    with::<C>(c, "fmi2CancelStep", |inst| {
         inst.check(Call::CancelStep, "fmi2CancelStep")?;
         Err("fmi2CancelStep: doStep never returned fmi2Pending".into())
     })
@@ -690,13 +696,13 @@ pub enum StatusValue<'a> {
 ///
 /// # Safety
 /// FMI 2.0 pointers.
-pub unsafe fn get_status<M: Model>(
+pub unsafe fn get_status<C: Component>(
     c: fmi2Component,
     fname: &str,
     kind: fmi2StatusKind,
     value: Option<StatusValue<'_>>,
 ) -> fmi2Status {
-    with::<M>(c, fname, |inst| {
+    with::<C>(c, fname, |inst| {
         inst.check(Call::GetStatus, fname)?;
         let Some(value) = value else {
             return Err(format!("{fname}: value is NULL"));
@@ -707,11 +713,11 @@ pub unsafe fn get_status<M: Model>(
                 Ok(OK)
             }
             (sys::fmi2StatusKind_fmi2Terminated, StatusValue::Boolean(v)) => {
-                *v = inst.terminated_flag() as fmi2Boolean;
+                *v = inst.terminated() as fmi2Boolean;
                 Ok(OK)
             }
             _ => {
-                inst.log.log(
+                inst.log().log(
                     Level::Discard,
                     "logStatusDiscard",
                     &format!("{fname}: status kind {kind} is not available from this FMU"),
@@ -746,17 +752,29 @@ pub unsafe fn model_files<M: Model>(
 #[macro_export]
 macro_rules! export_fmu {
     ($model:ty) => {
-        mod __fmi2_exports {
+        mod __fmi2_model_files {
             use super::*;
-            use $crate::ffi::*;
-            type M = $model;
-
             /// The FMU's generated files, for the bundler (not an FMI function).
             #[no_mangle]
             pub unsafe extern "C" fn fmi2_export_model_files(len: *mut usize) -> *const u8 {
                 static FILES: ::std::sync::OnceLock<Vec<u8>> = ::std::sync::OnceLock::new();
-                model_files::<M>(&FILES, len)
+                $crate::ffi::model_files::<$model>(&FILES, len)
             }
+        }
+        $crate::export_component!($crate::instance::Instance<$model>);
+    };
+}
+
+/// Stamp out every FMI 2.0 common and Co-Simulation function for a [`Component`] type
+/// (one invocation per shared library): what [`crate::export_fmu!`] does for a model,
+/// and what the bridge's proxy FMU uses for its remote instances.
+#[macro_export]
+macro_rules! export_component {
+    ($component:ty) => {
+        mod __fmi2_exports {
+            use super::*;
+            use $crate::ffi::*;
+            type M = $component;
 
             #[no_mangle]
             pub extern "C" fn fmi2GetTypesPlatform() -> *const ::std::ffi::c_char {

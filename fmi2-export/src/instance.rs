@@ -582,3 +582,99 @@ impl Scalar for bool {
         Ok(())
     }
 }
+
+impl<M: Model> crate::component::Component for Instance<M> {
+    type State = Snapshot<M>;
+    const HAS_STATE: bool = true;
+
+    fn instantiate(a: crate::component::Instantiation) -> Result<Self, String> {
+        let expected = crate::description::guid::<M>();
+        if a.guid != expected {
+            return Err(format!(
+                "fmi2Instantiate: GUID {:?} does not match this binary's {expected}",
+                a.guid
+            ));
+        }
+        let ctx = Context {
+            instance_name: a.instance_name,
+            resource_dir: a.resource_dir,
+        };
+        let inst = Instance::<M>::new(ctx, a.log, expected)
+            .map_err(|e| format!("fmi2Instantiate: {e}"))?;
+        crate::model::Log::event(&inst.log, "instantiated");
+        Ok(inst)
+    }
+    fn log(&self) -> &Logger {
+        &self.log
+    }
+    fn log_mut(&mut self) -> &mut Logger {
+        &mut self.log
+    }
+    fn check(&self, call: Call, fname: &str) -> CallResult {
+        Instance::check(self, call, fname)
+    }
+    fn fail(&mut self) {
+        Instance::fail(self)
+    }
+    fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> CallResult {
+        Instance::setup_experiment(self, start, stop)
+    }
+    fn enter_initialization_mode(&mut self) -> CallResult {
+        Instance::enter_initialization_mode(self)
+    }
+    fn exit_initialization_mode(&mut self) -> CallResult {
+        Instance::exit_initialization_mode(self)
+    }
+    fn terminate(&mut self) -> CallResult {
+        Instance::terminate(self)
+    }
+    fn reset(&mut self) -> CallResult {
+        Instance::reset(self)
+    }
+    fn get_real(&mut self, vr: &[u32], out: &mut [f64]) -> CallResult {
+        self.get(vr, out)
+    }
+    fn get_integer(&mut self, vr: &[u32], out: &mut [i32]) -> CallResult {
+        self.get(vr, out)
+    }
+    fn get_boolean(&mut self, vr: &[u32], out: &mut [bool]) -> CallResult {
+        self.get(vr, out)
+    }
+    fn get_string(&mut self, vr: &[u32]) -> CallResult<&[CString]> {
+        Instance::get_string(self, vr)
+    }
+    fn set_real(&mut self, vr: &[u32], v: &[f64]) -> CallResult {
+        self.set(vr, v)
+    }
+    fn set_integer(&mut self, vr: &[u32], v: &[i32]) -> CallResult {
+        self.set(vr, v)
+    }
+    fn set_boolean(&mut self, vr: &[u32], v: &[bool]) -> CallResult {
+        self.set(vr, v)
+    }
+    fn set_string(&mut self, vr: &[u32], v: &[String]) -> CallResult {
+        Instance::set_string(self, vr, v)
+    }
+    fn do_step(&mut self, t: f64, h: f64) -> CallResult<StepOutcome> {
+        Instance::do_step(self, t, h)
+    }
+    fn time(&self) -> f64 {
+        self.time
+    }
+    fn terminated(&self) -> bool {
+        self.terminated
+    }
+    fn get_state(&self) -> CallResult<Snapshot<M>> {
+        Ok(self.snapshot())
+    }
+    fn set_state(&mut self, s: &Snapshot<M>) -> CallResult {
+        self.restore(s);
+        Ok(())
+    }
+    fn serialize(&self, s: &Snapshot<M>) -> CallResult<Vec<u8>> {
+        Instance::serialize(self, s)
+    }
+    fn deserialize(&self, bytes: &[u8]) -> CallResult<Snapshot<M>> {
+        Instance::deserialize(self, bytes)
+    }
+}

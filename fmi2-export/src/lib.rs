@@ -12,6 +12,7 @@
 //! `canSerializeFMUstate`).
 
 pub mod bundle;
+pub mod component;
 pub mod description;
 pub mod docs;
 pub mod ffi;

@@ -3,6 +3,7 @@
 //! parameters, foreign serialized states, NULL pointers).
 
 use fmi2_export::ffi::{self, *};
+use fmi2_export::instance::Instance;
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
 use fmi_sys::fmi2 as sys;
 use serde::{Deserialize, Serialize};
@@ -179,7 +180,7 @@ fn new_toy(name: &str) -> fmi2Component {
     let name = CString::new(name).unwrap();
     let guid = CString::new(fmi2_export::description::guid::<Toy>()).unwrap();
     let c = unsafe {
-        ffi::instantiate::<Toy>(
+        ffi::instantiate::<Instance<Toy>>(
             name.as_ptr(),
             sys::fmi2Type_fmi2CoSimulation,
             guid.as_ptr(),
@@ -195,16 +196,19 @@ fn new_toy(name: &str) -> fmi2Component {
 
 fn init(c: fmi2Component) {
     unsafe {
-        assert_eq!(ffi::setup_experiment::<Toy>(c, 0, 0.0, 0.0, 0, 0.0), OK);
-        assert_eq!(ffi::enter_initialization_mode::<Toy>(c), OK);
-        assert_eq!(ffi::exit_initialization_mode::<Toy>(c), OK);
+        assert_eq!(
+            ffi::setup_experiment::<Instance<Toy>>(c, 0, 0.0, 0.0, 0, 0.0),
+            OK
+        );
+        assert_eq!(ffi::enter_initialization_mode::<Instance<Toy>>(c), OK);
+        assert_eq!(ffi::exit_initialization_mode::<Instance<Toy>>(c), OK);
     }
 }
 
 fn get_x(c: fmi2Component) -> f64 {
     let mut x = 0.0;
     assert_eq!(
-        unsafe { ffi::get_real::<Toy>(c, [1].as_ptr(), 1, &mut x) },
+        unsafe { ffi::get_real::<Instance<Toy>>(c, [1].as_ptr(), 1, &mut x) },
         OK
     );
     x
@@ -214,17 +218,26 @@ fn get_x(c: fmi2Component) -> f64 {
 fn start_values_come_from_the_table() {
     let c = new_toy("starts");
     unsafe {
-        assert_eq!(ffi::enter_initialization_mode::<Toy>(c), OK);
+        assert_eq!(ffi::enter_initialization_mode::<Instance<Toy>>(c), OK);
         let mut g = 0.0;
-        assert_eq!(ffi::get_real::<Toy>(c, [2].as_ptr(), 1, &mut g), OK);
+        assert_eq!(
+            ffi::get_real::<Instance<Toy>>(c, [2].as_ptr(), 1, &mut g),
+            OK
+        );
         assert_eq!(g, 1.0); // not the NAN of Toy::new
         let mut s: fmi2String = std::ptr::null();
-        assert_eq!(ffi::get_string::<Toy>(c, [0].as_ptr(), 1, &mut s), OK);
+        assert_eq!(
+            ffi::get_string::<Instance<Toy>>(c, [0].as_ptr(), 1, &mut s),
+            OK
+        );
         assert_eq!(CStr::from_ptr(s).to_str().unwrap(), "toy");
         let mut b = 7;
-        assert_eq!(ffi::get_boolean::<Toy>(c, [0].as_ptr(), 1, &mut b), OK);
+        assert_eq!(
+            ffi::get_boolean::<Instance<Toy>>(c, [0].as_ptr(), 1, &mut b),
+            OK
+        );
         assert_eq!(b, 0);
-        ffi::free_instance::<Toy>(c);
+        ffi::free_instance::<Instance<Toy>>(c);
     }
 }
 
@@ -233,21 +246,24 @@ fn a_panic_becomes_a_logged_error_and_reset_recovers() {
     let c = new_toy("panics");
     unsafe {
         assert_eq!(
-            ffi::set_boolean::<Toy>(c, [0].as_ptr(), 1, [1].as_ptr()),
+            ffi::set_boolean::<Instance<Toy>>(c, [0].as_ptr(), 1, [1].as_ptr()),
             OK
         );
         init(c);
-        assert_eq!(ffi::do_step::<Toy>(c, 0.0, 0.1, 1), ERR);
+        assert_eq!(ffi::do_step::<Instance<Toy>>(c, 0.0, 0.1, 1), ERR);
         assert!(lines("panics").contains("internal error (panic): boom at step 0"));
         // Error state: outputs can be read, stepping is refused, reset works.
         get_x(c);
-        assert_eq!(ffi::do_step::<Toy>(c, 0.0, 0.1, 1), ERR);
-        assert_eq!(ffi::reset::<Toy>(c), OK);
+        assert_eq!(ffi::do_step::<Instance<Toy>>(c, 0.0, 0.1, 1), ERR);
+        assert_eq!(ffi::reset::<Instance<Toy>>(c), OK);
         init(c);
-        assert_eq!(ffi::set_real::<Toy>(c, [0].as_ptr(), 1, [2.0].as_ptr()), OK);
-        assert_eq!(ffi::do_step::<Toy>(c, 0.0, 0.5, 1), OK);
+        assert_eq!(
+            ffi::set_real::<Instance<Toy>>(c, [0].as_ptr(), 1, [2.0].as_ptr()),
+            OK
+        );
+        assert_eq!(ffi::do_step::<Instance<Toy>>(c, 0.0, 0.5, 1), OK);
         assert!((get_x(c) - 1.0).abs() < 1e-15);
-        ffi::free_instance::<Toy>(c);
+        ffi::free_instance::<Instance<Toy>>(c);
     }
 }
 
@@ -257,22 +273,25 @@ fn tunable_parameters_change_while_stepping_fixed_ones_do_not() {
     unsafe {
         init(c);
         assert_eq!(
-            ffi::set_real::<Toy>(c, [0, 2].as_ptr(), 2, [1.0, 3.0].as_ptr()),
+            ffi::set_real::<Instance<Toy>>(c, [0, 2].as_ptr(), 2, [1.0, 3.0].as_ptr()),
             OK
         );
-        assert_eq!(ffi::do_step::<Toy>(c, 0.0, 1.0, 1), OK);
+        assert_eq!(ffi::do_step::<Instance<Toy>>(c, 0.0, 1.0, 1), OK);
         assert_eq!(get_x(c), 3.0);
         let label = CString::new("renamed").unwrap();
         assert_eq!(
-            ffi::set_string::<Toy>(c, [0].as_ptr(), 1, [label.as_ptr()].as_ptr()),
+            ffi::set_string::<Instance<Toy>>(c, [0].as_ptr(), 1, [label.as_ptr()].as_ptr()),
             ERR
         );
         assert!(lines("tunable")
             .contains("label (parameter fixed) cannot be set in state StepComplete"));
         let mut n = 0;
-        assert_eq!(ffi::get_integer::<Toy>(c, [0].as_ptr(), 1, &mut n), OK);
+        assert_eq!(
+            ffi::get_integer::<Instance<Toy>>(c, [0].as_ptr(), 1, &mut n),
+            OK
+        );
         assert_eq!(n, 1);
-        ffi::free_instance::<Toy>(c);
+        ffi::free_instance::<Instance<Toy>>(c);
     }
 }
 
@@ -282,18 +301,21 @@ fn strings_round_trip_and_null_is_refused() {
     unsafe {
         let v = CString::new("50% of 100%s").unwrap();
         assert_eq!(
-            ffi::set_string::<Toy>(c, [0].as_ptr(), 1, [v.as_ptr()].as_ptr()),
+            ffi::set_string::<Instance<Toy>>(c, [0].as_ptr(), 1, [v.as_ptr()].as_ptr()),
             OK
         );
         assert_eq!(
-            ffi::set_string::<Toy>(c, [0].as_ptr(), 1, [std::ptr::null()].as_ptr()),
+            ffi::set_string::<Instance<Toy>>(c, [0].as_ptr(), 1, [std::ptr::null()].as_ptr()),
             ERR
         );
-        assert_eq!(ffi::enter_initialization_mode::<Toy>(c), OK);
+        assert_eq!(ffi::enter_initialization_mode::<Instance<Toy>>(c), OK);
         let mut s: fmi2String = std::ptr::null();
-        assert_eq!(ffi::get_string::<Toy>(c, [0].as_ptr(), 1, &mut s), OK);
+        assert_eq!(
+            ffi::get_string::<Instance<Toy>>(c, [0].as_ptr(), 1, &mut s),
+            OK
+        );
         assert_eq!(CStr::from_ptr(s).to_str().unwrap(), "50% of 100%s");
-        ffi::free_instance::<Toy>(c);
+        ffi::free_instance::<Instance<Toy>>(c);
     }
 }
 
@@ -303,22 +325,31 @@ fn null_arrays_are_refused_unless_empty() {
     unsafe {
         init(c);
         assert_eq!(
-            ffi::get_real::<Toy>(c, [1].as_ptr(), 1, std::ptr::null_mut()),
+            ffi::get_real::<Instance<Toy>>(c, [1].as_ptr(), 1, std::ptr::null_mut()),
             ERR
         );
         assert_eq!(
-            ffi::get_real::<Toy>(c, std::ptr::null(), 0, std::ptr::null_mut()),
+            ffi::get_real::<Instance<Toy>>(c, std::ptr::null(), 0, std::ptr::null_mut()),
             OK
         );
         assert_eq!(
-            ffi::set_real::<Toy>(c, std::ptr::null(), 1, [1.0].as_ptr()),
+            ffi::set_real::<Instance<Toy>>(c, std::ptr::null(), 1, [1.0].as_ptr()),
             ERR
         );
-        assert_eq!(ffi::get_fmu_state::<Toy>(c, std::ptr::null_mut()), ERR);
-        assert_eq!(ffi::free_fmu_state::<Toy>(c, std::ptr::null_mut()), OK);
+        assert_eq!(
+            ffi::get_fmu_state::<Instance<Toy>>(c, std::ptr::null_mut()),
+            ERR
+        );
+        assert_eq!(
+            ffi::free_fmu_state::<Instance<Toy>>(c, std::ptr::null_mut()),
+            OK
+        );
         assert!(lines("nulls").contains("value[] is NULL"));
-        assert_eq!(ffi::do_step::<Toy>(std::ptr::null_mut(), 0.0, 0.1, 1), ERR);
-        ffi::free_instance::<Toy>(c);
+        assert_eq!(
+            ffi::do_step::<Instance<Toy>>(std::ptr::null_mut(), 0.0, 0.1, 1),
+            ERR
+        );
+        ffi::free_instance::<Instance<Toy>>(c);
     }
 }
 
@@ -326,7 +357,7 @@ fn null_arrays_are_refused_unless_empty() {
 fn instantiate_refuses_bad_arguments() {
     let guid = CString::new(fmi2_export::description::guid::<Toy>()).unwrap();
     unsafe {
-        let c = ffi::instantiate::<Toy>(
+        let c = ffi::instantiate::<Instance<Toy>>(
             c"x".as_ptr(),
             sys::fmi2Type_fmi2CoSimulation,
             guid.as_ptr(),
@@ -336,7 +367,7 @@ fn instantiate_refuses_bad_arguments() {
             0,
         );
         assert!(c.is_null(), "no callbacks");
-        let c = ffi::instantiate::<Toy>(
+        let c = ffi::instantiate::<Instance<Toy>>(
             c"".as_ptr(),
             sys::fmi2Type_fmi2CoSimulation,
             guid.as_ptr(),
@@ -346,7 +377,7 @@ fn instantiate_refuses_bad_arguments() {
             0,
         );
         assert!(c.is_null(), "empty name");
-        let c = ffi::instantiate::<Toy>(
+        let c = ffi::instantiate::<Instance<Toy>>(
             c"noguid".as_ptr(),
             sys::fmi2Type_fmi2CoSimulation,
             std::ptr::null(),
@@ -370,7 +401,7 @@ fn a_state_of_another_fmu_is_refused() {
         fmi2_export::description::guid::<Toy>()
     );
     unsafe {
-        let o = ffi::instantiate::<Other>(
+        let o = ffi::instantiate::<Instance<Other>>(
             name.as_ptr(),
             sys::fmi2Type_fmi2CoSimulation,
             guid.as_ptr(),
@@ -381,29 +412,32 @@ fn a_state_of_another_fmu_is_refused() {
         );
         assert!(!o.is_null());
         let mut s: fmi2FMUstate = std::ptr::null_mut();
-        assert_eq!(ffi::get_fmu_state::<Other>(o, &mut s), OK);
+        assert_eq!(ffi::get_fmu_state::<Instance<Other>>(o, &mut s), OK);
         let mut n = 0usize;
-        assert_eq!(ffi::serialized_fmu_state_size::<Other>(o, s, &mut n), OK);
+        assert_eq!(
+            ffi::serialized_fmu_state_size::<Instance<Other>>(o, s, &mut n),
+            OK
+        );
         let mut buf = vec![0 as fmi2Byte; n];
         assert_eq!(
-            ffi::serialize_fmu_state::<Other>(o, s, buf.as_mut_ptr(), n - 1),
+            ffi::serialize_fmu_state::<Instance<Other>>(o, s, buf.as_mut_ptr(), n - 1),
             ERR
         );
         assert_eq!(
-            ffi::serialize_fmu_state::<Other>(o, s, buf.as_mut_ptr(), n),
+            ffi::serialize_fmu_state::<Instance<Other>>(o, s, buf.as_mut_ptr(), n),
             OK
         );
         let mut t: fmi2FMUstate = std::ptr::null_mut();
         assert_eq!(
-            ffi::deserialize_fmu_state::<Toy>(c, buf.as_ptr(), n, &mut t),
+            ffi::deserialize_fmu_state::<Instance<Toy>>(c, buf.as_ptr(), n, &mut t),
             ERR
         );
         assert!(t.is_null());
         assert!(lines("foreign").contains("saved by another FMU"));
-        assert_eq!(ffi::free_fmu_state::<Other>(o, &mut s), OK);
+        assert_eq!(ffi::free_fmu_state::<Instance<Other>>(o, &mut s), OK);
         assert!(s.is_null());
-        ffi::free_instance::<Other>(o);
-        ffi::free_instance::<Toy>(c);
+        ffi::free_instance::<Instance<Other>>(o);
+        ffi::free_instance::<Instance<Toy>>(c);
     }
 }
 
@@ -413,24 +447,24 @@ fn terminate_request_is_a_discard_with_the_flag_set() {
     unsafe {
         init(c);
         assert_eq!(
-            ffi::set_real::<Toy>(c, [0, 2].as_ptr(), 2, [1000.0, 1.0].as_ptr()),
+            ffi::set_real::<Instance<Toy>>(c, [0, 2].as_ptr(), 2, [1000.0, 1.0].as_ptr()),
             OK
         );
         assert_eq!(
-            ffi::do_step::<Toy>(c, 0.0, 1.0, 1),
+            ffi::do_step::<Instance<Toy>>(c, 0.0, 1.0, 1),
             sys::fmi2Status_fmi2Discard
         );
         let mut flag = 0;
-        let st = ffi::get_status::<Toy>(
+        let st = ffi::get_status::<Instance<Toy>>(
             c,
             "fmi2GetBooleanStatus",
             sys::fmi2StatusKind_fmi2Terminated,
             Some(StatusValue::Boolean(&mut flag)),
         );
         assert_eq!((st, flag), (OK, 1));
-        assert_eq!(ffi::do_step::<Toy>(c, 1.0, 1.0, 1), ERR); // StepFailed
-        assert_eq!(ffi::terminate::<Toy>(c), OK);
-        ffi::free_instance::<Toy>(c);
+        assert_eq!(ffi::do_step::<Instance<Toy>>(c, 1.0, 1.0, 1), ERR); // StepFailed
+        assert_eq!(ffi::terminate::<Instance<Toy>>(c), OK);
+        ffi::free_instance::<Instance<Toy>>(c);
     }
 }
 
@@ -439,7 +473,7 @@ fn logging_is_off_unless_asked_but_errors_always_pass() {
     let name = CString::new("silent").unwrap();
     let guid = CString::new(fmi2_export::description::guid::<Toy>()).unwrap();
     unsafe {
-        let c = ffi::instantiate::<Toy>(
+        let c = ffi::instantiate::<Instance<Toy>>(
             name.as_ptr(),
             sys::fmi2Type_fmi2CoSimulation,
             guid.as_ptr(),
@@ -450,12 +484,15 @@ fn logging_is_off_unless_asked_but_errors_always_pass() {
         );
         init(c);
         assert!(!lines("silent").contains("toy up"));
-        assert_eq!(ffi::do_step::<Toy>(c, 5.0, 0.1, 1), ERR);
+        assert_eq!(ffi::do_step::<Instance<Toy>>(c, 5.0, 0.1, 1), ERR);
         assert!(lines("silent").contains("does not match"));
         let cats = [c"logEvents".as_ptr()];
-        assert_eq!(ffi::set_debug_logging::<Toy>(c, 1, 1, cats.as_ptr()), OK);
-        assert_eq!(ffi::reset::<Toy>(c), OK);
+        assert_eq!(
+            ffi::set_debug_logging::<Instance<Toy>>(c, 1, 1, cats.as_ptr()),
+            OK
+        );
+        assert_eq!(ffi::reset::<Instance<Toy>>(c), OK);
         assert!(lines("silent").contains("reset to start values"));
-        ffi::free_instance::<Toy>(c);
+        ffi::free_instance::<Instance<Toy>>(c);
     }
 }

@@ -355,6 +355,11 @@ impl Proxy {
         self.state = State::Error;
     }
 
+    /// The end of the last step applied (fmi2LastSuccessfulTime).
+    pub fn time(&self) -> f64 {
+        self.applied_t_end
+    }
+
     pub fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> CallResult<()> {
         self.check(Call::SetupExperiment, "fmi2SetupExperiment")?;
         self.start = start;
