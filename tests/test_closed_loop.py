@@ -108,7 +108,8 @@ def test_table_one_ordering_on_the_default_record(tmp_path):
     assert rms["none"] > 3.0 * rms["exact"], rms
     assert (tmp_path / "table1.svg").stat().st_size > 1000
     table = (tmp_path / "table1.csv").read_text().splitlines()
-    assert table[0] == "reference,rms_mm,ci95_mm,max_mm" and len(table) == 4
+    # One record: no confidence interval column (there is nothing to average).
+    assert table[0] == "reference,rms_mm,max_mm" and len(table) == 4
 
 
 def test_table_one_over_seeds_reports_a_confidence_interval(tmp_path):

@@ -496,3 +496,67 @@ fn logging_is_off_unless_asked_but_errors_always_pass() {
         ffi::free_instance::<Instance<Toy>>(c);
     }
 }
+
+#[test]
+fn no_step_reports_ok_with_a_non_finite_output() {
+    // u unbounded, gain at its maximum: x overflows to infinity on the second step.
+    let c = new_toy("overflow");
+    unsafe {
+        assert_eq!(
+            ffi::set_boolean::<Instance<Toy>>(c, [0].as_ptr(), 1, [0].as_ptr()),
+            OK
+        );
+        init(c);
+        assert_eq!(
+            ffi::set_real::<Instance<Toy>>(c, [0].as_ptr(), 1, [f64::MAX].as_ptr()),
+            OK
+        );
+        assert_eq!(
+            ffi::set_real::<Instance<Toy>>(c, [2].as_ptr(), 1, [10.0].as_ptr()),
+            OK
+        );
+        // x = 10 u 0.1 = 1.8e308 overflows: the step is an error, not OK with x = inf.
+        assert_eq!(ffi::do_step::<Instance<Toy>>(c, 0.0, 0.1, 1), ERR);
+        assert!(lines("overflow").contains("output x = inf is not finite"));
+        ffi::free_instance::<Instance<Toy>>(c);
+    }
+}
+
+#[test]
+fn a_pointer_that_is_not_a_live_instance_is_refused_unread() {
+    let c = new_toy("freed");
+    unsafe {
+        init(c);
+        ffi::free_instance::<Instance<Toy>>(c);
+        // Freed: every call is refused, a second free is harmless.
+        assert_eq!(ffi::do_step::<Instance<Toy>>(c, 0.0, 0.1, 1), ERR);
+        ffi::free_instance::<Instance<Toy>>(c);
+        // Garbage and another model's instance are refused the same way.
+        let mut junk = vec![0xffu8; 4096];
+        let j = junk.as_mut_ptr() as fmi2Component;
+        assert_eq!(ffi::do_step::<Instance<Toy>>(j, 0.0, 0.1, 1), ERR);
+        let o = new_toy("the-other");
+        assert_eq!(ffi::terminate::<Instance<Other>>(o), ERR);
+        ffi::free_instance::<Instance<Toy>>(o);
+    }
+}
+
+#[test]
+fn states_are_freed_with_their_instance() {
+    use fmi2_export::instance::Snapshot;
+    let before = fmi2_export::registry::count::<Snapshot<Toy>>();
+    let c = new_toy("states");
+    unsafe {
+        init(c);
+        for _ in 0..5 {
+            let mut s: fmi2FMUstate = std::ptr::null_mut();
+            assert_eq!(ffi::get_fmu_state::<Instance<Toy>>(c, &mut s), OK);
+        }
+        assert_eq!(
+            fmi2_export::registry::count::<Snapshot<Toy>>(),
+            before + 5
+        );
+        ffi::free_instance::<Instance<Toy>>(c);
+    }
+    assert_eq!(fmi2_export::registry::count::<Snapshot<Toy>>(), before);
+}

@@ -106,7 +106,8 @@ fn table() -> Vec<Variable<ControllerFmu>> {
             "|tip + base - poi|: the tracking error as measured",
             |m| m.track_error(),
         )
-        .unit("mm"),
+        .unit("mm")
+        .nan_means("a dropout: nothing was measured this step"),
     );
     t.push(
         V::real_output(

@@ -1,0 +1,324 @@
+"""What the three FMUs promise in their modelDescription, held against misuse: the
+regressions of issue 9 (a misuse harness aborted the host three ways; 33 checks failed).
+Each test drives the real FMUs through FMPy's low-level FMU2Slave."""
+
+import ctypes
+import os
+import random
+import resource
+import subprocess
+import sys
+import zipfile
+from ctypes import byref, c_size_t, create_string_buffer
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2CoSimulation, fmi2FMUstate, fmi2True, fmi2False
+
+from conftest import ALL_FMUS, ROOT, InstanceLog, fmu_file
+
+H = 0.0005
+ERROR = 3
+
+
+@pytest.fixture(scope="module")
+def unzipped(tmp_path_factory):
+    """Each FMU unzipped once: (folder, model description, name -> variable)."""
+    out = {}
+    for name in ALL_FMUS:
+        d = tmp_path_factory.mktemp(name)
+        with zipfile.ZipFile(fmu_file(name)) as z:
+            z.extractall(d)
+        md = read_model_description(str(fmu_file(name)))
+        out[name] = (d, md, {v.name: v for v in md.modelVariables})
+    return out
+
+
+@pytest.fixture
+def make(unzipped):
+    """make(model, instance name, resources=True) -> (FMU2Slave, its log, variables)."""
+    made = []
+
+    def factory(model, name=None, resources=True, logging_on=False):
+        d, md, var = unzipped[model]
+        name = name or f"{model}-{len(made)}"
+        rec = InstanceLog(name)
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(d), modelIdentifier=model,
+                        instanceName=name)
+        if resources:
+            fmu.instantiate(callbacks=rec.callbacks, loggingOn=logging_on)
+        else:
+            # fmuResourceLocation NULL: allowed by FMI, the FMU must not guess.
+            fmu.callbacks = rec.callbacks
+            fmu.component = fmu.fmi2Instantiate(name.encode(), fmi2CoSimulation,
+                                                md.guid.encode(), None, byref(rec.callbacks),
+                                                fmi2False, fmi2True if logging_on else fmi2False)
+            assert fmu.component
+        made.append(fmu)
+        return fmu, rec, var
+
+    yield factory
+    for fmu in made:
+        try:
+            fmu.freeInstance()
+        except Exception:
+            pass
+
+
+def vrs(var, base):
+    return [var[f"{base}[{i}]"].valueReference for i in (1, 2, 3)]
+
+
+def start(fmu, stop=None, strings=None, reals=None):
+    fmu.setupExperiment(startTime=0.0, stopTime=stop)
+    fmu.enterInitializationMode()
+    for vr, s in (strings or {}).items():
+        fmu.setString([vr], [s])
+    for vr, x in (reals or {}).items():
+        fmu.setReal([vr], [x])
+    fmu.exitInitializationMode()
+
+
+# 1. Dropouts enter the controller; nothing else takes NaN or infinity.
+
+def test_a_dropout_enters_the_controller_and_only_where_nan_has_a_meaning(make):
+    c, rec, var = make("armc_controller")
+    start(c)
+    poi, q = vrs(var, "poi"), vrs(var, "q")
+    t = 0.0
+    for k in range(400):
+        sample = [1.0, 2.0, 3.0] if k % 50 > 10 else [float("nan"), 2.0, 3.0]
+        c.setReal(poi, sample)
+        c.doStep(t, H)
+        t += H
+    tau = c.getReal(vrs(var, "tau"))
+    assert np.all(np.isfinite(tau))
+    for bad_vr, bad in ((q[0], float("nan")), (poi[0], float("inf")), (poi[1], 1e308),
+                        (q[1], -1e308)):
+        with pytest.raises(FMICallException):
+            c.setReal([bad_vr], [bad])
+    assert "refused" in rec.text()
+    assert "NaN:" in var["poi[1]"].description
+    assert "NaN" not in var["q[1]"].description
+
+
+def test_the_heart_record_fmu_says_its_output_may_be_nan(unzipped):
+    _, _, var = unzipped["armc_heart"]
+    assert "NaN: a dropout" in var["poi[1]"].description
+
+
+# 2. A state pointer that is not one of ours is refused unread.
+
+def test_a_foreign_fmu_state_is_refused_without_touching_it(make):
+    heart, _, _ = make("armc_heart")
+    start(heart)
+    hstate = heart.getFMUstate()
+    c, rec, _ = make("armc_controller")
+    start(c)
+    with pytest.raises(FMICallException):
+        c.setFMUstate(hstate)  # another FMU's state: 152 bytes where 1900 are read
+    junk = create_string_buffer(b"\xff" * 4096)
+    forged = fmi2FMUstate(ctypes.addressof(junk))
+    for call in (lambda: c.setFMUstate(forged), lambda: c.freeFMUstate(forged),
+                 lambda: c.serializeFMUstate(forged)):
+        with pytest.raises(FMICallException):
+            call()
+    assert "was not made by this FMU" in rec.text()
+    # The controller is untouched and still steps.
+    c.doStep(0.0, H)
+    heart.freeFMUstate(hstate)
+
+
+# 3. Records are read within bounds: no device, no FIFO, no monster.
+
+@pytest.mark.parametrize("model", ["armc_controller", "armc_heart"])
+def test_data_file_that_is_not_a_regular_file_is_refused(make, model, tmp_path):
+    fifo = tmp_path / "fifo.csv"
+    os.mkfifo(fifo)
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as f:
+        f.truncate(600 << 20)  # sparse: 600 MiB that take no disk
+    for path, why in (("/dev/zero", "not a regular file"), (fifo, "not a regular file"),
+                      (big, "over the 512 MiB")):
+        fmu, rec, var = make(model)
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        if model == "armc_controller":
+            fmu.setString([var["reference"].valueReference], ["exact"])
+        fmu.setString([var["data_file"].valueReference], [str(path)])
+        with pytest.raises(FMICallException):
+            fmu.exitInitializationMode()
+        assert why in rec.text(), rec.text()
+
+
+# 5. canHandleVariableCommunicationStepSize says what each FMU does.
+
+def test_variable_step_sizes_are_declared_as_handled(unzipped, make):
+    flags = {m: unzipped[m][1].coSimulation.canHandleVariableCommunicationStepSize
+             for m in ALL_FMUS}
+    assert flags == {"phantom_plant": True, "armc_controller": False, "armc_heart": True}
+    p, _, var = make("phantom_plant")
+    start(p)
+    t = 0.0
+    for h in (0.0005, 0.001, 0.00025, 0.01, 1.0):
+        p.doStep(t, h)
+        t += h
+    assert np.all(np.isfinite(p.getReal(vrs(var, "q"))))
+    c, rec, _ = make("armc_controller")
+    start(c)
+    with pytest.raises(FMICallException):
+        c.doStep(0.0, 0.001)
+    assert "canHandleVariableCommunicationStepSize = false" in rec.text()
+
+
+# 6. stopTime is enforced, and the refusal changes nothing.
+
+@pytest.mark.parametrize("model", ALL_FMUS)
+def test_stop_time_is_enforced(make, model):
+    fmu, rec, var = make(model)
+    start(fmu, stop=0.01)
+    out = [v.valueReference for v in var.values()
+           if v.causality == "output" and v.type == "Real"][:3]
+    t = 0.0
+    for _ in range(20):
+        fmu.doStep(t, H)
+        t += H
+    before = fmu.getReal(out)
+    with pytest.raises(FMICallException):
+        fmu.doStep(t, H)
+    assert "past stopTime" in rec.text()
+    assert fmu.getReal(out) == before
+
+
+# 7. Debug logging: categories as FMI 2.0 says.
+
+def test_debug_logging_switches_exactly_the_categories_named(make):
+    p, rec, _ = make("phantom_plant", logging_on=True)
+    n = len(rec.messages)  # "instantiated", with logging on
+    p.setDebugLogging(False, [])  # everything off
+    start(p)
+    p.doStep(0.0, H)
+    assert rec.messages[n:] == []
+    p.setDebugLogging(True, ["logEvents"])
+    p.doStep(H, H)
+    p.reset()
+    cats = {m[2] for m in rec.messages[n:]}
+    assert cats == {"logEvents"}, rec.messages  # logCalls stayed off
+    assert "reset to start values" in rec.text()
+
+
+# 8. Past the end of its record the heart FMU says so, once.
+
+def test_playing_past_the_record_end_is_logged_once(make, tmp_path):
+    short = tmp_path / "short.csv"
+    short.write_text("t,x,y,z\n" + "".join(f"{k / 100:.2f},{k},0,0\n" for k in range(101)))
+    heart, rec, var = make("armc_heart", logging_on=True)
+    start(heart, strings={var["data_file"].valueReference: str(short)})
+    t = 0.0
+    for _ in range(3000):  # 1.5 s on a 1 s record
+        heart.doStep(t, H)
+        t += H
+    past = [m for m in rec.messages if "past the record's last sample" in m[3]]
+    assert len(past) == 1, rec.messages
+    assert heart.getReal(vrs(var, "poi")) == [100.0, 0.0, 0.0]
+
+
+# 9. Resources only from the FMU's own location.
+
+@pytest.mark.parametrize("model", ["armc_controller", "armc_heart"])
+def test_without_a_resource_location_nothing_is_read_from_the_working_folder(
+        make, model, tmp_path, monkeypatch):
+    decoy = tmp_path / "heart_default.csv"
+    decoy.write_text("t,x,y,z\n0,9,9,9\n0.5,9,9,9\n")
+    monkeypatch.chdir(tmp_path)
+    fmu, rec, var = make(model, resources=False)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    if model == "armc_controller":
+        fmu.setString([var["reference"].valueReference], ["exact"])
+    with pytest.raises(FMICallException):
+        fmu.exitInitializationMode()
+    assert "no fmuResourceLocation" in rec.text()
+
+
+# 10. Serialized states: any sufficient buffer, and corruption is caught.
+
+def test_a_serialized_state_fits_a_larger_buffer_and_every_bit_flip_is_refused(make):
+    c, rec, var = make("armc_controller")
+    start(c)
+    poi = vrs(var, "poi")
+    for k in range(300):
+        c.setReal(poi, [np.sin(k / 30), 0.5, -0.2])
+        c.doStep(k * H, H)
+    state = c.getFMUstate()
+    size = c_size_t()
+    c.fmi2SerializedFMUstateSize(c.component, state, byref(size))
+    big = create_string_buffer(size.value + 1000)
+    c.fmi2SerializeFMUstate(c.component, state, big, size.value + 1000)  # larger: fine
+    blob = big.raw[:size.value]
+    assert blob == c.serializeFMUstate(state)
+    # The whole larger buffer deserializes too (the record carries its length).
+    again = c.deSerializeFMUstate(big.raw)
+    c.setFMUstate(again)
+    rng = random.Random(7)
+    refused = 0
+    for _ in range(300):
+        bit = rng.randrange(8 * len(blob))
+        bad = bytearray(blob)
+        bad[bit // 8] ^= 1 << (bit % 8)
+        try:
+            c.deSerializeFMUstate(bytes(bad))
+        except FMICallException:
+            refused += 1
+    assert refused == 300
+    assert "checksum" in rec.text()
+
+
+# 11. One copy of a record, shared by the instances that play it.
+
+def test_instances_of_one_record_share_it(make):
+    def rss_mb():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+    first, _, _ = make("armc_heart")
+    start(first)
+    base = rss_mb()
+    for _ in range(50):
+        h, _, _ = make("armc_heart")
+        start(h)
+    grown = rss_mb() - base
+    # One parsed copy of the 60 s default record is about 4 MB: 50 copies were 200 MB.
+    assert grown < 40, f"{grown:.0f} MB for 50 instances"
+
+
+# 12. Long steps of the plant: integrated, not a panic with a misleading message.
+
+def test_a_plant_step_of_a_second_is_integrated(make):
+    p, rec, var = make("phantom_plant")
+    start(p)
+    p.doStep(0.0, 1.0)
+    assert np.all(np.isfinite(p.getReal(vrs(var, "q"))))
+    with pytest.raises(FMICallException):
+        p.doStep(1.0, 5000.0)  # 5 million sub-steps: refused, with the reason
+    assert "sub-steps" in rec.text()
+    assert "positive definite" not in rec.text()
+
+
+def test_the_host_process_survives_the_misuse_and_prints_nothing(tmp_path):
+    """The misuse above in a fresh process: it exits 0 and writes nothing on stderr (no
+    panic message, no backtrace)."""
+    script = tmp_path / "misuse.py"
+    script.write_text(f"""
+import sys
+sys.path.insert(0, {str(ROOT / 'tests')!r})
+import pytest
+sys.exit(pytest.main(["-q", "-p", "no:cacheprovider", {str(ROOT / 'tests' / 'test_fmi_promises.py')!r},
+                      "-k", "foreign or not_a_regular or step_of_a_second or bit_flip"]))
+""")
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "panicked" not in r.stderr and "backtrace" not in r.stderr, r.stderr
