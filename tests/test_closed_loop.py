@@ -61,7 +61,9 @@ def loop(reference, record, tmp, seconds=SECONDS, controller="armc_controller", 
         plant.setReal(p_tau, ctrl.getReal(c_tau))
         plant.doStep(t, H)
         tip = np.array(plant.getReal(p_ee))
-        if t + H >= warmup:
+        # Dropouts in the record are not scored (nothing to score against), as in
+        # `armc simulate`.
+        if t + H >= warmup and np.all(np.isfinite(record[k + 1, 1:])):
             sq += float(np.sum((tip - record[k + 1, 1:]) ** 2))
             n += 1
     for f in (plant, ctrl):

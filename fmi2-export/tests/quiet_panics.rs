@@ -77,7 +77,10 @@ fn child() {
             1,
         );
         assert!(!c.is_null());
-        assert_eq!(ffi::setup_experiment::<Instance<Bomb>>(c, 0, 0.0, 0.0, 0, 0.0), 0);
+        assert_eq!(
+            ffi::setup_experiment::<Instance<Bomb>>(c, 0, 0.0, 0.0, 0, 0.0),
+            0
+        );
         assert_eq!(ffi::enter_initialization_mode::<Instance<Bomb>>(c), 0);
         assert_eq!(ffi::exit_initialization_mode::<Instance<Bomb>>(c), 0);
         assert_eq!(ffi::do_step::<Instance<Bomb>>(c, 0.0, 0.1, 1), 3);

@@ -552,10 +552,7 @@ fn states_are_freed_with_their_instance() {
             let mut s: fmi2FMUstate = std::ptr::null_mut();
             assert_eq!(ffi::get_fmu_state::<Instance<Toy>>(c, &mut s), OK);
         }
-        assert_eq!(
-            fmi2_export::registry::count::<Snapshot<Toy>>(),
-            before + 5
-        );
+        assert_eq!(fmi2_export::registry::count::<Snapshot<Toy>>(), before + 5);
         ffi::free_instance::<Instance<Toy>>(c);
     }
     assert_eq!(fmi2_export::registry::count::<Snapshot<Toy>>(), before);

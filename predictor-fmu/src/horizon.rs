@@ -45,6 +45,15 @@ impl Window {
         &self.buf[self.head..self.head + self.m]
     }
 
+    /// Add `delta` to y_{n-i} (i = 0 the newest): to correct samples that were guessed.
+    pub fn correct(&mut self, i: usize, delta: [f64; 3]) {
+        let at = (self.head + i) % self.m;
+        for a in 0..3 {
+            self.buf[at][a] += delta[a];
+            self.buf[at + self.m][a] += delta[a];
+        }
+    }
+
     /// The newest observation, if any.
     pub fn newest(&self) -> Option<[f64; 3]> {
         (self.filled > 0).then(|| self.buf[self.head])

@@ -131,6 +131,13 @@ pub struct RlsPredictor {
     frozen: bool,
     detector: Option<Detector>,
     lead_buf: Vec<[f64; 3]>,
+    /// Coasted (imputed) samples still in the window: the weights adapt only on a
+    /// window of real samples, so a dropout's guesses never enter the regression.
+    #[serde(default)]
+    imputed: usize,
+    /// Consecutive coasted samples at the newest end of the window (the current gap).
+    #[serde(default)]
+    gap: usize,
 }
 
 impl RlsPredictor {
@@ -161,6 +168,8 @@ impl RlsPredictor {
             frozen: false,
             detector: None,
             lead_buf: Vec::new(),
+            imputed: 0,
+            gap: 0,
         }
     }
 
@@ -261,6 +270,31 @@ impl RlsPredictor {
         self.rls.iter_mut().for_each(|r| r.set_lambda(lambda));
     }
 
+    /// The first sample after a dropout: the coasted guesses in the window drifted by
+    /// r = y - (their forecast of y); spread that correction linearly over the gap (the
+    /// guess i of g gets i / (g + 1) of it), so the window the next predictions start
+    /// from follows the signal through the gap instead of the model's drift.
+    fn close_gap(&mut self, y: &[f64; 3]) {
+        let f = self.one_step();
+        let r = [0, 1, 2].map(|a| y[a] - f[a]);
+        let g = self.gap;
+        for idx in 0..g.min(self.order()) {
+            let w = (g - idx) as f64 / (g + 1) as f64;
+            self.window.correct(idx, r.map(|v| v * w));
+        }
+        self.gap = 0;
+    }
+
+    /// Drop the forecast this sample would have been scored against (a dropout, or a
+    /// window that still holds imputed samples), so the queue stays `lead` long.
+    fn skip_forecast(&mut self) {
+        if let Some(d) = &mut self.detector {
+            if d.pending.len() >= d.a.lead {
+                d.pending.pop_front();
+            }
+        }
+    }
+
     /// Remember the forecast for `lead` samples ahead of the newest observation.
     fn forecast(&mut self) {
         let Some(lead) = self.detector.as_ref().map(|d| d.a.lead) else {
@@ -302,21 +336,27 @@ impl Predictor for RlsPredictor {
     fn observe(&mut self, y: Option<[f64; 3]>) {
         let y = match y {
             Some(y) => {
-                if self.window.is_full() && !self.frozen {
-                    self.detect(&y);
-                    self.adapt(y);
+                if self.gap > 0 && self.window.is_full() {
+                    self.close_gap(&y);
                 }
+                if self.window.is_full() && !self.frozen {
+                    if self.imputed == 0 {
+                        self.detect(&y);
+                        self.adapt(y);
+                    } else {
+                        self.skip_forecast();
+                    }
+                }
+                self.imputed = self.imputed.saturating_sub(1);
                 y
             }
             // Dropout: coast on the model, do not adapt to our own guess; the forecast
             // this sample would have been scored against is dropped with it, so the
             // detector's queue stays `lead` long.
             None if self.window.is_full() => {
-                if let Some(d) = &mut self.detector {
-                    if d.pending.len() >= d.a.lead {
-                        d.pending.pop_front();
-                    }
-                }
+                self.skip_forecast();
+                self.imputed = self.order();
+                self.gap += 1;
                 self.one_step()
             }
             None => match self.window.newest() {
@@ -943,6 +983,44 @@ mod tests {
             f(2010)
         );
         p.observe(Some(f(2010)));
+    }
+
+    #[test]
+    fn a_dropouts_guesses_never_enter_the_regression_and_the_gap_is_closed() {
+        let f = |k: usize| [(0.1 * k as f64).sin(), (0.07 * k as f64).cos(), 0.0];
+        let order = 4;
+        let mut p = RlsPredictor::new(Structure::Correlated, order, settings());
+        for k in 0..2000 {
+            p.observe(Some(f(k)));
+        }
+        let before = p.coefficient_matrices();
+        for _ in 0..10 {
+            p.observe(None);
+        }
+        // The signal comes back shifted by 1 (the gap hid a step): the guesses are
+        // corrected towards it, the last by 10/11 of the step.
+        let back = |k: usize| {
+            let v = f(k);
+            [v[0] + 1.0, v[1], v[2]]
+        };
+        p.observe(Some(back(2010)));
+        let w = p.window.newest_first();
+        let guess_last = w[1][0];
+        assert!(
+            (guess_last - (f(2009)[0] + 10.0 / 11.0)).abs() < 1e-3,
+            "{guess_last}"
+        );
+        // No update until the window holds real samples only (order of them).
+        for k in 2011..2010 + order {
+            assert_eq!(
+                p.coefficient_matrices(),
+                before,
+                "adapted at {k} on guesses"
+            );
+            p.observe(Some(back(k)));
+        }
+        p.observe(Some(back(2010 + order)));
+        assert_ne!(p.coefficient_matrices(), before);
     }
 
     #[test]

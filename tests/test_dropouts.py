@@ -1,0 +1,117 @@
+"""A record with sensor dropouts (NaN samples) runs through every master, `armc
+simulate` (Rust), the FMPy loop and FMPy's SSP master, and tracks within 1.2 times the
+same record without them (issue 9: the first dropout used to stop every loop)."""
+
+import json
+import subprocess
+import types
+
+import numpy as np
+import pytest
+import fmpy.ssp.simulation as ssp_sim
+from fmpy.ssp.simulation import simulate_ssp
+
+from conftest import ARMC, FMU_DIR, ROOT
+from test_closed_loop import loop
+
+DATA = ROOT / "models" / "heart_default.csv"
+SECONDS = 20.0
+
+
+@pytest.fixture(scope="module")
+def dropout_record(tmp_path_factory):
+    """The default record with dropouts: 12 a minute, 50 ms mean (exponential), the
+    samples otherwise unchanged (same text); seed 8 puts some in every window tested
+    (0.32 s missing in the first 20 s, 0.16 s within 4 to 6 s)."""
+    rng = np.random.default_rng(8)
+    lines = DATA.read_text().splitlines()
+    n = len(lines) - 1
+    dropped = np.zeros(n, bool)
+    t = 0.0
+    while True:
+        t += rng.exponential(5.0)
+        if t >= n / 2000.0:
+            break
+        a = int(t * 2000)
+        dropped[a : a + max(1, int(rng.exponential(0.05) * 2000))] = True
+    out = [lines[0]]
+    for k, line in enumerate(lines[1:]):
+        out.append(line.split(",")[0] + ",nan,nan,nan" if dropped[k] else line)
+    path = tmp_path_factory.mktemp("dropouts") / "heart_dropouts.csv"
+    path.write_text("\n".join(out) + "\n")
+    assert 100 <= dropped[: int(SECONDS * 2000)].sum() <= 2000  # 0.05 to 1 s missing
+    assert dropped[8000:12000].sum() > 100  # and inside the SSP's 4 to 6 s
+    return path
+
+
+def simulate(data, refs, tmp_path):
+    out = subprocess.run(
+        [str(ARMC), "simulate", "--json", "--data", str(data), "--duration", str(SECONDS),
+         "--reference", ",".join(refs), "--out", str(tmp_path)],
+        check=True, capture_output=True, text=True).stdout
+    return {r["reference"]: r["rms_mm"] for r in json.loads(out)["results"]}
+
+
+def test_simulate_runs_a_record_with_dropouts_within_1_2_times(dropout_record, tmp_path):
+    refs = ["exact", "rls-correlated", "none"]
+    clean = simulate(DATA, refs, tmp_path / "clean")
+    drop = simulate(dropout_record, refs, tmp_path / "drop")
+    for r in refs:
+        assert np.isfinite(drop[r]) and drop[r] <= 1.2 * clean[r], (r, drop[r], clean[r])
+
+
+def test_the_fmpy_loop_takes_the_dropouts_and_equals_the_rust_master(dropout_record,
+                                                                      tmp_path):
+    rec = np.genfromtxt(dropout_record, delimiter=",", skip_header=1)
+    clean = np.genfromtxt(DATA, delimiter=",", skip_header=1)
+    seconds = 8.0
+    fmpy = loop("rls-correlated", rec, tmp_path, seconds=seconds)
+    assert fmpy <= 1.2 * loop("rls-correlated", clean, tmp_path, seconds=seconds)
+    out = subprocess.run(
+        [str(ARMC), "simulate", "--json", "--data", str(dropout_record), "--duration",
+         str(seconds), "--reference", "rls-correlated", "--out", str(tmp_path)],
+        check=True, capture_output=True, text=True).stdout
+    rust = json.loads(out)["results"][0]["rms_mm"]
+    assert rust == pytest.approx(fmpy, rel=1e-12)
+
+
+def test_the_ssp_plays_the_dropout_record(dropout_record, monkeypatch):
+    # FMPy's SSP master sets only numeric parameters; give it the String one, the
+    # heart FMU's data_file.
+    plain = ssp_sim.set_value
+
+    def set_value(component, name, value):
+        v = component.variables[name]
+        if v.type == "String":
+            component.fmu.setString([v.valueReference], [str(value)])
+        else:
+            plain(component, name, value)
+
+    monkeypatch.setattr(ssp_sim, "set_value", set_value)
+    params = types.SimpleNamespace(parameters=[
+        types.SimpleNamespace(name="heart.data_file", value=str(dropout_record))])
+
+    def rms(**kw):
+        r = simulate_ssp(str(FMU_DIR / "armc_loop.ssp"), stop_time=6.0, step_size=0.0005, **kw)
+        tip = np.stack([r[f"plant.p_ee[{i}]"] for i in (1, 2, 3)], -1)
+        poi = np.stack([r[f"heart.poi[{i}]"] for i in (1, 2, 3)], -1)
+        keep = (r["time"] >= 4.0) & np.all(np.isfinite(poi), -1)
+        e = np.sqrt(((tip - poi) ** 2).sum(-1))[keep]
+        assert np.all(np.isfinite(tip))
+        return float(np.sqrt(np.mean(e**2))), int((~np.all(np.isfinite(poi), -1)).sum())
+
+    drop, missing = rms(parameter_set=params)
+    clean, none = rms()
+    assert missing > 0 and none == 0
+    assert drop <= 1.2 * clean, (drop, clean)
+
+
+def test_generate_with_dropouts_then_simulate(tmp_path):
+    for name, extra in (("clean.csv", []), ("drop.csv", ["--dropouts", "6"])):
+        subprocess.run([str(ARMC), "generate", "--out", str(tmp_path / name), "--seed", "2",
+                        "--duration", "12", *extra], check=True, capture_output=True)
+    text = (tmp_path / "drop.csv").read_text()
+    assert "nan" in text
+    a = simulate(tmp_path / "clean.csv", ["rls-correlated"], tmp_path / "a")
+    b = simulate(tmp_path / "drop.csv", ["rls-correlated"], tmp_path / "b")
+    assert b["rls-correlated"] <= 1.2 * a["rls-correlated"], (a, b)
