@@ -48,9 +48,9 @@ impl Window {
     /// Add `delta` to y_{n-i} (i = 0 the newest): to correct samples that were guessed.
     pub fn correct(&mut self, i: usize, delta: [f64; 3]) {
         let at = (self.head + i) % self.m;
-        for a in 0..3 {
-            self.buf[at][a] += delta[a];
-            self.buf[at + self.m][a] += delta[a];
+        for (a, d) in delta.iter().enumerate() {
+            self.buf[at][a] += d;
+            self.buf[at + self.m][a] += d;
         }
     }
 
