@@ -12,7 +12,7 @@ use crate::report::{line_plot, Series, Table};
 use anyhow::Result;
 use predictor::eval::error_trace;
 use predictor::heart::generate::{generate, HeartParams, RateChange};
-use predictor::predictor::Kind;
+use predictor::predict::Kind;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -97,7 +97,7 @@ pub fn run(a: &AdaptArgs, m: &clap::ArgMatches) -> Result<()> {
     let make = |k: Kind| {
         move |rate: f64| {
             Box::new(k.build(a.order, settings, form, c.adaptation(rate), None, rate))
-                as Box<dyn predictor::predictor::Predictor>
+                as Box<dyn predictor::predict::Predictor>
         }
     };
     std::fs::create_dir_all(&a.out)?;

@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use predictor::eval::{Evaluation, Mode};
 use predictor::heart::HeartData;
 use predictor::multirate::Multirate;
-use predictor::predictor::Kind;
+use predictor::predict::Kind;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -274,7 +274,7 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let low = fs / c.factor as f64;
     let p = Kind::RlsCorrelated.build(order, settings, c.form(), c.adaptation(low), None, low);
     let mut m = Multirate::new(
-        Box::new(p) as Box<dyn predictor::predictor::Predictor>,
+        Box::new(p) as Box<dyn predictor::predict::Predictor>,
         fs,
         &c.multirate(c.factor)?,
     );

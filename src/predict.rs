@@ -4,7 +4,7 @@ use anyhow::{bail, Context as _, Result};
 use predictor::eval::{evaluate, EvalSpec, Evaluation, Mode};
 use predictor::heart::HeartData;
 use predictor::multirate::MultirateSettings;
-use predictor::predictor::Kind;
+use predictor::predict::Kind;
 use predictor::rls::{Form, RlsSettings};
 use std::path::PathBuf;
 
@@ -31,7 +31,7 @@ pub struct PredictorArgs {
     pub form: String,
     /// rls-adaptive: trigger when the short-term one-step error power exceeds this
     /// multiple of the long-term one
-    #[arg(long, default_value_t = predictor::predictor::Adaptation::default().ratio)]
+    #[arg(long, default_value_t = predictor::predict::Adaptation::default().ratio)]
     pub detect_ratio: f64,
     /// rls-adaptive: time constants of the short and long error averages, s
     #[arg(long, default_value_t = 1.0)]
@@ -39,7 +39,7 @@ pub struct PredictorArgs {
     #[arg(long, default_value_t = 10.0)]
     pub detect_long: f64,
     /// rls-adaptive: forgetting factor while boosted, and for how long (s)
-    #[arg(long, default_value_t = predictor::predictor::Adaptation::default().boost_lambda)]
+    #[arg(long, default_value_t = predictor::predict::Adaptation::default().boost_lambda)]
     pub boost_lambda: f64,
     #[arg(long, default_value_t = 1.0)]
     pub boost_s: f64,
@@ -120,14 +120,14 @@ impl PredictorArgs {
     }
 
     /// The change-detection settings at predictor rate `rate` (Hz).
-    pub fn adaptation(&self, rate: f64) -> predictor::predictor::Adaptation {
-        predictor::predictor::Adaptation {
+    pub fn adaptation(&self, rate: f64) -> predictor::predict::Adaptation {
+        predictor::predict::Adaptation {
             ratio: self.detect_ratio,
             short: (self.detect_short * rate).max(1.0),
             long: (self.detect_long * rate).max(2.0),
             boost_lambda: self.boost_lambda,
             boost: (self.boost_s * rate).round() as usize,
-            lead: predictor::predictor::Adaptation::at_rate(rate).lead,
+            lead: predictor::predict::Adaptation::at_rate(rate).lead,
         }
     }
 

@@ -7,7 +7,7 @@ use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use predictor::eval::{evaluate, EvalSpec, Mode};
 use predictor::heart::generate::{generate, HeartParams};
 use predictor::multirate::MultirateSettings;
-use predictor::predictor::{Predictor, RlsPredictor, Structure};
+use predictor::predict::{Predictor, RlsPredictor, Structure};
 use predictor::rls::{Form, RlsSettings};
 use std::hint::black_box;
 

@@ -10,7 +10,7 @@
 use crate::heart::HeartData;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::multirate::{Multirate, MultirateSettings};
-use crate::predictor::{Adaptation, AnyPredictor, Kind};
+use crate::predict::{Adaptation, AnyPredictor, Kind};
 use crate::rls::{Form, RlsSettings};
 use nalgebra::Vector3;
 use plant::control::{torque_map, NominalModel};

@@ -8,7 +8,7 @@
 
 use crate::heart::HeartData;
 use crate::multirate::{Multirate, MultirateSettings};
-use crate::predictor::Predictor;
+use crate::predict::Predictor;
 
 /// How weights are obtained.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -179,7 +179,7 @@ pub fn error_trace(
 mod tests {
     use super::*;
     use crate::heart::generate::{generate, HeartParams};
-    use crate::predictor::{LastValue, RlsPredictor, Structure};
+    use crate::predict::{LastValue, RlsPredictor, Structure};
     use crate::rls::RlsSettings;
 
     #[test]
@@ -223,7 +223,7 @@ mod tests {
     #[test]
     fn change_detection_shortens_recovery_after_a_rate_step() {
         use crate::heart::generate::RateChange;
-        use crate::predictor::Kind;
+        use crate::predict::Kind;
         let g = generate(&HeartParams {
             duration: 40.0,
             rate_changes: vec![RateChange::Step {

@@ -7,7 +7,7 @@
 //! low-rate sequence (with the last filtered samples before it) by cubic
 //! (Catmull-Rom) interpolation at those times.
 
-use crate::predictor::Predictor;
+use crate::predict::Predictor;
 use std::f64::consts::PI;
 
 /// Decimation and anti-aliasing settings.
@@ -134,7 +134,7 @@ fn catmull_rom(p0: f64, p1: f64, p2: f64, p3: f64, u: f64) -> f64 {
 }
 
 /// A predictor run on the decimated signal, queried at the input rate. `P` is a boxed
-/// predictor for experiments, or [`crate::predictor::AnyPredictor`] where the whole
+/// predictor for experiments, or [`crate::predict::AnyPredictor`] where the whole
 /// thing must be saved and restored (an FMU's state).
 #[derive(Clone, serde::Serialize, serde::Deserialize)]
 pub struct Multirate<P = Box<dyn Predictor>> {

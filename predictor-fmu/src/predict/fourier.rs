@@ -8,7 +8,7 @@
 //! component; phases advance at their frequencies, everything else is a random walk.
 //! The horizon is the series evaluated at the extrapolated phases.
 
-use crate::predictor::Predictor;
+use super::Predictor;
 use nalgebra::{DMatrix, DVector, Matrix3};
 use std::f64::consts::PI;
 

@@ -1,0 +1,200 @@
+//! Every predictor by name, and as one serializable value.
+
+use super::baselines::{LastValue, Nlms, PreviousCycle};
+use super::fourier::{FourierEkf, FourierSettings};
+use super::var::{Adaptation, RlsPredictor, Structure};
+use super::Predictor;
+use crate::rls::{Form, RlsSettings};
+
+/// Any predictor of this module as one serializable value: what an FMU keeps in its
+/// state (a boxed trait object could not be saved and restored).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub enum AnyPredictor {
+    Rls(RlsPredictor),
+    LastValue(LastValue),
+    Nlms(Nlms),
+    PreviousCycle(PreviousCycle),
+    Fourier(FourierEkf),
+}
+
+impl AnyPredictor {
+    fn inner(&mut self) -> &mut dyn Predictor {
+        match self {
+            AnyPredictor::Rls(p) => p,
+            AnyPredictor::LastValue(p) => p,
+            AnyPredictor::Nlms(p) => p,
+            AnyPredictor::PreviousCycle(p) => p,
+            AnyPredictor::Fourier(p) => p,
+        }
+    }
+}
+
+impl Predictor for AnyPredictor {
+    fn name(&self) -> String {
+        match self {
+            AnyPredictor::Rls(p) => p.name(),
+            AnyPredictor::LastValue(p) => p.name(),
+            AnyPredictor::Nlms(p) => p.name(),
+            AnyPredictor::PreviousCycle(p) => p.name(),
+            AnyPredictor::Fourier(p) => p.name(),
+        }
+    }
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        self.inner().observe(y)
+    }
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        self.inner().predict(out)
+    }
+    fn freeze(&mut self, frozen: bool) {
+        self.inner().freeze(frozen)
+    }
+}
+
+impl Predictor for Box<dyn Predictor> {
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        (**self).observe(y)
+    }
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        (**self).predict(out)
+    }
+    fn freeze(&mut self, frozen: bool) {
+        (**self).freeze(frozen)
+    }
+}
+
+/// The predictors by name, for the command line and the controller's parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Kind {
+    RlsCorrelated,
+    /// The correlated RLS with change detection and variable forgetting.
+    RlsAdaptive,
+    RlsIndependent,
+    LastValue,
+    Nlms,
+    PreviousCycle,
+    /// Adaptive Fourier series, phases and frequencies tracked by an EKF.
+    FourierEkf,
+}
+
+impl Kind {
+    pub const ALL: [Kind; 7] = [
+        Kind::RlsCorrelated,
+        Kind::RlsAdaptive,
+        Kind::RlsIndependent,
+        Kind::FourierEkf,
+        Kind::Nlms,
+        Kind::PreviousCycle,
+        Kind::LastValue,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::RlsCorrelated => "rls-correlated",
+            Kind::RlsAdaptive => "rls-adaptive",
+            Kind::RlsIndependent => "rls-independent",
+            Kind::LastValue => "last-value",
+            Kind::Nlms => "nlms",
+            Kind::PreviousCycle => "previous-cycle",
+            Kind::FourierEkf => "fourier-ekf",
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<Kind, String> {
+        Kind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = Kind::ALL.iter().map(|k| k.name()).collect();
+                format!("unknown predictor {s:?}; known: {}", names.join(", "))
+            })
+    }
+
+    /// A predictor of this kind. `order` is M (the RLS and NLMS memory), `rate` the
+    /// sample rate it runs at (Hz).
+    pub fn make(self, order: usize, settings: RlsSettings, rate: f64) -> Box<dyn Predictor> {
+        Box::new(self.build(
+            order,
+            settings,
+            Form::Standard,
+            Adaptation::at_rate(rate),
+            None,
+            rate,
+        ))
+    }
+
+    /// A predictor of this kind with every choice: the RLS form, the change detection of
+    /// `rls-adaptive`, and `beats` = (beat onsets in s, time of the first sample) to
+    /// synchronize `previous-cycle` by beat marks instead of estimating the period.
+    pub fn build(
+        self,
+        order: usize,
+        settings: RlsSettings,
+        form: Form,
+        adaptation: Adaptation,
+        beats: Option<(&[f64], f64)>,
+        rate: f64,
+    ) -> AnyPredictor {
+        let rls = |s| AnyPredictor::Rls(RlsPredictor::with_form(s, order, settings, form));
+        match self {
+            Kind::RlsCorrelated => rls(Structure::Correlated),
+            Kind::RlsAdaptive => AnyPredictor::Rls(
+                RlsPredictor::with_form(Structure::Correlated, order, settings, form)
+                    .with_adaptation(adaptation, settings),
+            ),
+            Kind::RlsIndependent => rls(Structure::Independent),
+            Kind::LastValue => AnyPredictor::LastValue(LastValue::default()),
+            Kind::Nlms => AnyPredictor::Nlms(Nlms::new(order, 0.5)),
+            Kind::PreviousCycle => AnyPredictor::PreviousCycle(match beats {
+                Some((b, t0)) => PreviousCycle::with_beats(rate, b.to_vec(), t0),
+                None => PreviousCycle::new(rate),
+            }),
+            Kind::FourierEkf => {
+                AnyPredictor::Fourier(FourierEkf::new(rate, FourierSettings::default()))
+            }
+        }
+    }
+
+    /// Whether the kind's order matters.
+    pub fn has_order(self) -> bool {
+        matches!(
+            self,
+            Kind::RlsCorrelated | Kind::RlsAdaptive | Kind::RlsIndependent | Kind::Nlms
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_saved_predictor_continues_bit_for_bit() {
+        let f = |k: usize| [(0.1 * k as f64).sin(), (0.03 * k as f64).cos(), 0.2];
+        for kind in Kind::ALL {
+            let mut p = kind.build(
+                6,
+                RlsSettings::default(),
+                Form::Standard,
+                Adaptation::default(),
+                None,
+                133.0,
+            );
+            for k in 0..500 {
+                p.observe(Some(f(k)));
+            }
+            let bytes = postcard::to_stdvec(&p).unwrap();
+            let mut q: AnyPredictor = postcard::from_bytes(&bytes).unwrap();
+            for k in 500..600 {
+                p.observe(Some(f(k)));
+                q.observe(Some(f(k)));
+            }
+            let (mut a, mut b) = (vec![[0.0; 3]; 7], vec![[0.0; 3]; 7]);
+            p.predict(&mut a);
+            q.predict(&mut b);
+            assert_eq!(a, b, "{}", kind.name());
+        }
+    }
+}

@@ -1,0 +1,32 @@
+//! The heart-motion predictors behind one trait, run at their own sample rate (the
+//! decimated one, see [`crate::multirate`]): each observes one sample at a time (None
+//! for a sensor dropout, when it coasts on its own one-step prediction) and predicts
+//! the next K samples.
+//!
+//! - [`var`]: the paper's RLS VAR predictor (correlated or independent), with its
+//!   change detector;
+//! - [`baselines`]: last value, NLMS, previous cycle;
+//! - [`fourier`]: the adaptive Fourier series tracked by an EKF;
+//! - [`kinds`]: every predictor by name ([`Kind`]) and as one serializable value
+//!   ([`AnyPredictor`], what an FMU's state holds).
+
+pub mod baselines;
+pub mod fourier;
+pub mod kinds;
+pub mod var;
+
+pub use baselines::{LastValue, Nlms, PreviousCycle};
+pub use kinds::{AnyPredictor, Kind};
+pub use var::{Adaptation, RlsPredictor, Structure};
+
+/// A one-sample-at-a-time predictor of the 3-D POI position (mm).
+pub trait Predictor: Send {
+    /// A short name for tables.
+    fn name(&self) -> String;
+    /// Take the newest sample; None is a dropout.
+    fn observe(&mut self, y: Option<[f64; 3]>);
+    /// Predict the next `out.len()` samples.
+    fn predict(&mut self, out: &mut [[f64; 3]]);
+    /// Stop adapting (for the batch evaluation: fit once, then predict).
+    fn freeze(&mut self, _frozen: bool) {}
+}
