@@ -125,6 +125,15 @@ def test_a_foreign_fmu_state_is_refused_without_touching_it(make):
                  lambda: c.serializeFMUstate(forged)):
         with pytest.raises(FMICallException):
             call()
+    # A state freed already (a dangling pointer), and a copy of a live one's bytes.
+    own = c.getFMUstate()
+    copy = create_string_buffer(4096)
+    ctypes.memmove(copy, own.value, 2048)
+    dangling = fmi2FMUstate(own.value)
+    c.freeFMUstate(own)
+    for s in (dangling, fmi2FMUstate(ctypes.addressof(copy))):
+        with pytest.raises(FMICallException):
+            c.setFMUstate(s)
     assert "was not made by this FMU" in rec.text()
     # The controller is untouched and still steps.
     c.doStep(0.0, H)
