@@ -243,16 +243,9 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
     if (data.sample_rate - 2000.0).abs() > 1e-6 {
         bail!("{}: the closed loop runs at 2 kHz", a.data.display());
     }
-    let plant = crate::fmus::fmu_path("phantom_plant");
-    let ctrl = crate::fmus::fmu_path("armc_controller");
-    let proxy = crate::fmus::fmu_path("armc_controller_proxy");
-    if !plant.exists() || !ctrl.exists() || !proxy.exists() {
-        let t = crate::fmus::targets();
-        crate::fmus::build_libraries(&t)?;
-        let out = crate::fmus::default_fmu_dir();
-        crate::fmus::bundle(&t, &out)?;
-        crate::fmus::bundle_proxy(&ctrl, &out, &crate::proxy_fmu::ProxyEndpoint::default())?;
-    }
+    let plant = crate::fmus::project_fmu("phantom_plant")?;
+    let ctrl = crate::fmus::project_fmu("armc_controller")?;
+    let proxy = crate::fmus::project_fmu("armc_controller_proxy")?;
     let delays: Vec<f64> = a
         .delays
         .split(',')
@@ -284,9 +277,27 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             a.warmup
         );
     }
+    // Progress on stderr: the full study is about 25 closed loops of `duration` each
+    // (about 10 minutes with the defaults on this project's 2-core machine).
+    let total = 3 + 3 * delays.len() as u64 + if a.realtime { 2 } else { 0 };
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} closed loops, {elapsed} (about {eta} left) {msg}",
+        )
+        .expect("template"),
+    );
     let run = |fmu: &Path, reference: &str, params: Vec<(String, String)>, realtime: bool| {
         let remote = fmu == proxy.as_path();
-        run_loop_with(
+        let what = params
+            .iter()
+            .find(|(n, _)| n == "bridge.delay")
+            .map_or(String::new(), |(_, d)| format!("delay {d} s"));
+        bar.set_message(format!(
+            "{} {reference} {what}",
+            if remote { "remote" } else { "local" }
+        ));
+        let r = run_loop_with(
             &plant,
             fmu,
             &data,
@@ -304,7 +315,9 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
                 },
                 ..LoopOptions::default()
             },
-        )
+        );
+        bar.inc(1);
+        r
     };
     let row =
         |run: &str, delay_ms: f64, compensation: &'static str, result: LoopResult| LatencyRow {
@@ -363,6 +376,7 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             rows.push(row("remote-realtime", f64::NAN, comp, r));
         }
     }
+    bar.finish_and_clear();
     if let Some(s) = local_server {
         s.server.stop()?;
     }
