@@ -7,7 +7,7 @@
 //! smoothed by a rolling RMS; the tables give the level before and after, the peak,
 //! and the time until the rolling RMS settles within 20% of the level after.
 
-use crate::predict::PredictorArgs;
+use crate::predict::{DetectArgs, FilterArgs};
 use crate::report::{line_plot, Series, Table};
 use anyhow::Result;
 use predictor::eval::error_trace;
@@ -18,7 +18,9 @@ use std::path::PathBuf;
 #[derive(clap::Args, Debug)]
 pub struct AdaptArgs {
     #[command(flatten)]
-    pub common: PredictorArgs,
+    pub filter: FilterArgs,
+    #[command(flatten)]
+    pub detect: DetectArgs,
     /// Order M of the RLS and NLMS predictors
     #[arg(long, default_value_t = 25)]
     pub order: usize,
@@ -82,13 +84,9 @@ fn settle(roll: &[(f64, f64)], at: f64, until: f64, limit: f64) -> f64 {
         .map_or(until - at, |p| p.0 - at)
 }
 
-pub fn run(a: &AdaptArgs, m: &clap::ArgMatches) -> Result<()> {
-    let c = &a.common;
-    crate::predict::refuse_given(
-        m,
-        &["data", "beats", "warmup", "batch"],
-        "adapt makes its own records (a heart-rate step, premature beats) and adapts on line",
-    )?;
+/// Two records made here (a heart-rate step, premature beats), predictors on line.
+pub fn run(a: &AdaptArgs) -> Result<()> {
+    let c = &a.filter;
     let form = c.form();
     let lead = a.lead_ms * 1e-3;
     let settings = c.settings(predictor::eval::Mode::Online)?;
@@ -96,8 +94,14 @@ pub fn run(a: &AdaptArgs, m: &clap::ArgMatches) -> Result<()> {
     let low = 2000.0 / c.factor as f64;
     let make = |k: Kind| {
         move |rate: f64| {
-            Box::new(k.build(a.order, settings, form, c.adaptation(rate), None, rate))
-                as Box<dyn predictor::predict::Predictor>
+            Box::new(k.build(
+                a.order,
+                settings,
+                form,
+                a.detect.adaptation(rate),
+                None,
+                rate,
+            )) as Box<dyn predictor::predict::Predictor>
         }
     };
     std::fs::create_dir_all(&a.out)?;

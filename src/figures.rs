@@ -1,7 +1,7 @@
 //! `armc figure N`: the paper's Figures 1, 5, 6 and 7 on a record, as a table
 //! (terminal, CSV, JSON) and an SVG plot in `--out`.
 
-use crate::predict::PredictorArgs;
+use crate::predict::{evaluate_kind, DetectArgs, FilterArgs, RecordArgs};
 use crate::report::{line_plot, Series, Table};
 use anyhow::{bail, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -19,7 +19,9 @@ pub struct FigureArgs {
     /// 6 (error against lead time), 7 (error against downsampling factor)
     pub figure: u32,
     #[command(flatten)]
-    pub common: PredictorArgs,
+    pub filter: FilterArgs,
+    #[command(flatten)]
+    pub record: RecordArgs,
     /// Lead time of Figures 5 and 7, ms (default: 7 samples at 133 Hz)
     #[arg(long, default_value_t = 52.5)]
     pub lead_ms: f64,
@@ -38,7 +40,7 @@ struct Job {
 
 /// Run the jobs on every core with a progress bar; results in job order.
 fn run_all(
-    a: &PredictorArgs,
+    a: &FigureArgs,
     data: &HeartData,
     jobs: &[Job],
     leads: &(dyn Fn(&Job) -> Vec<f64> + Sync),
@@ -60,7 +62,18 @@ fn run_all(
             s.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
                 let Some(j) = jobs.get(i) else { break };
-                let r = a.run(data, j.kind, j.order, j.factor, &leads(j), j.mode);
+                let r = evaluate_kind(
+                    &a.filter,
+                    &DetectArgs::default(),
+                    &a.record,
+                    None,
+                    data,
+                    j.kind,
+                    j.order,
+                    j.factor,
+                    &leads(j),
+                    j.mode,
+                );
                 results.lock().expect("no poisoned lock")[i] = Some(r);
                 bar.inc(1);
             });
@@ -97,7 +110,7 @@ fn series(t: &Table, x: &str, y: &str, name: &str) -> Series {
 /// Figure 5: error at a fixed lead time and one step ahead against complexity
 /// (correlated order x 3 = independent order), both fits.
 fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
-    let c = &a.common;
+    let c = &a.filter;
     let low = data.sample_rate / c.factor as f64;
     let (lead, one) = (a.lead_ms * 1e-3, 1.0 / low);
     let complexities: Vec<usize> = (1..=25).map(|k| 3 * k).collect();
@@ -118,7 +131,7 @@ fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
             });
         }
     }
-    let r = run_all(c, data, &jobs, &|_| vec![one, lead])?;
+    let r = run_all(a, data, &jobs, &|_| vec![one, lead])?;
     let mut t = Table::new(
         &format!(
             "Figure 5: RMS error (mm) against complexity, lead {:.1} ms and one step ({:.1} ms), D = {}",
@@ -173,7 +186,7 @@ fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
 
 /// Figure 6: error against lead time for several complexities (correlated).
 fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
-    let c = &a.common;
+    let c = &a.filter;
     let low = data.sample_rate / c.factor as f64;
     let leads: Vec<f64> = (1..=20).map(|k| k as f64 / low).collect();
     let orders = [2usize, 5, 10, 15, 25];
@@ -183,10 +196,10 @@ fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
             kind: Kind::RlsCorrelated,
             order: o,
             factor: c.factor,
-            mode: c.mode(),
+            mode: a.record.mode(),
         });
     }
-    let r = run_all(c, data, &jobs, &|_| leads.clone())?;
+    let r = run_all(a, data, &jobs, &|_| leads.clone())?;
     let mut cols = vec!["lead_ms".to_string()];
     cols.extend(orders.iter().map(|o| format!("complexity_{}", 3 * o)));
     let colrefs: Vec<&str> = cols.iter().map(|s| s.as_str()).collect();
@@ -194,7 +207,7 @@ fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
         &format!(
             "Figure 6: RMS error (mm) of the correlated predictor against lead time, D = {}, {} fit",
             c.factor,
-            c.mode().name()
+            a.record.mode().name()
         ),
         &colrefs,
     );
@@ -220,7 +233,6 @@ fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
 
 /// Figure 7: error at a fixed lead time against the downsampling factor.
 fn figure7(a: &FigureArgs, data: &HeartData) -> Result<()> {
-    let c = &a.common;
     let lead = a.lead_ms * 1e-3;
     let factors: Vec<usize> = (1..=40).collect();
     let mut jobs = Vec::new();
@@ -234,7 +246,7 @@ fn figure7(a: &FigureArgs, data: &HeartData) -> Result<()> {
             });
         }
     }
-    let r = run_all(c, data, &jobs, &|_| vec![lead])?;
+    let r = run_all(a, data, &jobs, &|_| vec![lead])?;
     let mut t = Table::new(
         &format!(
             "Figure 7: RMS error (mm) at {:.1} ms against downsampling factor, correlated order 25",
@@ -266,13 +278,20 @@ fn figure7(a: &FigureArgs, data: &HeartData) -> Result<()> {
 
 /// Figure 1: a stretch of the y axis with the horizon predicted at a few instants.
 fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
-    let c = &a.common;
+    let c = &a.filter;
     let fs = data.sample_rate;
     let (t0, t1) = (20.0, 22.0);
     let order = 12;
     let settings = c.settings(Mode::Online)?;
     let low = fs / c.factor as f64;
-    let p = Kind::RlsCorrelated.build(order, settings, c.form(), c.adaptation(low), None, low);
+    let p = Kind::RlsCorrelated.build(
+        order,
+        settings,
+        c.form(),
+        DetectArgs::default().adaptation(low),
+        None,
+        low,
+    );
     let mut m = Multirate::new(
         Box::new(p) as Box<dyn predictor::predict::Predictor>,
         fs,
@@ -341,9 +360,7 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
 }
 
 pub fn run(a: &FigureArgs, m: &clap::ArgMatches) -> Result<()> {
-    use crate::predict::{refuse_given, DETECT_OPTIONS};
-    refuse_given(m, &["beats"], "no figure runs previous-cycle")?;
-    refuse_given(m, &DETECT_OPTIONS, "no figure runs rls-adaptive")?;
+    use crate::predict::refuse_given;
     match a.figure {
         1 => refuse_given(
             m,
@@ -358,7 +375,7 @@ pub fn run(a: &FigureArgs, m: &clap::ArgMatches) -> Result<()> {
         }
         _ => {}
     }
-    let data = a.common.load()?;
+    let data = a.record.load()?;
     match a.figure {
         1 => figure1(a, &data),
         5 => figure5(a, &data),

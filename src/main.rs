@@ -156,7 +156,7 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
         }
         Cmd::Predict(a) => predict::run(&a, m)?,
         Cmd::Figure(a) => figures::run(&a, m)?,
-        Cmd::Adapt(a) => adapt::run(&a, m)?,
+        Cmd::Adapt(a) => adapt::run(&a)?,
         Cmd::Simulate(a) => simulate::run(&a)?,
         Cmd::Serve(a) => remote::serve(&a)?,
         Cmd::Proxy {

@@ -4,16 +4,13 @@ use anyhow::{bail, Context as _, Result};
 use predictor::eval::{evaluate, EvalSpec, Evaluation, Mode};
 use predictor::heart::HeartData;
 use predictor::multirate::MultirateSettings;
-use predictor::predict::Kind;
+use predictor::predict::{Adaptation, Kind};
 use predictor::rls::{Form, RlsSettings};
 use std::path::PathBuf;
 
-/// Options shared by `predict` and the figure commands.
+/// The RLS filter and the decimation: every predictor command takes these.
 #[derive(clap::Args, Debug, Clone)]
-pub struct PredictorArgs {
-    /// Heart-motion record, CSV t,x,y,z (s, mm), any constant rate
-    #[arg(long, default_value = "models/heart_default.csv")]
-    pub data: PathBuf,
+pub struct FilterArgs {
     /// RLS forgetting factor lambda, (0, 1]
     #[arg(long, default_value_t = 0.999)]
     pub lambda: f64,
@@ -29,59 +26,9 @@ pub struct PredictorArgs {
     /// RLS form: standard (covariance) or inverse-qr (square root, robust)
     #[arg(long, default_value = "standard", value_parser = ["standard", "inverse-qr"])]
     pub form: String,
-    /// rls-adaptive: trigger when the short-term one-step error power exceeds this
-    /// multiple of the long-term one
-    #[arg(long, default_value_t = predictor::predict::Adaptation::default().ratio)]
-    pub detect_ratio: f64,
-    /// rls-adaptive: time constants of the short and long error averages, s
-    #[arg(long, default_value_t = 1.0)]
-    pub detect_short: f64,
-    #[arg(long, default_value_t = 10.0)]
-    pub detect_long: f64,
-    /// rls-adaptive: forgetting factor while boosted, and for how long (s)
-    #[arg(long, default_value_t = predictor::predict::Adaptation::default().boost_lambda)]
-    pub boost_lambda: f64,
-    #[arg(long, default_value_t = 1.0)]
-    pub boost_s: f64,
-    /// Beat onsets (CSV whose first column is t in s, as `generate` writes beside its
-    /// record): synchronizes previous-cycle by beat marks instead of period estimation
-    #[arg(long)]
-    pub beats: Option<PathBuf>,
-    /// Seconds at the start left out of the statistics
-    #[arg(long, default_value_t = 5.0)]
-    pub warmup: f64,
-    /// Fit once over the whole record with lambda = 1, then predict it with frozen
-    /// weights (the paper's Figures 5 to 7), instead of adapting on line
-    #[arg(long)]
-    pub batch: bool,
 }
 
-/// Whether option `id` (a field name) was given on the command line.
-pub fn given(m: &clap::ArgMatches, id: &str) -> bool {
-    m.value_source(id) == Some(clap::parser::ValueSource::CommandLine)
-}
-
-/// Refuse the options of `ids` that were given: they would not act here (`why`).
-/// Every option either acts or is refused.
-pub fn refuse_given(m: &clap::ArgMatches, ids: &[&str], why: &str) -> Result<()> {
-    for id in ids {
-        if given(m, id) {
-            bail!("--{}: {why}", id.replace('_', "-"));
-        }
-    }
-    Ok(())
-}
-
-/// The options of change detection (they act on rls-adaptive only).
-pub const DETECT_OPTIONS: [&str; 5] = [
-    "detect_ratio",
-    "detect_short",
-    "detect_long",
-    "boost_lambda",
-    "boost_s",
-];
-
-impl PredictorArgs {
+impl FilterArgs {
     /// The RLS form of `--form`.
     pub fn form(&self) -> Form {
         if self.form == "inverse-qr" {
@@ -118,60 +65,78 @@ impl PredictorArgs {
             ..MultirateSettings::default()
         })
     }
+}
 
+/// Change detection with variable forgetting: acts on rls-adaptive.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DetectArgs {
+    /// rls-adaptive: trigger when the short-term error power of its forecast exceeds
+    /// this multiple of the long-term one
+    #[arg(long, default_value_t = Adaptation::default().ratio)]
+    pub detect_ratio: f64,
+    /// rls-adaptive: time constant of the short error average, s
+    #[arg(long, default_value_t = 1.0)]
+    pub detect_short: f64,
+    /// rls-adaptive: time constant of the long error average, s
+    #[arg(long, default_value_t = 10.0)]
+    pub detect_long: f64,
+    /// rls-adaptive: forgetting factor while boosted
+    #[arg(long, default_value_t = Adaptation::default().boost_lambda)]
+    pub boost_lambda: f64,
+    /// rls-adaptive: how long a boost lasts, s
+    #[arg(long, default_value_t = 1.0)]
+    pub boost_s: f64,
+}
+
+impl Default for DetectArgs {
+    fn default() -> Self {
+        let d = Adaptation::default();
+        DetectArgs {
+            detect_ratio: d.ratio,
+            detect_short: 1.0,
+            detect_long: 10.0,
+            boost_lambda: d.boost_lambda,
+            boost_s: 1.0,
+        }
+    }
+}
+
+impl DetectArgs {
     /// The change-detection settings at predictor rate `rate` (Hz).
-    pub fn adaptation(&self, rate: f64) -> predictor::predict::Adaptation {
-        predictor::predict::Adaptation {
+    pub fn adaptation(&self, rate: f64) -> Adaptation {
+        Adaptation {
             ratio: self.detect_ratio,
             short: (self.detect_short * rate).max(1.0),
             long: (self.detect_long * rate).max(2.0),
             boost_lambda: self.boost_lambda,
             boost: (self.boost_s * rate).round() as usize,
-            lead: predictor::predict::Adaptation::at_rate(rate).lead,
+            lead: Adaptation::at_rate(rate).lead,
         }
     }
+}
 
+/// The record a predictor is evaluated on, and how.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RecordArgs {
+    /// Heart-motion record, CSV t,x,y,z (s, mm), any constant rate
+    #[arg(long, default_value = "models/heart_default.csv")]
+    pub data: PathBuf,
+    /// Seconds at the start left out of the statistics
+    #[arg(long, default_value_t = 5.0)]
+    pub warmup: f64,
+    /// Fit once over the whole record with lambda = 1, then predict it with frozen
+    /// weights (the paper's Figures 5 to 7), instead of adapting on line
+    #[arg(long)]
+    pub batch: bool,
+}
+
+impl RecordArgs {
     pub fn mode(&self) -> Mode {
         if self.batch {
             Mode::Batch
         } else {
             Mode::Online
         }
-    }
-
-    /// The beat onsets of `--beats`, if given.
-    pub fn load_beats(&self) -> Result<Option<Vec<f64>>> {
-        let Some(path) = &self.beats else {
-            return Ok(None);
-        };
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let mut out = Vec::new();
-        for (i, line) in text.lines().enumerate() {
-            let field = line.split(',').next().unwrap_or("").trim();
-            if i == 0 && field == "t" {
-                continue;
-            }
-            if field.is_empty() {
-                continue;
-            }
-            let t: f64 = field.parse().map_err(|_| {
-                anyhow::anyhow!(
-                    "{}:{}: field t: cannot read {field:?} as a number",
-                    path.display(),
-                    i + 1
-                )
-            })?;
-            if out.last().is_some_and(|&l| t <= l) {
-                bail!(
-                    "{}:{}: field t: beat times must increase",
-                    path.display(),
-                    i + 1
-                );
-            }
-            out.push(t);
-        }
-        Ok(Some(out))
     }
 
     pub fn load(&self) -> Result<HeartData> {
@@ -186,42 +151,114 @@ impl PredictorArgs {
         }
         Ok(d)
     }
+}
 
-    /// Evaluate `kind` of `order` at decimation `factor` on `data`.
-    pub fn run(
-        &self,
-        data: &HeartData,
-        kind: Kind,
-        order: usize,
-        factor: usize,
-        leads: &[f64],
-        mode: Mode,
-    ) -> Result<Evaluation> {
-        let settings = self.settings(mode)?;
-        let spec = EvalSpec {
-            leads: leads.to_vec(),
-            warmup: self.warmup,
-            multirate: self.multirate(factor)?,
-            mode,
-        };
-        let form = self.form();
-        let beats = self.load_beats()?;
-        let t0 = data.t[0];
-        Ok(evaluate(
-            data,
-            &|rate| {
-                let b = beats.as_deref().map(|b| (b, t0));
-                Box::new(kind.build(order, settings, form, self.adaptation(rate), b, rate))
-            },
-            &spec,
-        ))
+/// One predictor evaluation: `kind` of `order` at decimation `factor` on `data`, scored
+/// at `leads` (s) after the record's warm-up.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_kind(
+    filter: &FilterArgs,
+    detect: &DetectArgs,
+    record: &RecordArgs,
+    beats: Option<&[f64]>,
+    data: &HeartData,
+    kind: Kind,
+    order: usize,
+    factor: usize,
+    leads: &[f64],
+    mode: Mode,
+) -> Result<Evaluation> {
+    let settings = filter.settings(mode)?;
+    let spec = EvalSpec {
+        leads: leads.to_vec(),
+        warmup: record.warmup,
+        multirate: filter.multirate(factor)?,
+        mode,
+    };
+    let form = filter.form();
+    let t0 = data.t[0];
+    Ok(evaluate(
+        data,
+        &|rate| {
+            let b = beats.map(|b| (b, t0));
+            Box::new(kind.build(order, settings, form, detect.adaptation(rate), b, rate))
+        },
+        &spec,
+    ))
+}
+
+/// Whether option `id` (a field name) was given on the command line.
+pub fn given(m: &clap::ArgMatches, id: &str) -> bool {
+    m.value_source(id) == Some(clap::parser::ValueSource::CommandLine)
+}
+
+/// Refuse the options of `ids` that were given: they would not act here (`why`).
+/// Every option either acts or is refused.
+pub fn refuse_given(m: &clap::ArgMatches, ids: &[&str], why: &str) -> Result<()> {
+    for id in ids {
+        if given(m, id) {
+            bail!("--{}: {why}", id.replace('_', "-"));
+        }
     }
+    Ok(())
+}
+
+/// The options of change detection (they act on rls-adaptive only).
+pub const DETECT_OPTIONS: [&str; 5] = [
+    "detect_ratio",
+    "detect_short",
+    "detect_long",
+    "boost_lambda",
+    "boost_s",
+];
+
+/// The beat onsets of `--beats`, if given.
+pub fn load_beats(beats: Option<&std::path::Path>) -> Result<Option<Vec<f64>>> {
+    let Some(path) = beats else {
+        return Ok(None);
+    };
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let field = line.split(',').next().unwrap_or("").trim();
+        if i == 0 && field == "t" {
+            continue;
+        }
+        if field.is_empty() {
+            continue;
+        }
+        let t: f64 = field.parse().map_err(|_| {
+            anyhow::anyhow!(
+                "{}:{}: field t: cannot read {field:?} as a number",
+                path.display(),
+                i + 1
+            )
+        })?;
+        if out.last().is_some_and(|&l| t <= l) {
+            bail!(
+                "{}:{}: field t: beat times must increase",
+                path.display(),
+                i + 1
+            );
+        }
+        out.push(t);
+    }
+    Ok(Some(out))
 }
 
 #[derive(clap::Args, Debug)]
 pub struct PredictArgs {
     #[command(flatten)]
-    pub common: PredictorArgs,
+    pub filter: FilterArgs,
+    #[command(flatten)]
+    pub detect: DetectArgs,
+    #[command(flatten)]
+    pub record: RecordArgs,
+    /// Beat onsets (CSV whose first column is t in s, as `generate` writes beside its
+    /// record): synchronizes previous-cycle by beat marks instead of period estimation
+    #[arg(long)]
+    pub beats: Option<PathBuf>,
     /// Predictors, comma separated: rls-correlated, rls-adaptive, rls-independent, fourier-ekf, nlms,
     /// previous-cycle, last-value
     #[arg(
@@ -241,7 +278,7 @@ pub struct PredictArgs {
 }
 
 pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
-    let c = &a.common;
+    let (f, r) = (&a.filter, &a.record);
     if !(1..=200).contains(&a.order) {
         bail!("--order {}: must be in [1, 200]", a.order);
     }
@@ -269,13 +306,28 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
             "change detection acts on rls-adaptive only, not in --predictor",
         )?;
     }
-    let data = c.load()?;
-    let low = data.sample_rate / c.factor as f64;
+    let data = r.load()?;
+    let beats = load_beats(a.beats.as_deref())?;
+    let low = data.sample_rate / f.factor as f64;
     let leads: Vec<f64> = (1..=a.horizon).map(|k| k as f64 / low).collect();
-    let mode = c.mode();
+    let mode = r.mode();
     let mut results = Vec::new();
     for k in &kinds {
-        results.push((k, c.run(&data, *k, a.order, c.factor, &leads, mode)?));
+        results.push((
+            k,
+            evaluate_kind(
+                f,
+                &a.detect,
+                r,
+                beats.as_deref(),
+                &data,
+                *k,
+                a.order,
+                f.factor,
+                &leads,
+                mode,
+            )?,
+        ));
     }
     if a.json {
         let preds: Vec<serde_json::Value> = results
@@ -292,13 +344,13 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
             })
             .collect();
         let out = serde_json::json!({
-            "data": c.data.display().to_string(),
+            "data": r.data.display().to_string(),
             "sample_rate_hz": data.sample_rate,
-            "factor": c.factor,
+            "factor": f.factor,
             "predictor_rate_hz": low,
             "mode": mode.name(),
-            "lambda": c.settings(mode)?.lambda,
-            "warmup_s": c.warmup,
+            "lambda": f.settings(mode)?.lambda,
+            "warmup_s": r.warmup,
             "predictors": preds,
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
@@ -306,10 +358,10 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
     }
     println!(
         "{}: {:.0} Hz, predictors at {:.1} Hz (D = {}), {} weights, order {}; error norm, mm (RMS / mean)",
-        c.data.display(),
+        r.data.display(),
         data.sample_rate,
         low,
-        c.factor,
+        f.factor,
         mode.name(),
         a.order
     );
