@@ -1,0 +1,100 @@
+"""What the command line promises (issue 9): nothing overwrites the default record
+unasked, every option acts or is refused, the README's command table is the CLI's
+own, and the small reports say what they should."""
+
+import hashlib
+import json
+import re
+import subprocess
+
+import pytest
+
+from conftest import ARMC, FMU_DIR, ROOT
+
+COMMANDS = ["bundle", "generate", "predict", "adapt", "figure", "describe", "simulate",
+            "serve", "proxy", "latency", "plant-sim"]
+
+
+def armc(*args, check=True, cwd=None):
+    return subprocess.run([str(ARMC), *map(str, args)], capture_output=True, text=True,
+                          check=check, cwd=cwd)
+
+
+def test_generate_never_overwrites_unless_forced(tmp_path):
+    default = ROOT / "models" / "heart_default.csv"
+    before = hashlib.sha256(default.read_bytes()).hexdigest()
+    r = armc("generate", "--out", default, "--seed", 2, "--duration", 2, check=False)
+    assert r.returncode != 0 and "not overwritten without --force" in r.stderr
+    assert hashlib.sha256(default.read_bytes()).hexdigest() == before
+    # Without --out it writes out/heart.csv where it runs, once.
+    armc("generate", "--duration", 2, cwd=tmp_path)
+    assert (tmp_path / "out" / "heart.csv").exists()
+    assert armc("generate", "--duration", 2, cwd=tmp_path, check=False).returncode != 0
+    armc("generate", "--duration", 3, "--force", cwd=tmp_path)
+    assert len((tmp_path / "out" / "heart.csv").read_text().splitlines()) == 6002
+
+
+@pytest.mark.parametrize("args, says", [
+    (["adapt", "--data", "x.csv"], "unexpected argument '--data'"),
+    (["adapt", "--beats", "x.csv"], "unexpected argument '--beats'"),
+    (["figure", "5", "--detect-ratio", "2"], "unexpected argument '--detect-ratio'"),
+    (["figure", "5", "--order", "10"], "unexpected argument '--order'"),
+    (["figure", "5", "--batch"], "--batch: Figure 5 shows both fits"),
+    (["figure", "7", "--factor", "3"], "--factor: Figure 7 sweeps the factor"),
+    (["figure", "1", "--lead-ms", "10"], "--lead-ms: Figure 1"),
+    (["predict", "--predictor", "rls-correlated", "--beats", "x.csv"],
+     "--beats: beat marks act on previous-cycle only"),
+    (["predict", "--predictor", "nlms", "--detect-short", "2"],
+     "--detect-short: change detection acts on rls-adaptive only"),
+])
+def test_an_option_that_would_not_act_is_refused(args, says):
+    r = armc(*args, check=False)
+    assert r.returncode != 0 and says in r.stderr, r.stderr
+
+
+def help_options(cmd):
+    text = armc(cmd, "--help").stdout
+    return set(re.findall(r"^\s+(?:-\w, )?(--[a-z0-9-]+)", text, re.M)) - {"--help"}
+
+
+def readme_rows():
+    rows = {}
+    for line in (ROOT / "README.md").read_text().splitlines():
+        m = re.match(r"\| `([a-z-]+)( [^`]*)?` \|", line)
+        if m and m.group(1) in COMMANDS:
+            rows[m.group(1)] = set(re.findall(r"--[a-z0-9-]+", m.group(2) or ""))
+    return rows
+
+
+def test_the_readme_command_table_is_the_cli():
+    rows = readme_rows()
+    assert set(rows) == set(COMMANDS), set(COMMANDS) ^ set(rows)
+    for cmd in COMMANDS:
+        assert rows[cmd] == help_options(cmd), (cmd, rows[cmd] ^ help_options(cmd))
+
+
+def test_describe_knows_every_project_fmu_and_any_fmu_file():
+    listing = armc("describe").stdout
+    for fmu in ("phantom_plant", "armc_controller", "armc_heart", "armc_controller_proxy"):
+        assert fmu in listing
+    xml = armc("describe", "armc_controller").stdout
+    assert 'modelIdentifier="armc_controller"' in xml
+    md = armc("describe", FMU_DIR / "armc_heart.fmu", "--markdown").stdout
+    assert md.startswith("| name |") and "`poi[1]`" in md
+    r = armc("describe", "no_such_model", check=False)
+    assert r.returncode != 0 and "known: phantom_plant" in r.stderr
+
+
+def test_sweep_tables_go_to_stdout_and_a_bad_param_names_its_range(tmp_path):
+    r = armc("simulate", "--duration", 5, "--reference", "exact", "--sweep-param",
+             "mpc_steps=10,20", "--out", tmp_path)
+    assert "against mpc_steps" in r.stdout
+    r = armc("simulate", "--duration", 5, "--reference", "exact", "--param", "effort=-1",
+             "--out", tmp_path, check=False)
+    assert r.returncode != 0 and "outside the controller's range [0, 1]" in r.stderr, r.stderr
+
+
+def test_plant_sim_json_reports_both_runs_alike():
+    out = json.loads(armc("plant-sim", "--duration", 1, "--json").stdout)
+    assert set(out["fmu"]) == set(out["library"]) and "max_torque_nm" in out["library"]
+    assert out["identical"] is True
