@@ -1,5 +1,5 @@
 //! One MPC solve (20 steps of 2.5 ms, three axes): the unconstrained fast path and a
-//! solve with active torque limits (Clarabel), at a PHANToM configuration.
+//! solve with active torque limits (the exact active-set projection), at a PHANToM configuration.
 //!
 //!     cargo bench -p predictor-fmu --bench mpc
 
@@ -26,7 +26,7 @@ fn solves(c: &mut Criterion) {
             &near,
             MpcStatus::Unconstrained,
         ),
-        ("constrained (Clarabel)", &far, MpcStatus::Constrained),
+        ("constrained (closed-form projection)", &far, MpcStatus::Constrained),
     ] {
         let mut mpc = Mpc::new(s).unwrap();
         assert_eq!(mpc.solve(&p, &v, r, &map).status, expect, "{name}");
