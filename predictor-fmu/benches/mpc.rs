@@ -26,7 +26,11 @@ fn solves(c: &mut Criterion) {
             &near,
             MpcStatus::Unconstrained,
         ),
-        ("constrained (closed-form projection)", &far, MpcStatus::Constrained),
+        (
+            "constrained (closed-form projection)",
+            &far,
+            MpcStatus::Constrained,
+        ),
     ] {
         let mut mpc = Mpc::new(s).unwrap();
         assert_eq!(mpc.solve(&p, &v, r, &map).status, expect, "{name}");

@@ -312,3 +312,61 @@ impl Controller {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn controller(reference: &str, tau_max: f64) -> Controller {
+        let mut s = ControllerSettings {
+            reference: reference.into(),
+            base: [1.0, -2.0, 3.0],
+            ..ControllerSettings::default()
+        };
+        s.mpc.tau_max = [tau_max; 3];
+        Controller::new(s, 2000.0).unwrap()
+    }
+
+    #[test]
+    fn before_any_measurement_the_reference_holds_the_tip() {
+        // A record that starts with a dropout: nothing measured yet, so the arm must
+        // hold where it is, not go to the data frame's origin.
+        for reference in ["rls-correlated", "none"] {
+            let mut c = controller(reference, 0.32);
+            let q = [0.2, 0.3, 0.1];
+            for k in 0..40 {
+                c.step(k as f64 * 5e-4, [f64::NAN, 1.0, 2.0], q, [0.0; 3])
+                    .unwrap();
+                let held: Vec<f64> = (0..3).map(|a| c.tip[a] + c.settings.base[a]).collect();
+                for a in 0..3 {
+                    assert!(
+                        (c.poi_pred[a] - held[a]).abs() < 1e-12,
+                        "{reference}: {:?}",
+                        c.poi_pred
+                    );
+                }
+            }
+            // Once measured, the measurement is what it holds through the next dropout.
+            c.step(0.02, [4.0, 5.0, 6.0], q, [0.0; 3]).unwrap();
+            c.step(0.0205, [f64::NAN; 3], q, [0.0; 3]).unwrap();
+            if reference == "none" {
+                assert_eq!(c.poi_pred, [4.0, 5.0, 6.0]);
+            }
+        }
+    }
+
+    #[test]
+    fn at_a_singular_pose_the_hold_stays_within_the_torque_limits() {
+        // q2 - q3 = pi/2: the parallelogram's singularity, no torque map.
+        let mut c = controller("none", 0.01);
+        let q = [0.0, 1.0, 1.0 - std::f64::consts::FRAC_PI_2];
+        c.step(0.0, [0.0; 3], q, [0.0; 3]).unwrap();
+        assert_eq!(c.status, 3);
+        let g = plant::dynamics::gravity(&c.nominal.inertial, c.nominal.gravity, &Vector3::from(q));
+        assert!(g.amax() > 0.01, "gravity here must exceed the limit: {g}");
+        for j in 0..3 {
+            assert!(c.tau[j].abs() <= 0.01, "tau = {:?}", c.tau);
+            assert!(c.plan.iter().all(|p| p[j].abs() <= 0.01));
+        }
+    }
+}
