@@ -337,13 +337,9 @@ mod tests {
             for k in 0..40 {
                 c.step(k as f64 * 5e-4, [f64::NAN, 1.0, 2.0], q, [0.0; 3])
                     .unwrap();
-                let held: Vec<f64> = (0..3).map(|a| c.tip[a] + c.settings.base[a]).collect();
-                for a in 0..3 {
-                    assert!(
-                        (c.poi_pred[a] - held[a]).abs() < 1e-12,
-                        "{reference}: {:?}",
-                        c.poi_pred
-                    );
+                for (a, p) in c.poi_pred.iter().enumerate() {
+                    let held = c.tip[a] + c.settings.base[a];
+                    assert!((p - held).abs() < 1e-12, "{reference}: {:?}", c.poi_pred);
                 }
             }
             // Once measured, the measurement is what it holds through the next dropout.
