@@ -1,7 +1,11 @@
 //! Heart-motion records: `t,x,y,z` CSV files (s and mm) at any constant sample rate,
-//! and the generator of the default data set.
+//! with any further named channels (auxiliary points, ECG, respiration), the
+//! band-limited resampling that brings them to the loop's rate ([`resample`]), what
+//! happens past a record's end ([`end`]), and the generator of the default data set.
 
+pub mod end;
 pub mod generate;
+pub mod resample;
 
 use std::collections::HashMap;
 use std::fmt;
@@ -22,6 +26,12 @@ pub struct HeartData {
     pub p: Vec<[f64; 3]>,
     /// Sample rate, Hz, from `t`.
     pub sample_rate: f64,
+    /// The names of the further channels after `t,x,y,z`, in file order (auxiliary
+    /// points such as `a1_x`, `ecg`, `resp`, ...), in their own units.
+    pub channel_names: Vec<String>,
+    /// Their values, row-major: sample i is `channels[i * n .. (i + 1) * n]` for n
+    /// channels; NaN where one is missing.
+    pub channels: Vec<f64>,
 }
 
 /// Why a record could not be read: file, line and field where that applies.
@@ -49,6 +59,19 @@ impl fmt::Display for DataError {
 impl std::error::Error for DataError {}
 
 const FIELDS: [&str; 4] = ["t", "x", "y", "z"];
+
+/// Further channel names: non-empty, unique, and none of t, x, y, z again.
+fn check_channel_names(names: &[String]) -> Result<(), String> {
+    for (i, n) in names.iter().enumerate() {
+        if n.is_empty() {
+            return Err(format!("channel {} after t,x,y,z has no name", i + 1));
+        }
+        if FIELDS.contains(&n.as_str()) || names[..i].contains(n) {
+            return Err(format!("channel name {n:?} appears twice"));
+        }
+    }
+    Ok(())
+}
 
 /// File name of the default record (`models/heart_default.csv`), as the FMUs ship it
 /// in their `resources/`.
@@ -92,7 +115,37 @@ impl HeartData {
             t,
             p,
             sample_rate: 1.0 / dt,
+            channel_names: Vec::new(),
+            channels: Vec::new(),
         })
+    }
+
+    /// The same record with further named channels (`values` row-major, one row per
+    /// sample).
+    pub fn with_channels(mut self, names: Vec<String>, values: Vec<f64>) -> Result<Self, String> {
+        if values.len() != names.len() * self.len() {
+            return Err(format!(
+                "{} channel values for {} channels of {} samples",
+                values.len(),
+                names.len(),
+                self.len()
+            ));
+        }
+        check_channel_names(&names)?;
+        self.channel_names = names;
+        self.channels = values;
+        Ok(self)
+    }
+
+    /// How many further channels the record has.
+    pub fn channel_count(&self) -> usize {
+        self.channel_names.len()
+    }
+
+    /// The further channels of sample `i`.
+    pub fn channels_of(&self, i: usize) -> &[f64] {
+        let n = self.channel_count();
+        &self.channels[i * n..(i + 1) * n]
     }
 
     pub fn len(&self) -> usize {
@@ -190,27 +243,60 @@ impl HeartData {
             .map_err(|e| err(Some(1), None, format!("cannot read the header: {e}")))?
             .clone();
         let names: Vec<&str> = header.iter().collect();
-        if names != FIELDS {
+        if names.len() < 4 || names[..4] != FIELDS {
             return Err(err(
                 Some(1),
                 None,
-                format!("the header must be t,x,y,z, found {}", names.join(",")),
+                format!(
+                    "the header must start t,x,y,z (further named channels may follow), found {}",
+                    names.join(",")
+                ),
             ));
         }
+        let extra: Vec<String> = names[4..].iter().map(|s| s.to_string()).collect();
+        check_channel_names(&extra).map_err(|m| err(Some(1), None, m))?;
+        let width = names.len();
         let mut t = Vec::new();
         let mut p = Vec::new();
+        let mut channels = Vec::new();
         for rec in rdr.records() {
             let rec = rec.map_err(|e| {
                 let line = e.position().map(|p| p.line());
                 err(line, None, format!("{e}"))
             })?;
             let line = rec.position().map(|p| p.line());
-            if rec.len() != 4 {
+            if rec.len() != width {
                 return Err(err(
                     line,
                     None,
-                    format!("expected 4 fields (t,x,y,z), found {}", rec.len()),
+                    format!(
+                        "expected {width} fields ({}), found {}",
+                        names.join(","),
+                        rec.len()
+                    ),
                 ));
+            }
+            for (k, name) in extra.iter().enumerate() {
+                let s = &rec[4 + k];
+                channels.push(if s.is_empty() || s.eq_ignore_ascii_case("nan") {
+                    f64::NAN
+                } else {
+                    let x: f64 = s.parse().map_err(|_| DataError {
+                        file: path.to_path_buf(),
+                        line,
+                        field: None,
+                        message: format!("field {name}: cannot read {s:?} as a number"),
+                    })?;
+                    if !x.is_finite() {
+                        return Err(DataError {
+                            file: path.to_path_buf(),
+                            line,
+                            field: None,
+                            message: format!("field {name}: {s:?} is not finite"),
+                        });
+                    }
+                    x
+                });
             }
             let mut v = [0.0; 4];
             for (i, field) in FIELDS.iter().enumerate() {
@@ -246,21 +332,32 @@ impl HeartData {
                 "grew past the size limit while read".into(),
             ));
         }
-        HeartData::new(t, p).map_err(|m| err(None, Some("t"), m))
+        HeartData::new(t, p)
+            .and_then(|d| d.with_channels(extra, channels))
+            .map_err(|m| err(None, Some("t"), m))
     }
 
-    /// Write as `t,x,y,z` CSV (dropouts as `nan`).
+    /// Write as `t,x,y,z[,channels]` CSV (dropouts as `nan`).
     pub fn write_csv(&self, w: &mut dyn Write) -> std::io::Result<()> {
-        writeln!(w, "t,x,y,z")?;
-        for (t, p) in self.t.iter().zip(&self.p) {
-            let f = |v: f64| {
-                if v.is_nan() {
-                    "nan".to_string()
-                } else {
-                    format!("{v:.5}")
-                }
-            };
-            writeln!(w, "{t:.6},{},{},{}", f(p[0]), f(p[1]), f(p[2]))?;
+        let mut header = String::from("t,x,y,z");
+        for n in &self.channel_names {
+            header.push(',');
+            header.push_str(n);
+        }
+        writeln!(w, "{header}")?;
+        let f = |v: f64| {
+            if v.is_nan() {
+                "nan".to_string()
+            } else {
+                format!("{v:.5}")
+            }
+        };
+        for (i, (t, p)) in self.t.iter().zip(&self.p).enumerate() {
+            write!(w, "{t:.6},{},{},{}", f(p[0]), f(p[1]), f(p[2]))?;
+            for v in self.channels_of(i) {
+                write!(w, ",{}", f(*v))?;
+            }
+            writeln!(w)?;
         }
         Ok(())
     }
@@ -323,6 +420,47 @@ mod tests {
         }
         let e = HeartData::read_csv(Path::new("/no/such/file.csv")).unwrap_err();
         assert!(e.to_string().contains("cannot open"));
+    }
+
+    #[test]
+    fn further_named_channels_are_read_and_written() {
+        let p = write(
+            "ch.csv",
+            "t,x,y,z,a1_x,ecg\n0,1,2,3,4,0.5\n0.04,1,2,3,,0.7\n0.08,1,2,3,4.5,nan\n",
+        );
+        let d = HeartData::read_csv(&p).unwrap();
+        assert_eq!(d.channel_names, vec!["a1_x", "ecg"]);
+        assert_eq!(d.channels_of(0), &[4.0, 0.5]);
+        assert!(d.channels_of(1)[0].is_nan() && d.channels_of(2)[1].is_nan());
+        let mut buf = Vec::new();
+        d.write_csv(&mut buf).unwrap();
+        let again =
+            HeartData::read_csv(&write("ch2.csv", std::str::from_utf8(&buf).unwrap())).unwrap();
+        assert_eq!(again.channel_names, d.channel_names);
+        assert_eq!(again.channels_of(2)[0], 4.5);
+        for (text, what) in [
+            ("t,x,y,z,x\n0,1,2,3,4\n0.1,1,2,3,4\n", "appears twice"),
+            ("t,x,y,z,ecg\n0,1,2,3,4\n0.1,1,2,3\n", "expected 5 fields"),
+            (
+                "t,x,y,z,ecg\n0,1,2,3,4\n0.1,1,2,3,oops\n",
+                "field ecg: cannot read",
+            ),
+        ] {
+            let e = HeartData::read_csv(&write("bad.csv", text))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(what), "{e}");
+        }
+    }
+
+    #[test]
+    fn the_phantom_record_reads_with_its_auxiliary_points() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/phantom_25hz.csv");
+        let d = HeartData::read_csv(&path).unwrap();
+        assert_eq!(d.len(), 750);
+        assert!((d.sample_rate - 25.0).abs() < 1e-9);
+        assert_eq!(d.channel_count(), 9);
+        assert_eq!(d.channel_names[0], "a1_x");
     }
 
     #[test]
