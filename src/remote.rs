@@ -5,7 +5,6 @@ use crate::simulate::{run_loop_with, LoopOptions, LoopResult};
 use anyhow::{anyhow, bail, Context as _, Result};
 use bridge::server::{self, ServerOptions};
 use bridge::session::{Mode, SessionOptions};
-use predictor::heart::HeartData;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
@@ -239,10 +238,7 @@ const COUNTERS: [&str; 6] = [
 ];
 
 pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
-    let data = HeartData::read_csv(&a.data)?;
-    if (data.sample_rate - 2000.0).abs() > 1e-6 {
-        bail!("{}: the closed loop runs at 2 kHz", a.data.display());
-    }
+    let data = crate::simulate::loop_record(&a.data)?.data;
     let plant = crate::fmus::project_fmu("phantom_plant")?;
     let ctrl = crate::fmus::project_fmu("armc_controller")?;
     let proxy = crate::fmus::project_fmu("armc_controller_proxy")?;

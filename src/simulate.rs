@@ -11,6 +11,7 @@ use anyhow::{anyhow, bail, Context as _, Result};
 use fmi::fmi2::import::Fmi2Import;
 use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
 use fmi::traits::FmiImport;
+use predictor::heart::end::{AtEnd, DEFAULT_CROSSFADE};
 use predictor::heart::HeartData;
 use std::ffi::CString;
 use std::path::{Path, PathBuf};
@@ -18,9 +19,14 @@ use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
 pub struct SimulateArgs {
-    /// Heart-motion record driving the loop (t,x,y,z, mm); its rate must be 2 kHz
+    /// Heart-motion record driving the loop (t,x,y,z, mm, further channels allowed) at
+    /// any constant rate: brought to the loop's 2 kHz by Lanczos interpolation
     #[arg(long, default_value = "models/heart_default.csv")]
     pub data: PathBuf,
+    /// Past the record's end (a --duration longer than the record): stop there, hold
+    /// the last sample, or loop the record (crossfaded)
+    #[arg(long, default_value = "stop", value_parser = ["stop", "hold", "loop"])]
+    pub at_end: String,
     /// Reference sources, comma separated: exact, none, and the predictors of `predict`
     #[arg(
         long,
@@ -76,6 +82,8 @@ pub struct LoopOptions {
     pub realtime: bool,
     /// Controller variables (Real or Integer, by name) to read after the last step.
     pub report: Vec<String>,
+    /// Past the record's end: stop the run there (the default), hold or loop.
+    pub at_end: Option<AtEnd>,
 }
 
 /// Refuse `--param NAME=VALUE` outside the range the controller's model description
@@ -229,6 +237,11 @@ pub fn run_loop_with(
     opt: LoopOptions,
 ) -> Result<LoopResult> {
     let h = 1.0 / data.sample_rate;
+    let end = opt.at_end.unwrap_or(AtEnd::Stop);
+    let poi_at = |k: usize| {
+        data.at_extended(k as f64 * h, end, DEFAULT_CROSSFADE)
+            .unwrap_or([f64::NAN; 3])
+    };
     let mut plant = load(plant_fmu, "plant")?;
     let mut ctrl = load(ctrl_fmu, "controller")?;
     let names = |base: &str| [1, 2, 3].map(|i| format!("{base}[{i}]"));
@@ -271,6 +284,9 @@ pub fn run_loop_with(
     ctrl.inst
         .set_real(&[vr(cmd, "step")?], &[h])
         .map_err(e("controller step"))?;
+    ctrl.inst
+        .set_integer(&[vr(cmd, "at_end")?], &[end.code()])
+        .map_err(e("controller at_end"))?;
     if let Some(f) = opt.factor {
         ctrl.inst
             .set_integer(&[vr(cmd, "factor")?], &[f])
@@ -288,7 +304,10 @@ pub fn run_loop_with(
     for (inst, what) in [(&mut plant.inst, "plant"), (&mut ctrl.inst, "controller")] {
         Common::exit_initialization_mode(inst).map_err(e(what))?;
     }
-    let steps = ((duration / h).round() as usize).min(data.len() - 1);
+    let steps = match end {
+        AtEnd::Stop => ((duration / h).round() as usize).min(data.len() - 1),
+        AtEnd::Hold | AtEnd::Loop => (duration / h).round() as usize,
+    };
     let (mut sq, mut max, mut count, mut constrained) = (0.0, 0.0f64, 0usize, 0usize);
     let (mut q, mut qd, mut tip, mut tau) = ([0.0; 3], [0.0; 3], [0.0; 3], [0.0; 3]);
     let mut status = [0];
@@ -306,7 +325,7 @@ pub fn run_loop_with(
         plant.inst.get_real(&p_q, &mut q).map_err(e("plant q"))?;
         plant.inst.get_real(&p_qd, &mut qd).map_err(e("plant qd"))?;
         ctrl.inst
-            .set_real(&c_poi, &data.p[k])
+            .set_real(&c_poi, &poi_at(k))
             .map_err(e("controller poi"))?;
         ctrl.inst.set_real(&c_q, &q).map_err(e("controller q"))?;
         ctrl.inst.set_real(&c_qd, &qd).map_err(e("controller qd"))?;
@@ -325,7 +344,7 @@ pub fn run_loop_with(
             .inst
             .get_real(&p_ee, &mut tip)
             .map_err(e("plant p_ee"))?;
-        let target = data.p[k + 1];
+        let target = poi_at(k + 1);
         if t + h >= warmup && target[0].is_finite() {
             let err: f64 = (0..3).map(|a| (tip[a] - target[a]).powi(2)).sum();
             sq += err;
@@ -388,24 +407,14 @@ fn parse_params(items: &[String]) -> Result<Vec<(String, String)>> {
 
 /// One record the loop runs on: the data and the file the controller's exact
 /// reference reads.
-struct Record {
-    data: HeartData,
-    path: PathBuf,
+pub(crate) struct Record {
+    pub data: std::sync::Arc<HeartData>,
+    pub path: PathBuf,
 }
 
 fn records(a: &SimulateArgs) -> Result<Vec<Record>> {
-    let check = |data: HeartData, path: PathBuf| -> Result<Record> {
-        if (data.sample_rate - 2000.0).abs() > 1e-6 {
-            bail!(
-                "{}: the closed loop runs at 2 kHz; this record is at {} Hz",
-                path.display(),
-                data.sample_rate
-            );
-        }
-        Ok(Record { data, path })
-    };
     let Some(n) = a.seeds else {
-        return Ok(vec![check(HeartData::read_csv(&a.data)?, a.data.clone())?]);
+        return Ok(vec![loop_record(&a.data)?]);
     };
     if !(2..=100).contains(&n) {
         bail!("--seeds {n}: must be in [2, 100]");
@@ -426,9 +435,35 @@ fn records(a: &SimulateArgs) -> Result<Vec<Record>> {
             );
             g.data.write_csv(&mut f)?;
             drop(f);
-            check(g.data, path)
+            Ok(Record {
+                data: std::sync::Arc::new(g.data),
+                path,
+            })
         })
         .collect()
+}
+
+/// The loop's rate, Hz.
+pub const LOOP_RATE: f64 = 2000.0;
+
+/// A record at any constant rate as the 2 kHz loop plays it: brought to 2 kHz by the
+/// Lanczos interpolation of `predictor::heart::resample` (the controller's exact
+/// reference reads the same file the same way). Says so when it resamples.
+pub(crate) fn loop_record(path: &Path) -> Result<Record> {
+    let data = HeartData::shared_at_rate(path, LOOP_RATE)?;
+    let original = HeartData::shared(path)?;
+    if (original.sample_rate - LOOP_RATE).abs() > 1e-6 {
+        eprintln!(
+            "{}: {} Hz, brought to the loop's 2 kHz by Lanczos interpolation (a = {})",
+            path.display(),
+            original.sample_rate,
+            predictor::heart::resample::LANCZOS_A
+        );
+    }
+    Ok(Record {
+        data,
+        path: path.to_path_buf(),
+    })
 }
 
 /// Table I as the paper reports it: a closing mark at its simulated exact-reference
@@ -454,6 +489,19 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     let plant = crate::fmus::project_fmu("phantom_plant")?;
     let ctrl = crate::fmus::project_fmu("armc_controller")?;
     let duration = a.duration.unwrap_or(recs[0].data.duration());
+    let at_end = AtEnd::parse(&a.at_end).map_err(anyhow::Error::msg)?;
+    if duration > recs[0].data.duration() + 1e-9 {
+        eprintln!(
+            "--duration {duration} s is longer than the record ({:.3} s): --at-end {} {}",
+            recs[0].data.duration(),
+            at_end.name(),
+            match at_end {
+                AtEnd::Stop => "ends each run at the record's end",
+                AtEnd::Hold => "holds its last sample",
+                AtEnd::Loop => "plays it again, crossfaded",
+            }
+        );
+    }
     let params = parse_params(&a.params)?;
     let refs: Vec<&str> = a.reference.split(',').map(str::trim).collect();
     for r in &refs {
@@ -467,6 +515,7 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         for rec in &recs {
             let opt = LoopOptions {
                 params: params.clone(),
+                at_end: Some(at_end),
                 ..LoopOptions::default()
             };
             per.push(run_loop_with(

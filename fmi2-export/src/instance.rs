@@ -7,7 +7,6 @@ use crate::model::{Context, Model, StepOutcome};
 use crate::state::{Call, State};
 use crate::variable::{Access, BaseType, Causality, Variable};
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 use std::ffi::CString;
 
 /// The error of an FMI call: the message is logged and fmi2Error returned.
@@ -42,7 +41,7 @@ pub struct Instance<M: Model> {
     stop_time: Option<f64>,
     terminated: bool,
     dirty: bool,
-    index: HashMap<(BaseType, u32), usize>,
+    index: VrIndex,
     /// Positions in the table of the Real outputs, checked after every step.
     real_outputs: Vec<usize>,
     guid: String,
@@ -53,11 +52,7 @@ pub struct Instance<M: Model> {
 impl<M: Model> Instance<M> {
     /// Create the model and apply the start values of the table.
     pub fn new(ctx: Context, log: Logger, guid: String) -> CallResult<Self> {
-        let index = M::variables()
-            .iter()
-            .enumerate()
-            .map(|(i, v)| ((v.base_type(), v.vr), i))
-            .collect();
+        let index = VrIndex::new(M::variables().iter().map(|v| (v.base_type(), v.vr)));
         let real_outputs = M::variables()
             .iter()
             .enumerate()
@@ -180,8 +175,8 @@ impl<M: Model> Instance<M> {
     }
 
     fn lookup(&self, ty: BaseType, vr: u32, fname: &str) -> CallResult<&'static Variable<M>> {
-        match self.index.get(&(ty, vr)) {
-            Some(&i) => Ok(&M::variables()[i]),
+        match self.index.get(ty, vr) {
+            Some(i) => Ok(&M::variables()[i]),
             None => Err(format!(
                 "{fname}: no {} variable has value reference {vr}",
                 ty.as_str()
@@ -244,18 +239,17 @@ impl<M: Model> Instance<M> {
     }
 
     /// fmi2SetReal, fmi2SetInteger, fmi2SetBoolean: every value is checked first, and
-    /// none is applied if one is refused.
+    /// none is applied if one is refused (two passes, so nothing is allocated).
     pub fn set<T: Scalar>(&mut self, vrs: &[u32], values: &[T]) -> CallResult {
         self.check(T::CALL, T::SET)?;
-        let mut setters = Vec::with_capacity(vrs.len());
         for (vr, &x) in vrs.iter().zip(values) {
             let v = self.lookup(T::TYPE, *vr, T::SET)?;
             self.settable_now(v, T::SET)?;
             T::validate(&v.access, x).map_err(|why| format!("{}: {} = {why}", T::SET, v.name))?;
-            let set = T::setter(&v.access).expect("settable variables have a setter");
-            setters.push((set, x));
         }
-        for (set, x) in setters {
+        for (vr, &x) in vrs.iter().zip(values) {
+            let v = self.lookup(T::TYPE, *vr, T::SET)?;
+            let set = T::setter(&v.access).expect("settable variables have a setter");
             set(&mut self.model, x);
         }
         self.dirty = true;
@@ -477,16 +471,19 @@ pub trait Scalar: Copy + 'static {
     fn validate<M>(a: &Access<M>, x: Self) -> Result<(), String>;
 }
 
+/// Refuse `x` outside [min, max]; the message (with `unit`) is made only then, so a
+/// valid set formats and allocates nothing.
 fn out_of_range<T: PartialOrd + std::fmt::Display>(
     x: T,
     min: Option<T>,
     max: Option<T>,
-    unit: &str,
+    unit: Option<&str>,
     text: impl Fn(T) -> String,
 ) -> Result<(), String> {
     if min.as_ref().is_some_and(|lo| x < *lo) || max.as_ref().is_some_and(|hi| x > *hi) {
         let lo = min.map_or("-inf".into(), &text);
         let hi = max.map_or("inf".into(), &text);
+        let unit = unit.map(|u| format!(" {u}")).unwrap_or_default();
         return Err(format!("{x}{unit} refused: outside [{lo}, {hi}]"));
     }
     Ok(())
@@ -531,8 +528,7 @@ impl Scalar for f64 {
         if x.is_nan() {
             return Ok(());
         }
-        let unit = unit.map(|u| format!(" {u}")).unwrap_or_default();
-        out_of_range(x, *min, *max, &unit, crate::variable::format_real)
+        out_of_range(x, *min, *max, *unit, crate::variable::format_real)
     }
 }
 
@@ -557,7 +553,7 @@ impl Scalar for i32 {
         let Access::Integer { min, max, .. } = a else {
             unreachable!("the index is per base type")
         };
-        out_of_range(x, *min, *max, "", |v| v.to_string())
+        out_of_range(x, *min, *max, None, |v| v.to_string())
     }
 }
 
@@ -676,5 +672,29 @@ impl<M: Model> crate::component::Component for Instance<M> {
     }
     fn deserialize(&self, bytes: &[u8]) -> CallResult<Snapshot<M>> {
         Instance::deserialize(self, bytes)
+    }
+}
+
+/// Value reference to table position, per base type: sorted pairs searched by
+/// bisection (a few comparisons for a hundred variables, no hashing on the hot path).
+struct VrIndex {
+    by_type: [Vec<(u32, usize)>; 4],
+}
+
+impl VrIndex {
+    fn new(vars: impl Iterator<Item = (BaseType, u32)>) -> Self {
+        let mut by_type: [Vec<(u32, usize)>; 4] = Default::default();
+        for (i, (ty, vr)) in vars.enumerate() {
+            by_type[ty as usize].push((vr, i));
+        }
+        for v in &mut by_type {
+            v.sort_unstable();
+        }
+        VrIndex { by_type }
+    }
+
+    fn get(&self, ty: BaseType, vr: u32) -> Option<usize> {
+        let v = &self.by_type[ty as usize];
+        v.binary_search_by_key(&vr, |e| e.0).ok().map(|k| v[k].1)
     }
 }

@@ -58,13 +58,43 @@ fn coeffs(p: &Inertial) -> Coeffs {
     }
 }
 
+/// The sines and cosines M, C and N need at one configuration, from two `sin_cos`
+/// (the plant evaluates all three four times per RK4 step: trigonometry was its cost).
+#[derive(Debug, Clone, Copy)]
+pub struct Trig {
+    pub s2: f64,
+    pub c2: f64,
+    pub s3: f64,
+    pub c3: f64,
+}
+
+impl Trig {
+    pub fn of(q: &Vector3<f64>) -> Self {
+        let (s2, c2) = q[1].sin_cos();
+        let (s3, c3) = q[2].sin_cos();
+        Trig { s2, c2, s3, c3 }
+    }
+    /// sin(q2 - q3), cos(q2 - q3).
+    fn d23(&self) -> (f64, f64) {
+        (
+            self.s2 * self.c3 - self.c2 * self.s3,
+            self.c2 * self.c3 + self.s2 * self.s3,
+        )
+    }
+}
+
 /// The joint-space inertia matrix, with `rotor` (reflected rotor inertia per joint,
 /// kg m^2) added on the diagonal.
 pub fn mass_matrix(p: &Inertial, rotor: &[f64; 3], q: &Vector3<f64>) -> Matrix3<f64> {
+    mass_matrix_at(p, rotor, &Trig::of(q))
+}
+
+/// [`mass_matrix`] from the configuration's [`Trig`].
+pub fn mass_matrix_at(p: &Inertial, rotor: &[f64; 3], t: &Trig) -> Matrix3<f64> {
     let k = coeffs(p);
-    let (q2, q3) = (q[1], q[2]);
-    let m11 = k.a0 + k.a2 * (2.0 * q2).cos() + k.a3 * (2.0 * q3).cos() + k.b * q2.cos() * q3.sin();
-    let m23 = -0.5 * k.b * (q2 - q3).sin();
+    let (cos2q2, cos2q3) = (t.c2 * t.c2 - t.s2 * t.s2, t.c3 * t.c3 - t.s3 * t.s3);
+    let m11 = k.a0 + k.a2 * cos2q2 + k.a3 * cos2q3 + k.b * t.c2 * t.s3;
+    let m23 = -0.5 * k.b * t.d23().0;
     Matrix3::new(
         m11 + rotor[0],
         0.0,
@@ -80,12 +110,18 @@ pub fn mass_matrix(p: &Inertial, rotor: &[f64; 3], q: &Vector3<f64>) -> Matrix3<
 
 /// dM/dq_i for i = 1, 2, 3 (M does not depend on q1).
 pub fn mass_matrix_partials(p: &Inertial, q: &Vector3<f64>) -> [Matrix3<f64>; 3] {
+    mass_matrix_partials_at(p, &Trig::of(q))
+}
+
+/// [`mass_matrix_partials`] from the configuration's [`Trig`].
+pub fn mass_matrix_partials_at(p: &Inertial, t: &Trig) -> [Matrix3<f64>; 3] {
     let k = coeffs(p);
-    let (q2, q3) = (q[1], q[2]);
-    let d11_2 = -2.0 * k.a2 * (2.0 * q2).sin() - k.b * q2.sin() * q3.sin();
-    let d11_3 = -2.0 * k.a3 * (2.0 * q3).sin() + k.b * q2.cos() * q3.cos();
-    let d23_2 = -0.5 * k.b * (q2 - q3).cos();
-    let d23_3 = 0.5 * k.b * (q2 - q3).cos();
+    let (sin2q2, sin2q3) = (2.0 * t.s2 * t.c2, 2.0 * t.s3 * t.c3);
+    let d11_2 = -2.0 * k.a2 * sin2q2 - k.b * t.s2 * t.s3;
+    let d11_3 = -2.0 * k.a3 * sin2q3 + k.b * t.c2 * t.c3;
+    let cd = t.d23().1;
+    let d23_2 = -0.5 * k.b * cd;
+    let d23_3 = 0.5 * k.b * cd;
     let m = |d11: f64, d23: f64| Matrix3::new(d11, 0.0, 0.0, 0.0, 0.0, d23, 0.0, d23, 0.0);
     [Matrix3::zeros(), m(d11_2, d23_2), m(d11_3, d23_3)]
 }
@@ -93,7 +129,12 @@ pub fn mass_matrix_partials(p: &Inertial, q: &Vector3<f64>) -> [Matrix3<f64>; 3]
 /// The Coriolis and centrifugal matrix from Christoffel symbols of the first kind:
 /// C_kj = sum_i 1/2 (dM_kj/dq_i + dM_ki/dq_j - dM_ij/dq_k) qd_i.
 pub fn coriolis(p: &Inertial, q: &Vector3<f64>, qd: &Vector3<f64>) -> Matrix3<f64> {
-    let d = mass_matrix_partials(p, q);
+    coriolis_at(p, &Trig::of(q), qd)
+}
+
+/// [`coriolis`] from the configuration's [`Trig`].
+pub fn coriolis_at(p: &Inertial, t: &Trig, qd: &Vector3<f64>) -> Matrix3<f64> {
+    let d = mass_matrix_partials_at(p, t);
     let mut c = Matrix3::zeros();
     for k in 0..3 {
         for j in 0..3 {
@@ -109,8 +150,13 @@ pub fn coriolis(p: &Inertial, q: &Vector3<f64>, qd: &Vector3<f64>) -> Matrix3<f6
 
 /// The gravity torque N(q) for gravity `g` (m/s^2) along -y.
 pub fn gravity(p: &Inertial, g: f64, q: &Vector3<f64>) -> Vector3<f64> {
+    gravity_at(p, g, &Trig::of(q))
+}
+
+/// [`gravity`] from the configuration's [`Trig`].
+pub fn gravity_at(p: &Inertial, g: f64, t: &Trig) -> Vector3<f64> {
     let (n2, n3) = gravity_coeffs(p, g);
-    Vector3::new(0.0, n2 * q[1].cos(), n3 * q[2].sin())
+    Vector3::new(0.0, n2 * t.c2, n3 * t.s3)
 }
 
 /// N2 / cos q2 and N3 / sin q3; the tip mass weighs m g at height l1 s2 - l2 c3.

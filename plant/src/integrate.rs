@@ -74,9 +74,10 @@ impl Phantom {
     ) -> Vector3<f64> {
         let p = &self.params;
         let rotor = p.actuation.reflected_inertia();
-        let m = dynamics::mass_matrix(&p.inertial, &rotor, q);
-        let c = dynamics::coriolis(&p.inertial, q, qd);
-        let n = dynamics::gravity(&p.inertial, p.gravity, q);
+        let trig = dynamics::Trig::of(q);
+        let m = dynamics::mass_matrix_at(&p.inertial, &rotor, &trig);
+        let c = dynamics::coriolis_at(&p.inertial, &trig, qd);
+        let n = dynamics::gravity_at(&p.inertial, p.gravity, &trig);
         let rhs = tau + self.friction(qd) + self.stops(q, qd) - c * qd - n;
         match m.cholesky() {
             Some(ch) => ch.solve(&rhs),

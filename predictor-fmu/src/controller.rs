@@ -7,6 +7,7 @@
 //! kinematics; the MPC gives a tip acceleration, the computed-torque map the joint
 //! torques. Positions in mm at the interface, SI inside.
 
+use crate::heart::end::{AtEnd, DEFAULT_CROSSFADE};
 use crate::heart::HeartData;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::multirate::{Multirate, MultirateSettings};
@@ -75,6 +76,21 @@ pub struct ControllerSettings {
     /// Default 0. Range [0, 0.2].
     #[serde(default)]
     pub latency: f64,
+    /// The exact reference past the record's end: held (default), looped with a
+    /// crossfade of `crossfade` s, or held at the last sample for `Stop` too (the
+    /// master ends the run there).
+    #[serde(default = "hold")]
+    pub at_end: AtEnd,
+    #[serde(default = "default_crossfade")]
+    pub crossfade: f64,
+}
+
+fn hold() -> AtEnd {
+    AtEnd::Hold
+}
+
+fn default_crossfade() -> f64 {
+    DEFAULT_CROSSFADE
 }
 
 impl Default for ControllerSettings {
@@ -90,6 +106,8 @@ impl Default for ControllerSettings {
             base: [0.0; 3],
             data_file: PathBuf::new(),
             latency: 0.0,
+            at_end: AtEnd::Hold,
+            crossfade: DEFAULT_CROSSFADE,
         }
     }
 }
@@ -215,7 +233,10 @@ impl Controller {
         if let Some(d) = &self.data {
             return Ok(d.clone());
         }
-        let d = HeartData::shared(&self.settings.data_file).map_err(|e| e.to_string())?;
+        // At the control rate, by the same band-limited resampling a master applies
+        // to the record it plays, so the exact future is the POI it will measure.
+        let d = HeartData::shared_at_rate(&self.settings.data_file, 1.0 / self.h)
+            .map_err(|e| e.to_string())?;
         self.data = Some(d.clone());
         Ok(d)
     }
@@ -246,8 +267,9 @@ impl Controller {
             Reference::Exact => {
                 let d = self.load_data()?;
                 let mut last = held;
+                let (end, fade) = (self.settings.at_end, self.settings.crossfade);
                 for (h, l) in self.horizon.iter_mut().zip(&self.leads) {
-                    let v = d.at(t + l);
+                    let v = d.at_extended(t + l, end, fade).unwrap_or(last);
                     // Through a dropout in the record, hold the last good point.
                     *h = if v.iter().all(|x| x.is_finite()) {
                         v

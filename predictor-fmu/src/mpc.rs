@@ -133,6 +133,10 @@ pub struct Mpc {
     w: DVector<f64>,
     h: DMatrix<f64>,
     h_inv: DMatrix<f64>,
+    /// The unconstrained optimum in one product: a = G (Sx x0 - r) + g0 smooth a_last,
+    /// G = -H^-1 Su^T W (row-major, steps x steps) and g0 the first column of H^-1.
+    gain: Vec<f64>,
+    g0: Vec<f64>,
     /// The last first move per axis, for the smoothing term.
     last: Vector3<f64>,
     /// The last solve's whole move sequence per axis (the unconstrained optimum, its
@@ -200,7 +204,15 @@ impl Mpc {
             .cholesky()
             .ok_or("the MPC Hessian is not positive definite")?
             .inverse();
+        let g = -(&h_inv * su.transpose() * DMatrix::from_diagonal(&w));
+        let gain = (0..n)
+            .flat_map(|r| (0..n).map(move |c| (r, c)))
+            .map(|(r, c)| g[(r, c)])
+            .collect();
+        let g0 = h_inv.column(0).iter().copied().collect();
         Ok(Mpc {
+            gain,
+            g0,
             s,
             sx_p,
             sx_v,
@@ -284,17 +296,15 @@ impl Mpc {
             w.a = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
         }
         for i in 0..3 {
-            self.gradient_into(
-                p[i],
-                v[i],
-                &reference[i],
-                self.last[i],
-                &mut w.free,
-                &mut w.f[i],
-            );
-            // a = -H^-1 f
+            // a = -H^-1 f = G (Sx x0 - r) + g0 smooth a_last
+            for (k, fk) in w.free.iter_mut().enumerate() {
+                *fk = self.sx_p[k] * p[i] + self.sx_v[k] * v[i] - reference[i][k];
+            }
+            let s_last = self.s.smooth * self.last[i];
             for (r, ar) in w.a[i].iter_mut().enumerate() {
-                *ar = -(0..n).map(|c| self.h_inv[(r, c)] * w.f[i][c]).sum::<f64>();
+                let row = &self.gain[r * n..(r + 1) * n];
+                *ar =
+                    row.iter().zip(&w.free).map(|(g, x)| g * x).sum::<f64>() + self.g0[r] * s_last;
             }
         }
         let a = &w.a;
@@ -310,6 +320,16 @@ impl Mpc {
             }
         } else {
             let qp = if self.s.constrain_all {
+                for i in 0..3 {
+                    self.gradient_into(
+                        p[i],
+                        v[i],
+                        &reference[i],
+                        self.last[i],
+                        &mut w.free,
+                        &mut w.f[i],
+                    );
+                }
                 let f = [0, 1, 2].map(|i| DVector::from_column_slice(&w.f[i]));
                 self.solve_qp(&f, map, moves)
             } else {

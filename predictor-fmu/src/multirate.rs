@@ -150,7 +150,12 @@ pub struct Multirate<P = Box<dyn Predictor>> {
     /// filter delay.
     recent: Vec<[f64; 3]>,
     keep: usize,
+    /// The predicted low-rate sequence, valid until the next decimated sample (the
+    /// predictor does not change between them, so a 2 kHz caller asks it once per
+    /// decimated sample, not every step).
     seq: Vec<[f64; 3]>,
+    #[serde(default)]
+    seq_valid: bool,
 }
 
 impl<P: Predictor> Multirate<P> {
@@ -167,6 +172,7 @@ impl<P: Predictor> Multirate<P> {
             t_low: f64::NAN,
             recent: Vec::with_capacity(keep),
             seq: Vec::new(),
+            seq_valid: false,
         }
     }
 
@@ -187,6 +193,7 @@ impl<P: Predictor> Multirate<P> {
             None => false,
             Some(low) => {
                 self.inner.observe(low);
+                self.seq_valid = false;
                 self.t_low = t - self.dec.delay() * self.dt;
                 let kept = low.or_else(|| self.recent.last().copied());
                 if let Some(v) = kept {
@@ -212,8 +219,14 @@ impl<P: Predictor> Multirate<P> {
         let ahead = self.now + max_lead - self.t_low;
         let k = (ahead / t_low).ceil().max(0.0) as usize + 2;
         let mut pred = std::mem::take(&mut self.seq);
-        pred.resize(k, [0.0; 3]);
-        self.inner.predict(&mut pred);
+        if !self.seq_valid || pred.len() < k {
+            // One more than needed now: the next steps before the next decimated
+            // sample reach at most one low-rate sample further.
+            pred.resize(k + 1, [0.0; 3]);
+            self.inner.predict(&mut pred);
+            self.seq_valid = true;
+        }
+        let k = pred.len();
         // Sequence: recent[..] (ending at t_low) then the predictions.
         let r = self.recent.len();
         let at = |j: isize| -> [f64; 3] {

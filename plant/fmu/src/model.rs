@@ -16,6 +16,12 @@ pub struct PhantomFmu {
     pub qd_start: [f64; 3],
     /// Joint torque command, N m (before saturation).
     pub tau: [f64; 3],
+    /// The outputs that depend on the state alone, computed once per step (each is
+    /// read, and checked, several times a step).
+    #[serde(default)]
+    pub q_enc: [f64; 3],
+    #[serde(default)]
+    pub tip_mm: [f64; 3],
 }
 
 /// Value references, grouped: inputs 0.., outputs 10.., parameters 100...
@@ -68,13 +74,13 @@ fn table() -> Vec<Variable<PhantomFmu>> {
     per_joint!(t, I, n => V::real_output(
         name("q_enc", n), vr::Q_ENC + I as u32,
         "Joint angle as the quadrature encoder reports it (exact when quantize = false)",
-        |m| m.robot.encoder_angles()[I]).unit("rad"));
+        |m| m.q_enc[I]).unit("rad"));
     per_joint!(t, I, n => V::real_output(
         name("qd", n), vr::QD + I as u32, "Joint velocity", |m| m.robot.state.qd[I]).unit("rad/s"));
     per_joint!(t, I, n => V::real_output(
         name("p_ee", n), vr::P_EE + I as u32,
         "Tip position in the robot frame (x, y up, z towards the user; origin at the tip for q = 0)",
-        |m| m.robot.tip()[I] * 1e3).unit("mm"));
+        |m| m.tip_mm[I]).unit("mm"));
     per_joint!(t, I, n => V::real_output(
         name("tau_applied", n), vr::TAU_APPLIED + I as u32,
         "Joint torque the motors deliver after saturation",
@@ -255,6 +261,12 @@ impl PhantomFmu {
     fn apply_start(&mut self) {
         self.robot.state.q = Vector3::from(self.q_start);
         self.robot.state.qd = Vector3::from(self.qd_start);
+        self.update_outputs();
+    }
+
+    fn update_outputs(&mut self) {
+        self.q_enc = self.robot.encoder_angles().into();
+        self.tip_mm = (self.robot.tip() * 1e3).into();
     }
 }
 
@@ -283,6 +295,8 @@ impl Model for PhantomFmu {
             q_start: [0.0; 3],
             qd_start: [0.0; 3],
             tau: [0.0; 3],
+            q_enc: [0.0; 3],
+            tip_mm: [0.0; 3],
         })
     }
 
@@ -329,6 +343,7 @@ impl Model for PhantomFmu {
             ));
         }
         self.robot.step(h, &Vector3::from(self.tau));
+        self.update_outputs();
         let s = self.robot.state;
         if !(s.q.iter().chain(s.qd.iter()).all(|x| x.is_finite())) {
             return Err(format!(

@@ -5,6 +5,7 @@ use fmi2_export::per_component;
 use fmi2_export::variable::indexed_name as name;
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
 use predictor::controller::{Controller, ControllerSettings, Reference};
+use predictor::heart::end::AtEnd;
 use predictor::mpc::Weights;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -151,7 +152,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(V::string_parameter(
         "data_file",
         1,
-        "Record for the exact reference (t,x,y,z CSV); empty: the default record in resources/",
+        "Record for the exact reference (t,x,y,z CSV at any rate, brought to the control rate by Lanczos interpolation); empty: the default record in resources/",
         "",
         |m| &m.data_file,
         |m, v| m.data_file = v.to_string(),
@@ -306,6 +307,29 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     per_component!(t, I, n => V::real_parameter(
         name("base", n), 110 + I as u32, "Robot frame origin (tip at q = 0) in the data frame",
         0.0, |m| m.s.base[I], |m, v| m.s.base[I] = v).unit("mm").range(-1e3, 1e3));
+    t.push(
+        V::integer_parameter(
+            "at_end",
+            104,
+            "The exact reference past the record's end: 0 hold the last sample, 1 loop (crossfaded), 2 stop (held too; the master ends the run there)",
+            0,
+            |m| m.s.at_end.code(),
+            |m, v| m.s.at_end = AtEnd::from_code(v).unwrap_or(AtEnd::Hold),
+        )
+        .int_range(0, 2),
+    );
+    t.push(
+        V::real_parameter(
+            "crossfade",
+            115,
+            "Crossfade of a looped record (at_end = 1)",
+            predictor::heart::end::DEFAULT_CROSSFADE,
+            |m| m.s.crossfade,
+            |m, v| m.s.crossfade = v,
+        )
+        .unit("s")
+        .range(0.0, 10.0),
+    );
     t.push(
         V::real_parameter(
             "step",

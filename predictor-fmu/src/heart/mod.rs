@@ -179,19 +179,65 @@ impl HeartData {
     /// (same path, size and modification time) while another still holds it gets the
     /// same immutable copy, so 200 FMU instances of one record hold it once.
     pub fn shared(path: &Path) -> Result<Arc<Self>, DataError> {
-        type Key = (PathBuf, u64, Option<std::time::SystemTime>);
+        Self::shared_at(path, None)
+    }
+
+    /// As [`HeartData::shared`], brought to `rate` Hz by [`HeartData::resampled`] (a
+    /// record already at that rate is the same shared copy): what a 2 kHz loop plays
+    /// of a record at any rate.
+    pub fn shared_at_rate(path: &Path, rate: f64) -> Result<Arc<Self>, DataError> {
+        Self::shared_at(path, Some(rate))
+    }
+
+    fn shared_at(path: &Path, rate: Option<f64>) -> Result<Arc<Self>, DataError> {
+        type Key = (PathBuf, u64, Option<std::time::SystemTime>, Option<u64>);
         static CACHE: Mutex<Option<HashMap<Key, Weak<HeartData>>>> = Mutex::new(None);
         let meta = Self::check_file(path)?;
         let canonical = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
-        let key = (canonical, meta.len(), meta.modified().ok());
-        let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
-        let map = cache.get_or_insert_with(HashMap::new);
-        map.retain(|_, w| w.strong_count() > 0);
-        if let Some(d) = map.get(&key).and_then(Weak::upgrade) {
+        let key = |r: Option<f64>| {
+            (
+                canonical.clone(),
+                meta.len(),
+                meta.modified().ok(),
+                r.map(f64::to_bits),
+            )
+        };
+        let lookup = |k: &Key| -> Option<Arc<HeartData>> {
+            let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
+            let map = cache.get_or_insert_with(HashMap::new);
+            map.retain(|_, w| w.strong_count() > 0);
+            map.get(k).and_then(Weak::upgrade)
+        };
+        let store = |k: Key, d: &Arc<HeartData>| {
+            let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
+            cache
+                .get_or_insert_with(HashMap::new)
+                .insert(k, Arc::downgrade(d));
+        };
+        if let Some(d) = lookup(&key(rate)) {
             return Ok(d);
         }
-        let d = Arc::new(Self::read_csv(path)?);
-        map.insert(key, Arc::downgrade(&d));
+        let original = match lookup(&key(None)) {
+            Some(d) => d,
+            None => {
+                let d = Arc::new(Self::read_csv(path)?);
+                store(key(None), &d);
+                d
+            }
+        };
+        let Some(r) = rate else {
+            return Ok(original);
+        };
+        if (original.sample_rate - r).abs() <= 1e-9 * r {
+            return Ok(original);
+        }
+        let d = Arc::new(original.resampled(r).map_err(|m| DataError {
+            file: path.to_path_buf(),
+            line: None,
+            field: None,
+            message: format!("resampling to {r} Hz: {m}"),
+        })?);
+        store(key(rate), &d);
         Ok(d)
     }
 
