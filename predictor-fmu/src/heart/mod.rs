@@ -160,6 +160,12 @@ impl HeartData {
     /// held past the ends; NaN where a neighbouring sample is a dropout.
     pub fn at(&self, t: f64) -> [f64; 3] {
         let x = (t - self.t[0]) * self.sample_rate;
+        // On a sample instant (to rounding: k h * rate may land a hair below k), that
+        // sample exactly.
+        let nearest = x.round();
+        if (x - nearest).abs() < 1e-9 && nearest >= 0.0 {
+            return self.p[(nearest as usize).min(self.len() - 1)];
+        }
         let i = (x.floor().max(0.0) as usize).min(self.len() - 1);
         let j = (i + 1).min(self.len() - 1);
         let u = (x - i as f64).clamp(0.0, 1.0);
