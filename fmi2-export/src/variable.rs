@@ -310,6 +310,28 @@ impl<M> Variable<M> {
         )
     }
 
+    /// A discrete String output (names, a status text).
+    pub const fn string_output(
+        name: &'static str,
+        vr: u32,
+        description: &'static str,
+        get: fn(&M) -> &str,
+    ) -> Self {
+        Self::new(
+            name,
+            vr,
+            description,
+            Causality::Output,
+            Variability::Discrete,
+            Some(Initial::Calculated),
+            Access::String {
+                start: None,
+                get,
+                set: None,
+            },
+        )
+    }
+
     /// A fixed String parameter (a file path, a mode name).
     pub const fn string_parameter(
         name: &'static str,

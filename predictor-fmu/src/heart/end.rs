@@ -56,14 +56,51 @@ impl HeartData {
     /// record (but for a loop's blended last `crossfade` s); past its end held,
     /// looped, or None (stop).
     pub fn at_extended(&self, t: f64, end: AtEnd, crossfade: f64) -> Option<[f64; 3]> {
+        Some(match self.end_map(t, end, crossfade)? {
+            Sample::At(tau) => self.at(tau),
+            Sample::Mix(a, b, w) => {
+                let (a, b) = (self.at(a), self.at(b));
+                [0, 1, 2].map(|k| (1.0 - w) * a[k] + w * b[k])
+            }
+        })
+    }
+
+    /// The further channels at time `t` under the same rule, into `out`; false (and
+    /// `out` untouched) past the end of a stopped record.
+    pub fn channels_at_extended(
+        &self,
+        t: f64,
+        end: AtEnd,
+        crossfade: f64,
+        out: &mut [f64],
+    ) -> bool {
+        match self.end_map(t, end, crossfade) {
+            None => false,
+            Some(Sample::At(tau)) => {
+                self.channels_at(tau, out);
+                true
+            }
+            Some(Sample::Mix(a, b, w)) => {
+                self.channels_at(a, out);
+                for (c, o) in out.iter_mut().enumerate() {
+                    let vb = self.channel_at(b, c);
+                    *o = (1.0 - w) * *o + w * vb;
+                }
+                true
+            }
+        }
+    }
+
+    /// Which record time(s) stand for time `t`.
+    fn end_map(&self, t: f64, end: AtEnd, crossfade: f64) -> Option<Sample> {
         let (t0, t_end) = (self.t[0], self.t[self.len() - 1]);
         let dt = 1.0 / self.sample_rate;
         let fade = crossfade.clamp(dt, 0.5 * (t_end - t0));
         match end {
-            AtEnd::Hold => return Some(self.at(t)),
-            AtEnd::Stop if t > t_end => return None,
-            AtEnd::Stop => return Some(self.at(t)),
-            AtEnd::Loop if t <= t_end + dt - fade => return Some(self.at(t)),
+            AtEnd::Hold => return Some(Sample::At(t)),
+            AtEnd::Stop if t > t_end + 1e-9 * dt => return None,
+            AtEnd::Stop => return Some(Sample::At(t)),
+            AtEnd::Loop if t <= t_end + dt - fade => return Some(Sample::At(t)),
             AtEnd::Loop => {}
         }
         // Every pass after the first plays [t0 + fade, t_end + dt), of length `len`.
@@ -72,13 +109,18 @@ impl HeartData {
         let s = seg0 + (t - seg0).rem_euclid(len);
         let blend_from = t_end + dt - fade;
         if s < blend_from {
-            return Some(self.at(s));
+            return Some(Sample::At(s));
         }
         let w = (s - blend_from) / fade;
         let w = 0.5 - 0.5 * (std::f64::consts::PI * w).cos();
-        let (a, b) = (self.at(s.min(t_end)), self.at(s - len));
-        Some([0, 1, 2].map(|k| (1.0 - w) * a[k] + w * b[k]))
+        Some(Sample::Mix(s.min(t_end), s - len, w))
     }
+}
+
+/// A time of the record, or a blend of two (value(a) (1 - w) + value(b) w).
+enum Sample {
+    At(f64),
+    Mix(f64, f64, f64),
 }
 
 #[cfg(test)]

@@ -176,6 +176,29 @@ impl HeartData {
         [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]))
     }
 
+    /// The further channels at time `t`, linear between samples as [`HeartData::at`],
+    /// into `out` (one value per channel).
+    pub fn channels_at(&self, t: f64, out: &mut [f64]) {
+        for (c, o) in out.iter_mut().enumerate().take(self.channel_count()) {
+            *o = self.channel_at(t, c);
+        }
+    }
+
+    /// Channel `c` at time `t`.
+    pub fn channel_at(&self, t: f64, c: usize) -> f64 {
+        let n = self.channel_count();
+        let x = (t - self.t[0]) * self.sample_rate;
+        let nearest = x.round();
+        if (x - nearest).abs() < 1e-9 && nearest >= 0.0 {
+            return self.channels[(nearest as usize).min(self.len() - 1) * n + c];
+        }
+        let i = (x.floor().max(0.0) as usize).min(self.len() - 1);
+        let j = (i + 1).min(self.len() - 1);
+        let u = (x - i as f64).clamp(0.0, 1.0);
+        let (a, b) = (self.channels[i * n + c], self.channels[j * n + c]);
+        a + u * (b - a)
+    }
+
     /// Duration covered, s.
     pub fn duration(&self) -> f64 {
         self.t[self.t.len() - 1] - self.t[0]

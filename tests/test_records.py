@@ -1,0 +1,114 @@
+"""Records as researchers have them (issue 10): a record at any rate with further
+channels, through the heart-record FMU (its channels as outputs, past its end as
+asked) and through `armc predict` and `armc simulate`."""
+
+import json
+import subprocess
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2Terminated
+
+from conftest import ARMC, ROOT, fmu_file
+
+PHANTOM = ROOT / "models" / "phantom_25hz.csv"
+H = 0.0005
+
+
+@pytest.fixture
+def heart(tmp_path):
+    d = tmp_path / "heart"
+    with zipfile.ZipFile(fmu_file("armc_heart")) as z:
+        z.extractall(d)
+    md = read_model_description(str(fmu_file("armc_heart")))
+    made = []
+
+    def make(name="heart"):
+        f = FMU2Slave(guid=md.guid, unzipDirectory=str(d), modelIdentifier="armc_heart",
+                      instanceName=name)
+        f.instantiate()
+        made.append(f)
+        return f, {v.name: v.valueReference for v in md.modelVariables}
+
+    yield make
+    for f in made:
+        f.freeInstance()
+
+
+def start(fmu, vr, data, at_end=0):
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setString([vr["data_file"]], [str(data)])
+    fmu.setInteger([vr["at_end"]], [at_end])
+    fmu.exitInitializationMode()
+
+
+def test_the_heart_fmu_plays_a_25_hz_record_with_its_auxiliary_points(heart):
+    rec = np.genfromtxt(PHANTOM, delimiter=",", skip_header=1)
+    f, vr = heart()
+    start(f, vr, PHANTOM)
+    names = f.getString([vr["aux_names"]])[0].decode()
+    assert names.split(",") == ["a1_x", "a1_y", "a1_z", "a2_x", "a2_y", "a2_z", "a3_x",
+                                "a3_y", "a3_z"]
+    aux = [vr[f"aux[{i}]"] for i in range(1, 17)]
+    poi = [vr[f"poi[{i}]"] for i in (1, 2, 3)]
+    t = 0.0
+    for k in range(1, 801):  # 0.4 s at 2 kHz: the record's samples 0..10
+        f.doStep(t, H)
+        t += H
+        if k % 80 == 0:  # a 25 Hz sample instant: that sample, exactly
+            i = k // 80
+            np.testing.assert_allclose(f.getReal(poi), rec[i, 1:4], rtol=0, atol=1e-12)
+            got = f.getReal(aux)
+            np.testing.assert_allclose(got[:9], rec[i, 4:], rtol=0, atol=1e-12)
+            assert all(np.isnan(got[9:]))
+
+
+def test_past_the_end_the_record_holds_loops_or_stops(heart, tmp_path):
+    short = tmp_path / "short.csv"
+    t = np.arange(0, 1.0001, 0.01)
+    with open(short, "w") as out:
+        out.write("t,x,y,z\n")
+        for v in t:
+            out.write(f"{v:.2f},{np.sin(2 * np.pi * v):.6f},0,0\n")
+    seen = {}
+    for mode in (0, 1, 2):
+        f, vr = heart(f"h{mode}")
+        start(f, vr, short, at_end=mode)
+        xs, now = [], 0.0
+        try:
+            for _ in range(3000):  # 1.5 s
+                f.doStep(now, H)
+                now += H
+                xs.append(f.getReal([vr["poi[1]"]])[0])
+        except FMICallException:
+            pass
+        seen[mode] = (np.array(xs), f.getBooleanStatus(fmi2Terminated))
+    held, _ = seen[0]
+    assert len(held) == 3000 and np.all(held[2000:] == held[1999])
+    looped, _ = seen[1]
+    assert len(looped) == 3000 and np.max(np.abs(np.diff(looped))) < 0.01  # no jump
+    assert np.std(looped[2200:]) > 0.3  # it moves again
+    stopped, terminated = seen[2]
+    assert terminated and len(stopped) == 2000
+
+
+def test_predict_and_simulate_take_the_phantom_record(tmp_path):
+    out = json.loads(subprocess.run(
+        [str(ARMC), "predict", "--data", str(PHANTOM), "--factor", "1", "--horizon", "3",
+         "--predictor", "rls-correlated,last-value", "--json"],
+        check=True, capture_output=True, text=True).stdout)
+    by = {p["predictor"]: p for p in out["predictors"]}
+    assert out["sample_rate_hz"] == pytest.approx(25.0)
+    assert by["last-value"]["rms_mm"][0] == pytest.approx(1.18, abs=0.01)
+    assert by["rls-correlated"]["rms_mm"][0] < 0.5 * by["last-value"]["rms_mm"][0]
+    r = subprocess.run(
+        [str(ARMC), "simulate", "--data", str(PHANTOM), "--json", "--warmup", "5",
+         "--reference", "exact,none", "--out", str(tmp_path)],
+        check=True, capture_output=True, text=True)
+    assert "25 Hz, brought to the loop's 2 kHz by Lanczos interpolation" in r.stderr
+    rms = {x["reference"]: x["rms_mm"] for x in json.loads(r.stdout)["results"]}
+    assert rms["exact"] < rms["none"]
