@@ -176,6 +176,10 @@ pub struct LoopResult {
     pub steps: usize,
     pub wall_s: f64,
     pub constrained_steps: usize,
+    /// Counted steps whose reference was the held measurement (the fallback), and the
+    /// steps counted (after the warm-up, outside dropouts).
+    pub fallback_steps: usize,
+    pub scored_steps: usize,
     pub trace: Vec<(f64, f64, f64)>,
     /// The values of [`LoopOptions::report`], in its order.
     pub reported: Vec<f64>,
@@ -265,7 +269,7 @@ pub fn run_loop_with(
         find(cmd, "qd")?,
         find(cmd, "tau")?,
     );
-    let c_status = vr(cmd, "mpc_status")?;
+    let c_status = [vr(cmd, "mpc_status")?, vr(cmd, "in_fallback")?];
     fn e(what: &'static str) -> impl Fn(fmi::fmi2::Fmi2Error) -> anyhow::Error {
         move |err| anyhow!("{what}: {err}")
     }
@@ -310,7 +314,8 @@ pub fn run_loop_with(
     };
     let (mut sq, mut max, mut count, mut constrained) = (0.0, 0.0f64, 0usize, 0usize);
     let (mut q, mut qd, mut tip, mut tau) = ([0.0; 3], [0.0; 3], [0.0; 3], [0.0; 3]);
-    let mut status = [0];
+    let mut status = [0, 0];
+    let mut fallback_steps = 0usize;
     let mut trace = Vec::new();
     let start = Instant::now();
     for k in 0..steps {
@@ -336,7 +341,7 @@ pub fn run_loop_with(
             .get_real(&c_tau, &mut tau)
             .map_err(e("controller tau"))?;
         ctrl.inst
-            .get_integer(&[c_status], &mut status)
+            .get_integer(&c_status, &mut status)
             .map_err(e("controller status"))?;
         plant.inst.set_real(&p_tau, &tau).map_err(e("plant tau"))?;
         plant.inst.do_step(t, h, true).map_err(e("plant doStep"))?;
@@ -352,6 +357,9 @@ pub fn run_loop_with(
             count += 1;
             if status[0] != 0 {
                 constrained += 1;
+            }
+            if status[1] != 0 {
+                fallback_steps += 1;
             }
             if opt.trace {
                 trace.push((t + h, err.sqrt(), target[0]));
@@ -389,6 +397,8 @@ pub fn run_loop_with(
         steps,
         wall_s: start.elapsed().as_secs_f64(),
         constrained_steps: constrained,
+        fallback_steps,
+        scored_steps: count,
         trace,
     })
 }
@@ -556,6 +566,8 @@ struct Summary {
     /// Simulated seconds per wall second, and the share of steps with a limit active.
     realtime: f64,
     constrained: f64,
+    /// Share of the counted steps in the fallback (the held measurement as reference).
+    fallback: f64,
 }
 
 impl Summary {
@@ -565,7 +577,10 @@ impl Summary {
         let steps: usize = runs.iter().map(|r| r.steps).sum();
         let wall: f64 = runs.iter().map(|r| r.wall_s).sum();
         let cons: usize = runs.iter().map(|r| r.constrained_steps).sum();
+        let fb: usize = runs.iter().map(|r| r.fallback_steps).sum();
+        let scored: usize = runs.iter().map(|r| r.scored_steps).sum();
         Summary {
+            fallback: fb as f64 / scored.max(1) as f64,
             reference: reference.to_string(),
             max: runs.iter().map(|r| r.max_mm).fold(0.0, f64::max),
             realtime: steps as f64 / rate / wall,
@@ -634,7 +649,8 @@ fn print_table1_json(a: &SimulateArgs, rows: &[Summary], duration: f64) -> Resul
             let mut o = serde_json::json!({"reference": r.reference, "rms_mm": r.mean,
                 "max_mm": r.max, "steps": r.runs[0].steps,
                 "wall_s": r.runs.iter().map(|p| p.wall_s).sum::<f64>(),
-                "realtime_factor": r.realtime, "constrained_fraction": r.constrained});
+                "realtime_factor": r.realtime, "constrained_fraction": r.constrained,
+                "fallback_fraction": r.fallback});
             if a.seeds.is_some() {
                 o["rms_mm_ci95"] = serde_json::json!(r.ci95);
                 o["rms_mm_per_seed"] = serde_json::json!(r.rms);
@@ -664,13 +680,13 @@ fn print_table1(a: &SimulateArgs, rows: &[Summary], duration: f64) {
     let seeded = a.seeds.is_some();
     if seeded {
         println!(
-            "{:<16} {:>9} {:>9} {:>9} {:>14} {:>12}",
-            "reference", "RMS mean", "95% CI", "max", "limits active", "sim s/wall s"
+            "{:<16} {:>9} {:>9} {:>9} {:>14} {:>9} {:>12}",
+            "reference", "RMS mean", "95% CI", "max", "limits active", "fallback", "sim s/wall s"
         );
     } else {
         println!(
-            "{:<16} {:>9} {:>9} {:>14} {:>12}",
-            "reference", "RMS", "max", "limits active", "sim s/wall s"
+            "{:<16} {:>9} {:>9} {:>14} {:>9} {:>12}",
+            "reference", "RMS", "max", "limits active", "fallback", "sim s/wall s"
         );
     }
     for r in rows {
@@ -680,11 +696,12 @@ fn print_table1(a: &SimulateArgs, rows: &[Summary], duration: f64) {
             String::new()
         };
         println!(
-            "{:<16} {:>9.4}{ci} {:>9.4} {:>13.1}% {:>12.1}",
+            "{:<16} {:>9.4}{ci} {:>9.4} {:>13.1}% {:>8.1}% {:>12.1}",
             r.reference,
             r.mean,
             r.max,
             100.0 * r.constrained,
+            100.0 * r.fallback,
             r.realtime
         );
     }

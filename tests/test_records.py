@@ -112,3 +112,20 @@ def test_predict_and_simulate_take_the_phantom_record(tmp_path):
     assert "25 Hz, brought to the loop's 2 kHz by Lanczos interpolation" in r.stderr
     rms = {x["reference"]: x["rms_mm"] for x in json.loads(r.stdout)["results"]}
     assert rms["exact"] < rms["none"]
+
+
+def test_the_fallback_keeps_a_lost_predictor_no_worse_than_no_prediction(tmp_path):
+    """NLMS on the default record is worse than holding the measurement 50 ms out
+    (1.52 against 0.95 mm in closed loop without the fallback): the controller sees it
+    and follows the held measurement instead."""
+    def run(*extra):
+        out = subprocess.run(
+            [str(ARMC), "simulate", "--json", "--duration", "20", "--reference", "nlms,none",
+             "--out", str(tmp_path), *extra],
+            check=True, capture_output=True, text=True).stdout
+        return {r["reference"]: r for r in json.loads(out)["results"]}
+    on = run()
+    off = run("--param", "fallback=false")
+    assert off["nlms"]["rms_mm"] > 1.2 * off["none"]["rms_mm"], off
+    assert on["nlms"]["rms_mm"] < 1.05 * on["none"]["rms_mm"], on
+    assert on["nlms"]["fallback_fraction"] > 0.9 and on["none"]["fallback_fraction"] == 0.0

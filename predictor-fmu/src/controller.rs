@@ -83,6 +83,29 @@ pub struct ControllerSettings {
     pub at_end: AtEnd,
     #[serde(default = "default_crossfade")]
     pub crossfade: f64,
+    /// Fall back to the held measurement while the predictor's one-step error is worse
+    /// than holding the last sample's (see [`crate::skill`]), averaged over
+    /// `fallback_s` seconds. Default on, 2 s.
+    #[serde(default = "yes")]
+    pub fallback: bool,
+    #[serde(default = "two")]
+    pub fallback_s: f64,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// How long the reference takes to move between the prediction and the held
+/// measurement when the fallback engages or ends, s.
+pub const SWITCH_S: f64 = 0.1;
+
+fn two() -> f64 {
+    2.0
 }
 
 fn hold() -> AtEnd {
@@ -108,6 +131,8 @@ impl Default for ControllerSettings {
             latency: 0.0,
             at_end: AtEnd::Hold,
             crossfade: DEFAULT_CROSSFADE,
+            fallback: true,
+            fallback_s: 2.0,
         }
     }
 }
@@ -132,6 +157,15 @@ pub struct Controller {
     pub poi_pred: [f64; 3],
     pub tip: [f64; 3],
     pub status: i32,
+    /// Whether this step's reference is the held measurement because the predictor
+    /// was worse than holding it.
+    #[serde(default)]
+    pub in_fallback: bool,
+    /// How much of the predicted horizon the reference takes (1 all, 0 the held
+    /// measurement): it moves towards 0 in the fallback and back to 1 after it over
+    /// [`SWITCH_S`], so switching does not step the reference.
+    #[serde(default = "one")]
+    follow: f64,
     /// The newest complete POI measurement (data frame, mm), if any yet: what the
     /// reference holds through a dropout before the predictor has output.
     #[serde(default)]
@@ -186,8 +220,19 @@ impl Controller {
         let leads = (1..=n)
             .map(|k| settings.mpc.lead(k) + settings.latency)
             .collect();
+        let mut predictor = Multirate::new(p, rate, &ms);
+        if settings.fallback && matches!(reference, Reference::Predicted(_)) {
+            if !(settings.fallback_s > 0.0 && settings.fallback_s <= 60.0) {
+                return Err(format!(
+                    "fallback_s = {} s must be in (0, 60]",
+                    settings.fallback_s
+                ));
+            }
+            let horizon = settings.mpc.lead(settings.mpc.steps) + settings.latency;
+            predictor.watch_skill(settings.fallback_s, horizon);
+        }
         let mut c = Controller {
-            predictor: Multirate::new(p, rate, &ms),
+            predictor,
             mpc,
             nominal,
             reference,
@@ -198,6 +243,8 @@ impl Controller {
             poi_pred: [0.0; 3],
             tip: [0.0; 3],
             status: 0,
+            in_fallback: false,
+            follow: 1.0,
             last_poi: None,
             leads,
             horizon: vec![[0.0; 3]; n],
@@ -283,8 +330,18 @@ impl Controller {
                 self.horizon.iter_mut().for_each(|h| *h = held);
             }
             Reference::Predicted(_) => {
-                if !self.predictor.horizon_at(&self.leads, &mut self.horizon) {
+                self.in_fallback = self.predictor.skill().is_some_and(|s| s.fallback);
+                let target = if self.in_fallback { 0.0 } else { 1.0 };
+                let rate = self.h / SWITCH_S;
+                self.follow += (target - self.follow).clamp(-rate, rate);
+                if self.follow <= 0.0 || !self.predictor.horizon_at(&self.leads, &mut self.horizon)
+                {
                     self.horizon.iter_mut().for_each(|h| *h = held);
+                } else if self.follow < 1.0 {
+                    let w = self.follow;
+                    for h in self.horizon.iter_mut() {
+                        *h = [0, 1, 2].map(|a| w * h[a] + (1.0 - w) * held[a]);
+                    }
                 }
             }
         }

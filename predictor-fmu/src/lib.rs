@@ -11,3 +11,4 @@ pub mod mpc;
 pub mod multirate;
 pub mod predict;
 pub mod rls;
+pub mod skill;

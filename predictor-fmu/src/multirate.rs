@@ -156,6 +156,43 @@ pub struct Multirate<P = Box<dyn Predictor>> {
     seq: Vec<[f64; 3]>,
     #[serde(default)]
     seq_valid: bool,
+    /// The skill watch: how the predictor's predictions over the next `watch_leads`
+    /// low-rate samples compared with holding, as each of those samples came.
+    skill: Option<crate::skill::Skill>,
+    #[serde(default)]
+    watch: Watch,
+}
+
+/// The predictions and real samples the skill watch compares, in rings indexed by
+/// the decimated-sample count (allocated once by [`Multirate::watch_skill`]).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+struct Watch {
+    leads: usize,
+    n: usize,
+    /// Sequence made at sample m: `preds[(m % (leads + 1)) * leads ..][..leads]`.
+    preds: Vec<[f64; 3]>,
+    made: Vec<bool>,
+    real: Vec<Option<[f64; 3]>>,
+}
+
+impl Watch {
+    /// Squared errors of the predictor and of holding for sample `y` (the newest),
+    /// each the mean over the leads 1..=leads whose prediction and base exist.
+    fn score(&self, y: &[f64; 3]) -> Option<(f64, f64)> {
+        let ring = self.leads + 1;
+        let (mut ep, mut eh, mut count) = (0.0, 0.0, 0);
+        for k in 1..=self.leads.min(self.n) {
+            let m = (self.n - k) % ring;
+            let (Some(base), true) = (self.real[m], self.made[m]) else {
+                continue;
+            };
+            let p = self.preds[m * self.leads + k - 1];
+            ep += (0..3).map(|a| (y[a] - p[a]).powi(2)).sum::<f64>();
+            eh += (0..3).map(|a| (y[a] - base[a]).powi(2)).sum::<f64>();
+            count += 1;
+        }
+        (count > 0).then(|| (ep / count as f64, eh / count as f64))
+    }
 }
 
 impl<P: Predictor> Multirate<P> {
@@ -173,7 +210,50 @@ impl<P: Predictor> Multirate<P> {
             recent: Vec::with_capacity(keep),
             seq: Vec::new(),
             seq_valid: false,
+            skill: None,
+            watch: Watch::default(),
         }
+    }
+
+    /// Watch the predictor's error over the leads up to `horizon` seconds against
+    /// holding the last sample over the same leads, averaged over `seconds` (see
+    /// [`crate::skill`]).
+    pub fn watch_skill(&mut self, seconds: f64, horizon: f64) {
+        let rate = 1.0 / self.low_rate_period();
+        let leads = ((horizon * rate).ceil() as usize).clamp(1, 200);
+        self.skill = Some(crate::skill::Skill::new(seconds, rate));
+        self.watch = Watch {
+            leads,
+            n: 0,
+            preds: vec![[0.0; 3]; (leads + 1) * leads],
+            made: vec![false; leads + 1],
+            real: vec![None; leads + 1],
+        };
+    }
+
+    /// Keep the newest decimated sample and the predictor's sequence from it (the
+    /// same predictions `horizon_at` reads, so they are made once).
+    fn remember(&mut self, low: Option<[f64; 3]>) {
+        let slot = self.watch.n % (self.watch.leads + 1);
+        self.watch.real[slot] = low;
+        let ready = self.inner_ready();
+        let leads = self.watch.leads;
+        let seq = &mut self.watch.preds[slot * leads..(slot + 1) * leads];
+        if ready {
+            self.inner.predict(seq);
+        }
+        self.watch.made[slot] = ready;
+        self.watch.n += 1;
+    }
+
+    /// Whether the predictor has seen a sample to predict from.
+    fn inner_ready(&self) -> bool {
+        !self.recent.is_empty() || self.watch.real.iter().any(Option::is_some)
+    }
+
+    /// The watch's verdict and figures, if watched.
+    pub fn skill(&self) -> Option<&crate::skill::Skill> {
+        self.skill.as_ref()
     }
 
     /// Whether a decimated sample has reached the predictor yet.
@@ -192,8 +272,16 @@ impl<P: Predictor> Multirate<P> {
         match self.dec.push(y) {
             None => false,
             Some(low) => {
+                if let (Some(s), Some(y)) = (self.skill.as_mut(), low) {
+                    if let Some((ep, eh)) = self.watch.score(&y) {
+                        s.observe_errors(ep, eh);
+                    }
+                }
                 self.inner.observe(low);
                 self.seq_valid = false;
+                if self.skill.is_some() {
+                    self.remember(low);
+                }
                 self.t_low = t - self.dec.delay() * self.dt;
                 let kept = low.or_else(|| self.recent.last().copied());
                 if let Some(v) = kept {

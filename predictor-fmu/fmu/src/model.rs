@@ -136,6 +136,32 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     ));
     plan_outputs!(t; 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19);
     t.push(V::integer_output(
+        "in_fallback",
+        22,
+        "1 while the predictor's recent one-step error is worse than holding the last sample's and the reference is the held measurement (parameter fallback), else 0",
+        |m| m.out().map_or(0, |c| c.in_fallback as i32),
+    ));
+    t.push(V::boolean_parameter(
+        "fallback",
+        1,
+        "Fall back to the held measurement while the predictor is worse than holding it (enter at 1.0x its one-step mean squared error, leave under 0.8x)",
+        true,
+        |m| m.s.fallback,
+        |m, v| m.s.fallback = v,
+    ));
+    t.push(
+        V::real_parameter(
+            "fallback_s",
+            116,
+            "Time constant of the error averages the fallback compares",
+            2.0,
+            |m| m.s.fallback_s,
+            |m, v| m.s.fallback_s = v,
+        )
+        .unit("s")
+        .range(0.05, 60.0),
+    );
+    t.push(V::integer_output(
         "mpc_status",
         20,
         "0 unconstrained optimum, 1 torque limits active (QP), 2 QP failed (scaled move), 3 singular pose",
