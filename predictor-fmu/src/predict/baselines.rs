@@ -2,6 +2,7 @@
 //! controller without prediction tracks), normalized LMS, and the previous heart cycle
 //! (by autocorrelation, or synchronized by beat marks).
 
+use super::period::Autocorrelation;
 use super::Predictor;
 use crate::horizon::{iterate, VarModel, Window};
 
@@ -27,28 +28,37 @@ impl Predictor for LastValue {
     }
 }
 
-/// Normalized LMS on the same per-axis AR structure: the cheap adaptive baseline.
+/// Normalized LMS on the same per-axis AR structure, on the signal's increments: the
+/// cheap adaptive baseline. It predicts the next increment from the last M (so with
+/// zero weights, where it starts, it is exactly "hold the last value"), normalized by
+/// the increments' energy: on raw positions a record's offset (50 mm on the phantom's
+/// z) dominated the normalization and the adaptation went along it, worse than holding.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Nlms {
+    /// The last M increments (newest first).
     window: Window,
     w: [Vec<f64>; 3],
     mu: f64,
+    last: Option<[f64; 3]>,
     scratch: Vec<[f64; 3]>,
     frozen: bool,
 }
 
 impl Nlms {
-    /// Order M, step size mu in (0, 2). The weights start as "hold the last value".
+    /// Order M, step size mu in (0, 2) (normalized: independent of the signal's scale).
     pub fn new(order: usize, mu: f64) -> Self {
-        let mut w0 = vec![0.0; order];
-        w0[0] = 1.0;
         Nlms {
             window: Window::new(order),
-            w: [w0.clone(), w0.clone(), w0],
+            w: [vec![0.0; order], vec![0.0; order], vec![0.0; order]],
             mu,
+            last: None,
             scratch: Vec::new(),
             frozen: false,
         }
+    }
+
+    fn model(&self) -> VarModel<'_> {
+        VarModel::Independent([&self.w[0], &self.w[1], &self.w[2]])
     }
 }
 
@@ -57,41 +67,52 @@ impl Predictor for Nlms {
         format!("nlms-{}", self.window.order())
     }
     fn observe(&mut self, y: Option<[f64; 3]>) {
-        let model_step = |s: &Self| {
-            let w = s.window.newest_first();
-            VarModel::Independent([&s.w[0], &s.w[1], &s.w[2]]).one_step(w.len(), |i| w[i - 1])
+        let Some(last) = self.last else {
+            self.last = y;
+            return;
         };
-        let y = match y {
+        let d_hat = if self.window.is_full() {
+            let w = self.window.newest_first();
+            self.model().one_step(w.len(), |i| w[i - 1])
+        } else {
+            [0.0; 3]
+        };
+        let d = match y {
             Some(y) => {
+                let d = [0, 1, 2].map(|a| y[a] - last[a]);
                 if self.window.is_full() && !self.frozen {
-                    let pred = model_step(self);
                     let win = self.window.newest_first();
                     for a in 0..3 {
-                        let norm: f64 = 1e-9 + win.iter().map(|x| x[a] * x[a]).sum::<f64>();
-                        let g = self.mu * (y[a] - pred[a]) / norm;
+                        let norm: f64 = 1e-12 + win.iter().map(|x| x[a] * x[a]).sum::<f64>();
+                        let g = self.mu * (d[a] - d_hat[a]) / norm;
                         for (wi, x) in self.w[a].iter_mut().zip(win) {
                             *wi += g * x[a];
                         }
                     }
                 }
-                y
+                d
             }
-            None if self.window.is_full() => model_step(self),
-            None => match self.window.newest() {
-                Some(l) => l,
-                None => return,
-            },
+            // Dropout: coast on the model's increment.
+            None => d_hat,
         };
-        self.window.push(y);
+        self.last = Some([0, 1, 2].map(|a| last[a] + d[a]));
+        self.window.push(d);
     }
     fn predict(&mut self, out: &mut [[f64; 3]]) {
+        let last = self.last.unwrap_or([0.0; 3]);
         if !self.window.is_full() {
-            let last = self.window.newest().unwrap_or([0.0; 3]);
             out.iter_mut().for_each(|o| *o = last);
             return;
         }
-        let model = VarModel::Independent([&self.w[0], &self.w[1], &self.w[2]]);
-        iterate(model, self.window.newest_first(), out, &mut self.scratch);
+        // The increments, iterated, then summed onto the last position.
+        let mut scratch = std::mem::take(&mut self.scratch);
+        iterate(self.model(), self.window.newest_first(), out, &mut scratch);
+        self.scratch = scratch;
+        let mut y = last;
+        for o in out.iter_mut() {
+            y = [0, 1, 2].map(|a| y[a] + o[a]);
+            *o = y;
+        }
     }
     fn freeze(&mut self, frozen: bool) {
         self.frozen = frozen;
@@ -107,6 +128,11 @@ pub struct PreviousCycle {
     rate: f64,
     hist: Vec<[f64; 3]>,
     period: usize,
+    /// The period to a fraction of a sample (the autocorrelation's refined peak; the
+    /// beat marks' interval), samples: the shape of the previous cycle is read between
+    /// samples, so a beat of 16.7 samples is not rounded to 17.
+    #[serde(default)]
+    period_f: f64,
     since_estimate: usize,
     /// Beat onsets (s), when known (ECG R-waves; the generator's beat marks).
     beats: Vec<f64>,
@@ -114,97 +140,6 @@ pub struct PreviousCycle {
     t: f64,
     /// The sliding autocorrelation of the differenced signal (see [`Autocorrelation`]).
     acf: Autocorrelation,
-}
-
-/// Normalized autocorrelation of the differenced signal (summed over the axes) over a
-/// sliding window of `k` differences, for every lag in [lo, hi], kept up to date one
-/// sample at a time: O(hi - lo) per sample and no allocation, where recomputing it
-/// every 0.5 s cost window x lags work in one step (20 M multiply-adds at 2 kHz).
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-struct Autocorrelation {
-    lo: usize,
-    hi: usize,
-    /// Window length in differences.
-    k: usize,
-    /// The last k + hi + 1 differences, a ring; `n` counts differences pushed.
-    ring: Vec<f64>,
-    n: usize,
-    /// Per lag l (index l - lo): sum d[j] d[j-l], sum d[j]^2, sum d[j-l]^2 over the
-    /// pairs (j - l, j) inside the window.
-    s: Vec<f64>,
-    e1: Vec<f64>,
-    e2: Vec<f64>,
-}
-
-impl Autocorrelation {
-    fn new(lo: usize, hi: usize, k: usize) -> Self {
-        let lags = hi + 1 - lo;
-        Autocorrelation {
-            lo,
-            hi,
-            k,
-            ring: vec![0.0; k + hi + 1],
-            n: 0,
-            s: vec![0.0; lags],
-            e1: vec![0.0; lags],
-            e2: vec![0.0; lags],
-        }
-    }
-
-    /// Difference number `j` (j < n, not older than the ring).
-    fn d(&self, j: usize) -> f64 {
-        self.ring[j % self.ring.len()]
-    }
-
-    /// Add the newest difference; the window drops its oldest.
-    fn push(&mut self, v: f64) {
-        let len = self.ring.len();
-        self.ring[self.n % len] = v;
-        let j = self.n;
-        self.n += 1;
-        for (i, l) in (self.lo..=self.hi).enumerate() {
-            // The pair (j - l, j) enters the window ...
-            if j >= l {
-                let w = self.d(j - l);
-                self.s[i] += v * w;
-                self.e1[i] += v * v;
-                self.e2[i] += w * w;
-            }
-            // ... and the pair whose older element just left it goes: the window holds
-            // differences j - k + 1 ..= j.
-            if j >= self.k {
-                let (a, b) = (self.d(j - self.k + l), self.d(j - self.k));
-                self.s[i] -= a * b;
-                self.e1[i] -= a * a;
-                self.e2[i] -= b * b;
-            }
-        }
-    }
-
-    /// Whether the window is full.
-    fn ready(&self) -> bool {
-        self.n >= self.k
-    }
-
-    /// The normalized autocorrelation at lag index i.
-    fn r(&self, i: usize) -> f64 {
-        self.s[i] / (self.e1[i] * self.e2[i]).sqrt().max(1e-12)
-    }
-
-    /// The period: the first local maximum within 90% of the best lag (multiples of the
-    /// period correlate as well).
-    fn period(&self) -> Option<usize> {
-        let lags = self.s.len();
-        let best = (0..lags).map(|i| self.r(i)).fold(f64::MIN, f64::max);
-        (0..lags)
-            .find(|&i| {
-                let r = self.r(i);
-                r >= 0.9 * best
-                    && (i == 0 || r >= self.r(i - 1))
-                    && (i + 1 == lags || r >= self.r(i + 1))
-            })
-            .map(|i| self.lo + i)
-    }
 }
 
 impl PreviousCycle {
@@ -220,6 +155,7 @@ impl PreviousCycle {
             rate,
             hist: Vec::new(),
             period: (0.5 * rate).round().max(1.0) as usize,
+            period_f: (0.5 * rate).round().max(1.0),
             since_estimate: 0,
             beats: Vec::new(),
             t: f64::NAN,
@@ -244,6 +180,7 @@ impl PreviousCycle {
         if n >= 2 {
             let rr = self.beats[n - 1] - self.beats[n - 2];
             self.period = (rr * self.rate).round().max(1.0) as usize;
+            self.period_f = (rr * self.rate).max(1.0);
         }
     }
 
@@ -287,31 +224,42 @@ impl Predictor for PreviousCycle {
         if self.since_estimate as f64 >= 0.5 * self.rate {
             self.since_estimate = 0;
             if self.acf.ready() {
-                if let Some(p) = self.acf.period() {
-                    self.period = p;
+                if let Some(p) = self.acf.refined_period() {
+                    self.period = p.round() as usize;
+                    self.period_f = p;
                 }
             }
         }
     }
     fn predict(&mut self, out: &mut [[f64; 3]]) {
         let n = self.hist.len();
-        let t = self.period;
+        let t = self.period_f.max(1.0);
         let Some(&now) = self.hist.last() else {
             out.iter_mut().for_each(|o| *o = [0.0; 3]);
             return;
         };
-        if n <= t {
+        if (n as f64) <= t + 1.0 {
             out.iter_mut().for_each(|o| *o = now);
             return;
         }
-        let base = self.hist[n - 1 - t];
+        // The history at a fractional index, linear between samples.
+        let at = |x: f64| -> [f64; 3] {
+            let x = x.clamp(0.0, (n - 1) as f64);
+            let i = (x.floor() as usize).min(n - 1);
+            let j = (i + 1).min(n - 1);
+            let u = x - i as f64;
+            let (a, b) = (self.hist[i], self.hist[j]);
+            [0, 1, 2].map(|k| a[k] + u * (b[k] - a[k]))
+        };
+        let newest = (n - 1) as f64;
+        let base = at(newest - t);
         for (k, o) in out.iter_mut().enumerate() {
             // y_{n+k+1-T}, wrapping into the cycle before when the horizon exceeds it.
-            let mut idx = n as isize + k as isize - t as isize;
-            while idx >= n as isize {
-                idx -= t as isize;
+            let mut x = newest + (k + 1) as f64 - t;
+            while x > newest {
+                x -= t;
             }
-            let past = self.hist[idx.max(0) as usize];
+            let past = at(x);
             *o = [0, 1, 2].map(|a| now[a] + past[a] - base[a]);
         }
     }

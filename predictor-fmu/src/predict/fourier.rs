@@ -7,6 +7,12 @@
 //! harmonics. The model is y = c + sum a_k cos(k theta) + b_k sin(k theta) for each
 //! component; phases advance at their frequencies, everything else is a random walk.
 //! The horizon is the series evaluated at the extrapolated phases.
+//!
+//! It starts from the record, not from fixed rates: for the first `warmup` seconds it
+//! holds the last sample while a sliding autocorrelation finds the beat's period
+//! ([`super::period`]), and starts the EKF at that heart rate. It re-acquires when it
+//! has lost lock: when its one-step error stays above holding the last sample's for
+//! `relock` seconds, it starts again from the autocorrelation's current period.
 
 use super::Predictor;
 use nalgebra::{DMatrix, DVector, Matrix3};
@@ -24,7 +30,10 @@ pub struct FourierSettings {
     pub heart_harmonics: usize,
     /// Harmonics of breathing. Default 2.
     pub resp_harmonics: usize,
-    /// Measurement noise SD, mm. Default 0.1.
+    /// Measurement noise SD, mm. Default 0.3, chosen on both records (0.1 fitted the
+    /// generator's 0.07 mm noise, but on the phantom's stereo depth, with its sharp
+    /// systolic jumps, it let the phase run off: 1.43 mm at 40 ms, worse than holding;
+    /// 0.3: 0.53 there, 0.38 instead of 0.36 mm at 52.5 ms on the default record).
     pub noise: f64,
     /// Random-walk SD of the heart frequency, Hz per sqrt(s). Default 0.5 (fast: the
     /// beat-to-beat variability is followed as phase jitter).
@@ -33,6 +42,12 @@ pub struct FourierSettings {
     pub resp_hz_walk: f64,
     /// Random-walk SD of the coefficients and offsets, mm per sqrt(s). Default 0.2.
     pub coef_walk: f64,
+    /// Seconds of signal the heart rate is estimated from before the EKF starts
+    /// (`heart_hz` is the fallback when no period is found). Default 4.
+    pub warmup: f64,
+    /// Seconds of one-step error above holding's after which the filter starts again.
+    /// Default 2.
+    pub relock: f64,
 }
 
 impl Default for FourierSettings {
@@ -42,10 +57,12 @@ impl Default for FourierSettings {
             resp_hz: 0.3,
             heart_harmonics: 8,
             resp_harmonics: 2,
-            noise: 0.1,
+            noise: 0.3,
             heart_hz_walk: 0.5,
             resp_hz_walk: 0.005,
             coef_walk: 0.2,
+            warmup: 4.0,
+            relock: 2.0,
         }
     }
 }
@@ -59,6 +76,22 @@ pub struct FourierEkf {
     p: DMatrix<f64>,
     q: DVector<f64>,
     started: bool,
+    /// Samples seen, the heart period's autocorrelation, the last sample, the errors
+    /// compared for re-acquiring (EW mean squares, one-step, EKF and hold), and how
+    /// often it restarted.
+    #[serde(default)]
+    seen: usize,
+    acf: Option<super::period::Autocorrelation>,
+    #[serde(default)]
+    last: Option<[f64; 3]>,
+    #[serde(default)]
+    err_ekf: f64,
+    #[serde(default)]
+    err_hold: f64,
+    #[serde(default)]
+    bad: usize,
+    #[serde(default)]
+    pub restarts: usize,
     /// Work space of the measurement update (H, H P, the gain), made once.
     #[serde(skip)]
     work: EkfWork,
@@ -101,6 +134,11 @@ impl FourierEkf {
         q[TR] = 1e-8;
         q[WH] = (2.0 * PI * s.heart_hz_walk).powi(2) * dt;
         q[WR] = (2.0 * PI * s.resp_hz_walk).powi(2) * dt;
+        let (lo, hi) = (
+            ((0.25 * rate) as usize).max(1),
+            ((2.0 * rate) as usize).max(2),
+        );
+        let win = ((s.warmup * rate) as usize).max(2 * hi);
         FourierEkf {
             s,
             dt,
@@ -108,6 +146,13 @@ impl FourierEkf {
             p: DMatrix::from_diagonal(&p0),
             q,
             started: false,
+            seen: 0,
+            acf: Some(super::period::Autocorrelation::new(lo, hi.max(lo), win - 1)),
+            last: None,
+            err_ekf: 0.0,
+            err_hold: 0.0,
+            bad: 0,
+            restarts: 0,
             work: EkfWork::default(),
         }
     }
@@ -148,6 +193,69 @@ impl FourierEkf {
         y
     }
 
+    /// Start (or start again) at the autocorrelation's heart period, offsets at `y`.
+    fn start(&mut self, y: [f64; 3]) {
+        let rate = 1.0 / self.dt;
+        let heart_hz = self
+            .acf
+            .as_ref()
+            .filter(|a| a.ready())
+            .and_then(|a| a.refined_period())
+            .map_or(self.s.heart_hz, |p| rate / p);
+        let fresh = FourierEkf::new(rate, FourierSettings { heart_hz, ..self.s });
+        self.x.copy_from(&fresh.x);
+        self.p.copy_from(&fresh.p);
+        self.q.copy_from(&fresh.q);
+        for (a, v) in y.iter().enumerate() {
+            self.x[C0 + a] = *v;
+        }
+        // Only the harmonics the rate resolves: k f0 below 0.8 of the Nyquist frequency
+        // (a 25 Hz record's 1.5 Hz beat has 6, not 8). The others stay zero: no
+        // uncertainty, no walk, so the update never moves them.
+        let top = 0.8 * 0.5 * rate;
+        for (heart, count, f0) in [
+            (true, self.s.heart_harmonics, heart_hz),
+            (false, self.s.resp_harmonics, self.s.resp_hz),
+        ] {
+            for k in 1..=count {
+                if k as f64 * f0 <= top {
+                    continue;
+                }
+                for axis in 0..3 {
+                    let i = self.coef(heart, k, axis);
+                    for j in [i, i + 1] {
+                        self.x[j] = 0.0;
+                        self.q[j] = 0.0;
+                        self.p.row_mut(j).fill(0.0);
+                        self.p.column_mut(j).fill(0.0);
+                    }
+                }
+            }
+        }
+        self.started = true;
+        (self.err_ekf, self.err_hold, self.bad) = (0.0, 0.0, 0);
+    }
+
+    /// Compare the one-step prediction (the state after the time update) with holding
+    /// the last sample; after `relock` seconds worse, start again.
+    fn watch_lock(&mut self, y: &[f64; 3]) {
+        let Some(last) = self.last else { return };
+        let pred = self.measure(self.x[TH], self.x[TR], None);
+        let e = |p: &[f64; 3]| (0..3).map(|a| (y[a] - p[a]).powi(2)).sum::<f64>();
+        let alpha = (self.dt / self.s.relock.max(self.dt)).min(1.0);
+        self.err_ekf += alpha * (e(&pred) - self.err_ekf);
+        self.err_hold += alpha * (e(&last) - self.err_hold);
+        self.bad = if self.err_ekf > self.err_hold {
+            self.bad + 1
+        } else {
+            0
+        };
+        if self.bad as f64 * self.dt > self.s.relock {
+            self.restarts += 1;
+            self.start(*y);
+        }
+    }
+
     /// Time update: phases advance by their frequencies over dt.
     fn propagate(&mut self) {
         let dt = self.dt;
@@ -177,16 +285,24 @@ impl Predictor for FourierEkf {
     }
 
     fn observe(&mut self, y: Option<[f64; 3]>) {
+        if let (Some(y), Some(l)) = (y, self.last) {
+            if let Some(acf) = self.acf.as_mut() {
+                acf.push((0..3).map(|a| y[a] - l[a]).sum());
+            }
+        }
         if !self.started {
             let Some(y) = y else { return };
-            for (a, v) in y.iter().enumerate() {
-                self.x[C0 + a] = *v;
+            self.last = Some(y);
+            self.seen += 1;
+            if self.seen as f64 * self.dt >= self.s.warmup {
+                self.start(y);
             }
-            self.started = true;
             return;
         }
         self.propagate();
         let Some(y) = y else { return };
+        self.watch_lock(&y);
+        self.last = Some(y);
         let n = self.x.len();
         let mut w = std::mem::take(&mut self.work);
         if w.h.ncols() != n {
@@ -238,6 +354,11 @@ impl Predictor for FourierEkf {
     }
 
     fn predict(&mut self, out: &mut [[f64; 3]]) {
+        if !self.started {
+            let last = self.last.unwrap_or([0.0; 3]);
+            out.iter_mut().for_each(|o| *o = last);
+            return;
+        }
         for (k, o) in out.iter_mut().enumerate() {
             let t = (k + 1) as f64 * self.dt;
             *o = self.measure(
@@ -291,5 +412,33 @@ mod tests {
                 assert!(e < 0.05, "{s:?} lead {}: error {e}", k + 1);
             }
         }
+    }
+
+    #[test]
+    fn it_starts_at_the_records_rate_and_re_acquires_when_the_heart_jumps() {
+        let rate = 50.0;
+        let beat = |hz: f64, t: f64| {
+            let ph = 2.0 * PI * hz * t;
+            [
+                ph.sin() + 0.4 * (2.0 * ph).cos(),
+                0.5 * ph.sin(),
+                0.2 * ph.cos(),
+            ]
+        };
+        let mut p = FourierEkf::new(rate, FourierSettings::default());
+        // 1.1 Hz, far from the 2 Hz default: the warm-up finds it.
+        for i in 0..(5.0 * rate) as usize {
+            p.observe(Some(beat(1.1, i as f64 / rate)));
+        }
+        let hz = p.x[WH] / (2.0 * PI);
+        assert!((hz - 1.1).abs() < 0.05, "started at {hz} Hz");
+        // The heart jumps to 1.7 Hz (a phase jump too): the filter loses lock, notices
+        // it and starts again from the autocorrelation.
+        for i in 0..(20.0 * rate) as usize {
+            p.observe(Some(beat(1.7, 0.37 + i as f64 / rate)));
+        }
+        assert!(p.restarts >= 1, "it never restarted");
+        let hz = p.x[WH] / (2.0 * PI);
+        assert!((hz - 1.7).abs() < 0.05, "relocked at {hz} Hz");
     }
 }

@@ -6,6 +6,11 @@ use super::var::{Adaptation, RlsPredictor, Structure};
 use super::Predictor;
 use crate::rls::{Form, RlsSettings};
 
+/// The NLMS step (normalized, so independent of the signal's scale): 0.05, chosen on
+/// both records (default record at 52.5 ms 1.90 mm against holding's 2.11; phantom at
+/// 40 ms 0.59 against 1.19); 0.5 lost to holding on both.
+pub const NLMS_STEP: f64 = 0.05;
+
 /// Any predictor of this module as one serializable value: what an FMU keeps in its
 /// state (a boxed trait object could not be saved and restored).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -146,7 +151,7 @@ impl Kind {
             ),
             Kind::RlsIndependent => rls(Structure::Independent),
             Kind::LastValue => AnyPredictor::LastValue(LastValue::default()),
-            Kind::Nlms => AnyPredictor::Nlms(Nlms::new(order, 0.5)),
+            Kind::Nlms => AnyPredictor::Nlms(Nlms::new(order, NLMS_STEP)),
             Kind::PreviousCycle => AnyPredictor::PreviousCycle(match beats {
                 Some((b, t0)) => PreviousCycle::with_beats(rate, b.to_vec(), t0),
                 None => PreviousCycle::new(rate),

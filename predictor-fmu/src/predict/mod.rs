@@ -7,12 +7,14 @@
 //!   change detector;
 //! - [`baselines`]: last value, NLMS, previous cycle;
 //! - [`fourier`]: the adaptive Fourier series tracked by an EKF;
+//! - [`period`]: the sliding autocorrelation that finds a beat's period;
 //! - [`kinds`]: every predictor by name ([`Kind`]) and as one serializable value
 //!   ([`AnyPredictor`], what an FMU's state holds).
 
 pub mod baselines;
 pub mod fourier;
 pub mod kinds;
+pub mod period;
 pub mod var;
 
 pub use baselines::{LastValue, Nlms, PreviousCycle};
