@@ -181,7 +181,15 @@ pub fn evaluate_kind(
         data,
         &|rate| {
             let b = beats.map(|b| (b, t0));
-            Box::new(kind.build(order, settings, form, detect.adaptation(rate), b, rate))
+            Box::new(kind.build_with_channels(
+                order,
+                settings,
+                form,
+                detect.adaptation(rate),
+                b,
+                rate,
+                data.channel_count(),
+            ))
         },
         &spec,
     ))

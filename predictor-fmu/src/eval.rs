@@ -82,7 +82,7 @@ fn pass(data: &HeartData, m: &mut Multirate, spec: &EvalSpec, score: bool) -> Ve
     let mut out = vec![[0.0; 3]; spec.leads.len()];
     let warm = (spec.warmup * fs) as usize;
     for i in 0..n {
-        if !m.observe(data.t[i], data.p[i]) || !score || i < warm {
+        if !m.observe_with(data.t[i], data.p[i], data.channels_of(i)) || !score || i < warm {
             continue;
         }
         if !m.horizon_at(&spec.leads, &mut out) {

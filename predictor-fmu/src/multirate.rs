@@ -39,6 +39,12 @@ pub struct Decimator {
     ring: Vec<[f64; 3]>,
     pos: usize,
     count: usize,
+    /// Further channels (a record's auxiliary points, ECG, ...), filtered alike:
+    /// `aux_n` of them per tap, in a ring beside the POI's.
+    #[serde(default)]
+    aux_n: usize,
+    #[serde(default)]
+    aux_ring: Vec<f64>,
 }
 
 impl Decimator {
@@ -55,7 +61,53 @@ impl Decimator {
             taps,
             pos: 0,
             count: 0,
+            aux_n: 0,
+            aux_ring: Vec::new(),
         }
+    }
+
+    /// Filter `n` further channels too (see [`Decimator::push_with`]).
+    pub fn with_aux(mut self, n: usize) -> Self {
+        self.aux_n = n;
+        self.aux_ring = vec![f64::NAN; n * self.taps.len()];
+        self
+    }
+
+    /// [`Decimator::push`] with the further channels of the same instant (NaN where
+    /// missing); at a decimated instant their filtered values go to `aux_out`, NaN for
+    /// a channel with less than half the filter's weight present.
+    pub fn push_with(
+        &mut self,
+        y: [f64; 3],
+        aux: &[f64],
+        aux_out: &mut [f64],
+    ) -> Option<Option<[f64; 3]>> {
+        let n = self.aux_n;
+        if n > 0 {
+            let at = self.pos * n;
+            for (k, slot) in self.aux_ring[at..at + n].iter_mut().enumerate() {
+                *slot = aux.get(k).copied().unwrap_or(f64::NAN);
+            }
+        }
+        let pos_before = self.pos;
+        let out = self.push(y);
+        if out.is_some() && n > 0 {
+            let l = self.taps.len();
+            let newest = pos_before; // the slot just written
+            for (c, o) in aux_out.iter_mut().enumerate().take(n) {
+                let (mut acc, mut wsum) = (0.0, 0.0);
+                for (k, tap) in self.taps.iter().enumerate() {
+                    let v = self.aux_ring[((newest + l - k) % l) * n + c];
+                    if v.is_nan() {
+                        continue;
+                    }
+                    wsum += tap;
+                    acc += tap * v;
+                }
+                *o = if wsum > 0.5 { acc / wsum } else { f64::NAN };
+            }
+        }
+        out
     }
 
     /// Delay of the filter, in input samples.
@@ -156,6 +208,9 @@ pub struct Multirate<P = Box<dyn Predictor>> {
     seq: Vec<[f64; 3]>,
     #[serde(default)]
     seq_valid: bool,
+    /// The further channels of the newest decimated sample.
+    #[serde(default)]
+    aux_low: Vec<f64>,
     /// The skill watch: how the predictor's predictions over the next `watch_leads`
     /// low-rate samples compared with holding, as each of those samples came.
     skill: Option<crate::skill::Skill>,
@@ -198,7 +253,9 @@ impl Watch {
 impl<P: Predictor> Multirate<P> {
     /// `inner` runs at input_rate / factor.
     pub fn new(inner: P, input_rate: f64, s: &MultirateSettings) -> Self {
-        let dec = Decimator::new(s);
+        // The further channels the predictor regresses on are decimated alike.
+        let aux = inner.aux_channels();
+        let dec = Decimator::new(s).with_aux(aux);
         let keep = (dec.delay() / dec.factor() as f64).ceil() as usize + 3;
         Multirate {
             inner,
@@ -212,6 +269,7 @@ impl<P: Predictor> Multirate<P> {
             seq_valid: false,
             skill: None,
             watch: Watch::default(),
+            aux_low: vec![f64::NAN; aux],
         }
     }
 
@@ -268,8 +326,16 @@ impl<P: Predictor> Multirate<P> {
     /// Feed an input sample at time `t` (NaN components for a dropout). Returns true
     /// when a decimated sample reached the predictor.
     pub fn observe(&mut self, t: f64, y: [f64; 3]) -> bool {
+        self.observe_with(t, y, &[])
+    }
+
+    /// [`Multirate::observe`] with the further channels of the same instant.
+    pub fn observe_with(&mut self, t: f64, y: [f64; 3], aux: &[f64]) -> bool {
         self.now = t;
-        match self.dec.push(y) {
+        let mut aux_low = std::mem::take(&mut self.aux_low);
+        let pushed = self.dec.push_with(y, aux, &mut aux_low);
+        self.aux_low = aux_low;
+        match pushed {
             None => false,
             Some(low) => {
                 if let (Some(s), Some(y)) = (self.skill.as_mut(), low) {
@@ -277,7 +343,11 @@ impl<P: Predictor> Multirate<P> {
                         s.observe_errors(ep, eh);
                     }
                 }
-                self.inner.observe(low);
+                if self.aux_low.is_empty() {
+                    self.inner.observe(low);
+                } else {
+                    self.inner.observe_aux(low, &self.aux_low);
+                }
                 self.seq_valid = false;
                 if self.skill.is_some() {
                     self.remember(low);

@@ -1,8 +1,10 @@
 //! Every predictor by name, and as one serializable value.
 
+use super::auto::AutoPredictor;
 use super::baselines::{LastValue, Nlms, PreviousCycle};
 use super::fourier::{FourierEkf, FourierSettings};
 use super::var::{Adaptation, RlsPredictor, Structure};
+use super::varx::VarxPredictor;
 use super::Predictor;
 use crate::rls::{Form, RlsSettings};
 
@@ -20,6 +22,8 @@ pub enum AnyPredictor {
     Nlms(Nlms),
     PreviousCycle(PreviousCycle),
     Fourier(FourierEkf),
+    Varx(VarxPredictor),
+    Auto(AutoPredictor),
 }
 
 impl AnyPredictor {
@@ -30,6 +34,8 @@ impl AnyPredictor {
             AnyPredictor::Nlms(p) => p,
             AnyPredictor::PreviousCycle(p) => p,
             AnyPredictor::Fourier(p) => p,
+            AnyPredictor::Varx(p) => p,
+            AnyPredictor::Auto(p) => p,
         }
     }
 }
@@ -42,10 +48,22 @@ impl Predictor for AnyPredictor {
             AnyPredictor::Nlms(p) => p.name(),
             AnyPredictor::PreviousCycle(p) => p.name(),
             AnyPredictor::Fourier(p) => p.name(),
+            AnyPredictor::Varx(p) => p.name(),
+            AnyPredictor::Auto(p) => p.name(),
         }
     }
     fn observe(&mut self, y: Option<[f64; 3]>) {
         self.inner().observe(y)
+    }
+    fn observe_aux(&mut self, y: Option<[f64; 3]>, aux: &[f64]) {
+        self.inner().observe_aux(y, aux)
+    }
+    fn aux_channels(&self) -> usize {
+        match self {
+            AnyPredictor::Varx(p) => p.aux_channels(),
+            AnyPredictor::Auto(p) => p.aux_channels(),
+            _ => 0,
+        }
     }
     fn predict(&mut self, out: &mut [[f64; 3]]) {
         self.inner().predict(out)
@@ -61,6 +79,12 @@ impl Predictor for Box<dyn Predictor> {
     }
     fn observe(&mut self, y: Option<[f64; 3]>) {
         (**self).observe(y)
+    }
+    fn observe_aux(&mut self, y: Option<[f64; 3]>, aux: &[f64]) {
+        (**self).observe_aux(y, aux)
+    }
+    fn aux_channels(&self) -> usize {
+        (**self).aux_channels()
     }
     fn predict(&mut self, out: &mut [[f64; 3]]) {
         (**self).predict(out)
@@ -82,11 +106,17 @@ pub enum Kind {
     PreviousCycle,
     /// Adaptive Fourier series, phases and frequencies tracked by an EKF.
     FourierEkf,
+    /// The correlated RLS over the POI and the record's further channels (a VARX).
+    RlsVarx,
+    /// A bank of RLS predictors blended by their recent error.
+    RlsAuto,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 7] = [
+    pub const ALL: [Kind; 9] = [
+        Kind::RlsAuto,
         Kind::RlsCorrelated,
+        Kind::RlsVarx,
         Kind::RlsAdaptive,
         Kind::RlsIndependent,
         Kind::FourierEkf,
@@ -104,6 +134,8 @@ impl Kind {
             Kind::Nlms => "nlms",
             Kind::PreviousCycle => "previous-cycle",
             Kind::FourierEkf => "fourier-ekf",
+            Kind::RlsVarx => "rls-varx",
+            Kind::RlsAuto => "rls-auto",
         }
     }
 
@@ -142,6 +174,22 @@ impl Kind {
         beats: Option<(&[f64], f64)>,
         rate: f64,
     ) -> AnyPredictor {
+        self.build_with_channels(order, settings, form, adaptation, beats, rate, 0)
+    }
+
+    /// As [`Kind::build`], for a record with `channels` further channels (what
+    /// `rls-varx` regresses on; the others ignore them).
+    #[allow(clippy::too_many_arguments)]
+    pub fn build_with_channels(
+        self,
+        order: usize,
+        settings: RlsSettings,
+        form: Form,
+        adaptation: Adaptation,
+        beats: Option<(&[f64], f64)>,
+        rate: f64,
+        channels: usize,
+    ) -> AnyPredictor {
         let rls = |s| AnyPredictor::Rls(RlsPredictor::with_form(s, order, settings, form));
         match self {
             Kind::RlsCorrelated => rls(Structure::Correlated),
@@ -159,6 +207,12 @@ impl Kind {
             Kind::FourierEkf => {
                 AnyPredictor::Fourier(FourierEkf::new(rate, FourierSettings::default()))
             }
+            Kind::RlsVarx => {
+                AnyPredictor::Varx(VarxPredictor::new(channels, order, settings, form))
+            }
+            Kind::RlsAuto => {
+                AnyPredictor::Auto(AutoPredictor::new(order, settings, form, rate, channels))
+            }
         }
     }
 
@@ -166,7 +220,12 @@ impl Kind {
     pub fn has_order(self) -> bool {
         matches!(
             self,
-            Kind::RlsCorrelated | Kind::RlsAdaptive | Kind::RlsIndependent | Kind::Nlms
+            Kind::RlsCorrelated
+                | Kind::RlsAdaptive
+                | Kind::RlsIndependent
+                | Kind::Nlms
+                | Kind::RlsVarx
+                | Kind::RlsAuto
         )
     }
 }

@@ -5,17 +5,21 @@
 //!
 //! - [`var`]: the paper's RLS VAR predictor (correlated or independent), with its
 //!   change detector;
+//! - [`varx`]: the correlated VAR over the POI and a record's further channels;
+//! - [`auto`]: `rls-auto`, a bank of RLS predictors blended by their recent error;
 //! - [`baselines`]: last value, NLMS, previous cycle;
 //! - [`fourier`]: the adaptive Fourier series tracked by an EKF;
 //! - [`period`]: the sliding autocorrelation that finds a beat's period;
 //! - [`kinds`]: every predictor by name ([`Kind`]) and as one serializable value
 //!   ([`AnyPredictor`], what an FMU's state holds).
 
+pub mod auto;
 pub mod baselines;
 pub mod fourier;
 pub mod kinds;
 pub mod period;
 pub mod var;
+pub mod varx;
 
 pub use baselines::{LastValue, Nlms, PreviousCycle};
 pub use kinds::{AnyPredictor, Kind};
@@ -27,6 +31,15 @@ pub trait Predictor: Send {
     fn name(&self) -> String;
     /// Take the newest sample; None is a dropout.
     fn observe(&mut self, y: Option<[f64; 3]>);
+    /// Take the newest sample with the record's further channels at the same instant
+    /// (NaN where missing). Predictors that use none ignore them.
+    fn observe_aux(&mut self, y: Option<[f64; 3]>, _aux: &[f64]) {
+        self.observe(y)
+    }
+    /// How many further channels it regresses on (0: the POI alone).
+    fn aux_channels(&self) -> usize {
+        0
+    }
     /// Predict the next `out.len()` samples.
     fn predict(&mut self, out: &mut [[f64; 3]]);
     /// Stop adapting (for the batch evaluation: fit once, then predict).

@@ -1,0 +1,260 @@
+//! The correlated VAR predictor over the POI and the record's further channels
+//! (auxiliary points, ECG, respiration): one VAR of all c = 3 + N channels, so the
+//! POI's prediction regresses on every channel's past (a VARX model for the POI) and
+//! the iterated horizon stays consistent (the further channels are predicted too).
+//! Mansouri et al. 2019 report 82 to 162 um RMS with an AR model fed ECG and
+//! respiration; on the phantom record the three auxiliary surface points are such
+//! channels.
+//!
+//! Without further channels it is the paper's correlated predictor. Dropouts: a
+//! missing POI coasts as in [`super::var`], a missing further channel is imputed by its
+//! own one-step prediction, and the weights adapt only on windows of real samples.
+
+use super::Predictor;
+use crate::rls::{Filter, Form, RlsSettings};
+
+/// The VAR over the POI and `aux` further channels.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct VarxPredictor {
+    /// Channels (3 + aux) and order.
+    c: usize,
+    m: usize,
+    /// The last m samples of c channels, newest first, as a doubled ring so the
+    /// window is always one contiguous slice of m * c values.
+    ring: Vec<f64>,
+    head: usize,
+    filled: usize,
+    rls: Filter,
+    sample: Vec<f64>,
+    err: Vec<f64>,
+    pred: Vec<f64>,
+    /// Work space of the iterated horizon: (m + K) samples of c channels.
+    #[serde(skip)]
+    scratch: Vec<f64>,
+    /// Guessed samples still in the window (no adaptation until they are gone).
+    imputed: usize,
+    frozen: bool,
+}
+
+impl VarxPredictor {
+    /// Order `m` over the POI and `aux` further channels.
+    pub fn new(aux: usize, m: usize, settings: RlsSettings, form: Form) -> Self {
+        let c = 3 + aux;
+        VarxPredictor {
+            c,
+            m,
+            ring: vec![0.0; 2 * m * c],
+            head: 0,
+            filled: 0,
+            rls: Filter::new(form, c * m, c, settings),
+            sample: vec![0.0; c],
+            err: vec![0.0; c],
+            pred: vec![0.0; c],
+            scratch: Vec::new(),
+            imputed: 0,
+            frozen: false,
+        }
+    }
+
+    pub fn channels(&self) -> usize {
+        self.c
+    }
+
+    fn window(&self) -> &[f64] {
+        &self.ring[self.head * self.c..(self.head + self.m) * self.c]
+    }
+
+    fn push(&mut self) {
+        let (c, m) = (self.c, self.m);
+        self.head = (self.head + m - 1) % m;
+        let (a, b) = (self.head * c, (self.head + m) * c);
+        self.ring[a..a + c].copy_from_slice(&self.sample);
+        self.ring[b..b + c].copy_from_slice(&self.sample);
+        self.filled = (self.filled + 1).min(m);
+    }
+
+    /// The one-step prediction of every channel from `window` (newest first, m * c).
+    fn one_step(w: &[f64], weights: &[f64], c: usize, out: &mut [f64]) {
+        out.iter_mut().for_each(|o| *o = 0.0);
+        for (r, x) in w.iter().enumerate() {
+            let row = &weights[r * c..(r + 1) * c];
+            for (o, wj) in out.iter_mut().zip(row) {
+                *o += wj * x;
+            }
+        }
+    }
+}
+
+impl Predictor for VarxPredictor {
+    fn name(&self) -> String {
+        format!("rls-varx-{}x{}", self.c, self.m)
+    }
+
+    fn observe(&mut self, y: Option<[f64; 3]>) {
+        self.observe_aux(y, &[]);
+    }
+
+    fn aux_channels(&self) -> usize {
+        self.c - 3
+    }
+
+    fn observe_aux(&mut self, y: Option<[f64; 3]>, aux: &[f64]) {
+        let c = self.c;
+        let full = self.filled == self.m;
+        if full {
+            let (w, weights) = (
+                &self.ring[self.head * c..(self.head + self.m) * c],
+                self.rls.weights(),
+            );
+            Self::one_step(w, weights, c, &mut self.pred);
+        }
+        let mut guessed = false;
+        match y {
+            Some(y) => self.sample[..3].copy_from_slice(&y),
+            None if full => {
+                self.sample[..3].copy_from_slice(&self.pred[..3]);
+                guessed = true;
+            }
+            None if self.filled > 0 => {
+                let w = self.window();
+                let last = [w[0], w[1], w[2]];
+                self.sample[..3].copy_from_slice(&last);
+                guessed = true;
+            }
+            None => return,
+        }
+        for k in 0..c - 3 {
+            let v = aux.get(k).copied().unwrap_or(f64::NAN);
+            self.sample[3 + k] = if v.is_finite() {
+                v
+            } else {
+                guessed = true;
+                if full {
+                    self.pred[3 + k]
+                } else if self.filled > 0 {
+                    self.window()[3 + k]
+                } else {
+                    0.0
+                }
+            };
+        }
+        if full && !self.frozen && !guessed && self.imputed == 0 {
+            let (w, sample, err) = (
+                &self.ring[self.head * c..(self.head + self.m) * c],
+                &self.sample,
+                &mut self.err,
+            );
+            self.rls.update(w, sample, err);
+        }
+        if guessed {
+            self.imputed = self.m + 1;
+        }
+        self.imputed = self.imputed.saturating_sub(1);
+        self.push();
+    }
+
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        let (c, m) = (self.c, self.m);
+        if self.filled < m {
+            let last = if self.filled > 0 {
+                let w = self.window();
+                [w[0], w[1], w[2]]
+            } else {
+                [0.0; 3]
+            };
+            out.iter_mut().for_each(|o| *o = last);
+            return;
+        }
+        // The work space holds the window oldest first, each prediction appended.
+        let k = out.len();
+        let mut s = std::mem::take(&mut self.scratch);
+        s.resize((m + k) * c, 0.0);
+        for i in 0..m {
+            let src = (m - 1 - i) * c;
+            s[i * c..(i + 1) * c]
+                .copy_from_slice(&self.ring[self.head * c + src..self.head * c + src + c]);
+        }
+        let weights = self.rls.weights();
+        for (step, o) in out.iter_mut().enumerate() {
+            let (hist, rest) = s.split_at_mut((step + m) * c);
+            let next = &mut rest[..c];
+            next.iter_mut().for_each(|v| *v = 0.0);
+            for i in 0..m {
+                // Lag i + 1 of the sample being predicted.
+                let x = &hist[(step + m - 1 - i) * c..(step + m - i) * c];
+                for (ch, xv) in x.iter().enumerate() {
+                    let row = &weights[(i * c + ch) * c..(i * c + ch + 1) * c];
+                    for (nv, wj) in next.iter_mut().zip(row) {
+                        *nv += wj * xv;
+                    }
+                }
+            }
+            *o = [next[0], next[1], next[2]];
+        }
+        self.scratch = s;
+    }
+
+    fn freeze(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::predict::var::{RlsPredictor, Structure};
+
+    fn settings() -> RlsSettings {
+        RlsSettings {
+            lambda: 1.0,
+            delta: 1e-3,
+            max_trace_factor: 1.0,
+        }
+    }
+
+    #[test]
+    fn without_further_channels_it_is_the_correlated_predictor() {
+        let f = |k: usize| [(0.1 * k as f64).sin(), (0.07 * k as f64).cos(), 0.3];
+        let mut a = VarxPredictor::new(0, 4, settings(), Form::Standard);
+        let mut b = RlsPredictor::new(Structure::Correlated, 4, settings());
+        for k in 0..500 {
+            a.observe(Some(f(k)));
+            b.observe(Some(f(k)));
+        }
+        let (mut ha, mut hb) = (vec![[0.0; 3]; 5], vec![[0.0; 3]; 5]);
+        a.predict(&mut ha);
+        b.predict(&mut hb);
+        for (x, y) in ha.iter().zip(&hb) {
+            for j in 0..3 {
+                assert!((x[j] - y[j]).abs() < 1e-9, "{x:?} {y:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_channel_that_leads_the_poi_is_used() {
+        // The POI follows an auxiliary channel two samples late; alone, the POI is
+        // white noise (unpredictable), with the channel it is known in advance.
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let nd = Normal::new(0.0, 1.0).unwrap();
+        let u: Vec<f64> = (0..3000).map(|_| nd.sample(&mut rng)).collect();
+        let poi = |k: usize| [u[k - 2], 0.5 * u[k - 2], 0.0];
+        let mut with = VarxPredictor::new(1, 3, settings(), Form::Standard);
+        let mut without = VarxPredictor::new(0, 3, settings(), Form::Standard);
+        let (mut ew, mut eo) = (0.0, 0.0);
+        for k in 2..3000 {
+            if k > 2500 {
+                let (mut a, mut b) = ([[0.0; 3]; 1], [[0.0; 3]; 1]);
+                with.predict(&mut a);
+                without.predict(&mut b);
+                ew += (a[0][0] - poi(k)[0]).powi(2);
+                eo += (b[0][0] - poi(k)[0]).powi(2);
+            }
+            with.observe_aux(Some(poi(k)), &[u[k]]);
+            without.observe(Some(poi(k)));
+        }
+        assert!(ew < 1e-6 * eo, "with the channel {ew}, without {eo}");
+    }
+}
