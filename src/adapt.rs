@@ -21,9 +21,6 @@ pub struct AdaptArgs {
     pub filter: FilterArgs,
     #[command(flatten)]
     pub detect: DetectArgs,
-    /// Order M of the RLS and NLMS predictors
-    #[arg(long, default_value_t = 25)]
-    pub order: usize,
     /// Lead time, ms
     #[arg(long, default_value_t = 52.5)]
     pub lead_ms: f64,
@@ -89,19 +86,14 @@ pub fn run(a: &AdaptArgs) -> Result<()> {
     let c = &a.filter;
     let form = c.form();
     let lead = a.lead_ms * 1e-3;
-    let settings = c.settings(predictor::eval::Mode::Online)?;
     let ms = c.multirate(c.factor)?;
     let low = 2000.0 / c.factor as f64;
+    let settings = c.settings(predictor::eval::Mode::Online, low)?;
+    let shape = c.shape(low)?;
     let make = |k: Kind| {
         move |rate: f64| {
-            Box::new(k.build(
-                a.order,
-                settings,
-                form,
-                a.detect.adaptation(rate),
-                None,
-                rate,
-            )) as Box<dyn predictor::predict::Predictor>
+            Box::new(k.build(shape, settings, form, a.detect.adaptation(rate), None, rate))
+                as Box<dyn predictor::predict::Predictor>
         }
     };
     std::fs::create_dir_all(&a.out)?;

@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use predictor::eval::{Evaluation, Mode};
 use predictor::heart::HeartData;
 use predictor::multirate::Multirate;
-use predictor::predict::Kind;
+use predictor::predict::{Kind, Shape};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -69,7 +69,7 @@ fn run_all(
                     None,
                     data,
                     j.kind,
-                    j.order,
+                    Some(Shape::dense(j.order)),
                     j.factor,
                     &leads(j),
                     j.mode,
@@ -282,8 +282,8 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let fs = data.sample_rate;
     let (t0, t1) = (20.0, 22.0);
     let order = 12;
-    let settings = c.settings(Mode::Online)?;
     let low = fs / c.factor as f64;
+    let settings = c.settings(Mode::Online, low)?;
     let p = Kind::RlsCorrelated.build(
         order,
         settings,
@@ -361,6 +361,16 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
 
 pub fn run(a: &FigureArgs, m: &clap::ArgMatches) -> Result<()> {
     use crate::predict::refuse_given;
+    refuse_given(
+        m,
+        &["order", "history"],
+        "the paper's figures use its dense orders (each figure names its own)",
+    )?;
+    refuse_given(
+        m,
+        &["split"],
+        "the paper's figures are on line or batch, no train/test split",
+    )?;
     match a.figure {
         1 => refuse_given(
             m,

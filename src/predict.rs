@@ -4,18 +4,28 @@ use anyhow::{bail, Context as _, Result};
 use predictor::eval::{evaluate, EvalSpec, Evaluation, Mode};
 use predictor::heart::HeartData;
 use predictor::multirate::MultirateSettings;
-use predictor::predict::{Adaptation, Kind};
+use predictor::predict::concurrent::{evaluate_concurrent, ConcurrentEstimator};
+use predictor::predict::{shape, Adaptation, Kind, Shape};
 use predictor::rls::{Form, RlsSettings};
 use std::path::PathBuf;
 
 /// The RLS filter and the decimation: every predictor command takes these.
 #[derive(clap::Args, Debug, Clone)]
 pub struct FilterArgs {
-    /// RLS forgetting factor lambda, (0, 1]
-    #[arg(long, default_value_t = 0.999)]
-    pub lambda: f64,
-    /// RLS initialization P(0) = I / delta, > 0
-    #[arg(long, default_value_t = 0.01)]
+    /// History the RLS regresses on, s, [0, 10]: history x rate samples (1 s: 25 at 25 Hz, 133 at 133 Hz) with at most --order taps spread over them; 0: the paper's dense lags 1..M
+    #[arg(long, default_value_t = shape::HISTORY_S)]
+    pub history: f64,
+    /// Taps M of the RLS and NLMS predictors, 1 to 200 (the order M with --history 0)
+    #[arg(long, default_value_t = shape::MAX_TAPS)]
+    pub order: usize,
+    /// RLS forgetting time constant, s, > 0: lambda = exp(-1 / (memory x rate)) (20 s: 0.99962 at 133 Hz, 0.998 at 25 Hz)
+    #[arg(long, default_value_t = shape::MEMORY_S)]
+    pub memory: f64,
+    /// RLS forgetting factor per sample, (0, 1]; replaces --memory
+    #[arg(long, conflicts_with = "memory")]
+    pub lambda: Option<f64>,
+    /// RLS initialization P(0) = I / delta, > 0 (rls-varx: I / (10 delta))
+    #[arg(long, default_value_t = predictor::rls::DEFAULT_DELTA)]
     pub delta: f64,
     /// Decimation factor D >= 1 (15: 2 kHz to 133 Hz)
     #[arg(long, default_value_t = 15)]
@@ -38,18 +48,33 @@ impl FilterArgs {
         }
     }
 
-    pub fn settings(&self, mode: Mode) -> Result<RlsSettings> {
+    /// The RLS settings for a predictor at `rate` Hz (lambda 1 for the batch fit).
+    pub fn settings(&self, mode: Mode, rate: f64) -> Result<RlsSettings> {
+        if !(self.memory.is_finite() && self.memory > 0.0) {
+            bail!(
+                "--memory {}: must be a positive number of seconds",
+                self.memory
+            );
+        }
+        let lambda = match (mode, self.lambda) {
+            (Mode::Batch, _) => 1.0,
+            (_, Some(l)) => l,
+            (_, None) => shape::lambda_for(self.memory, rate),
+        };
         let s = RlsSettings {
-            lambda: if mode == Mode::Batch {
-                1.0
-            } else {
-                self.lambda
-            },
+            lambda,
             delta: self.delta,
             max_trace_factor: 1.0,
         };
         s.validate().map_err(anyhow::Error::msg)?;
         Ok(s)
+    }
+
+    /// The taps and span at `rate` Hz: `--history` seconds with at most `--order`
+    /// taps, or with `--history 0` the paper's dense order `--order`.
+    pub fn shape(&self, rate: f64) -> Result<Shape> {
+        Shape::new(self.history, self.order, rate)
+            .map_err(|e| anyhow::anyhow!("--history/--order: {e}"))
     }
 
     pub fn multirate(&self, factor: usize) -> Result<MultirateSettings> {
@@ -128,19 +153,37 @@ pub struct RecordArgs {
     /// weights (the paper's Figures 5 to 7), instead of adapting on line
     #[arg(long)]
     pub batch: bool,
+    /// Adapt on line over the first fraction F of the record, (0, 1), then freeze the weights and score the rest only (the learning literature's train/test protocol)
+    #[arg(long, conflicts_with = "batch")]
+    pub split: Option<f64>,
+    /// Predict the point NAME of a multi-point record as the POI (its columns NAME_x, NAME_y, NAME_z; the POI becomes the channels poi_x, poi_y, poi_z)
+    #[arg(long, value_name = "NAME")]
+    pub poi: Option<String>,
 }
 
 impl RecordArgs {
     pub fn mode(&self) -> Mode {
         if self.batch {
             Mode::Batch
+        } else if self.split.is_some() {
+            Mode::Split
         } else {
             Mode::Online
         }
     }
 
     pub fn load(&self) -> Result<HeartData> {
-        let d = HeartData::read_csv(&self.data)?;
+        if let Some(f) = self.split {
+            if !(f > 0.0 && f < 1.0) {
+                bail!("--split {f}: must be in (0, 1)");
+            }
+        }
+        let mut d = HeartData::read_csv(&self.data)?;
+        if let Some(name) = &self.poi {
+            d = d
+                .with_poi(name)
+                .map_err(|e| anyhow::anyhow!("--poi {name}: {}: {e}", self.data.display()))?;
+        }
         if d.duration() <= self.warmup {
             bail!(
                 "{}: {} s of data, not more than the {} s warm-up",
@@ -153,7 +196,8 @@ impl RecordArgs {
     }
 }
 
-/// One predictor evaluation: `kind` of `order` at decimation `factor` on `data`, scored
+/// One predictor evaluation: `kind` of `shape` (None: the filter options' at the
+/// decimated rate) at decimation `factor` on `data`, scored
 /// at `leads` (s) after the record's warm-up.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate_kind(
@@ -163,17 +207,23 @@ pub fn evaluate_kind(
     beats: Option<&[f64]>,
     data: &HeartData,
     kind: Kind,
-    order: usize,
+    shape: Option<Shape>,
     factor: usize,
     leads: &[f64],
     mode: Mode,
 ) -> Result<Evaluation> {
-    let settings = filter.settings(mode)?;
+    let rate = data.sample_rate / factor.max(1) as f64;
+    let settings = filter.settings(mode, rate)?;
+    let shape = match shape {
+        Some(s) => s,
+        None => filter.shape(rate)?,
+    };
     let spec = EvalSpec {
         leads: leads.to_vec(),
         warmup: record.warmup,
         multirate: filter.multirate(factor)?,
         mode,
+        split: record.split.unwrap_or(0.8),
     };
     let form = filter.form();
     let t0 = data.t[0];
@@ -182,7 +232,7 @@ pub fn evaluate_kind(
         &|rate| {
             let b = beats.map(|b| (b, t0));
             Box::new(kind.build_with_channels(
-                order,
+                shape,
                 settings,
                 form,
                 detect.adaptation(rate),
@@ -267,19 +317,19 @@ pub struct PredictArgs {
     /// record): synchronizes previous-cycle by beat marks instead of period estimation
     #[arg(long)]
     pub beats: Option<PathBuf>,
-    /// Predictors, comma separated: rls-correlated, rls-adaptive, rls-independent, fourier-ekf, nlms,
-    /// previous-cycle, last-value
+    /// Predictors, comma separated: rls-correlated, rls-auto, rls-varx, rls-adaptive,
+    /// rls-independent, fourier-ekf, nlms, previous-cycle, last-value
     #[arg(
         long,
-        default_value = "rls-correlated,rls-adaptive,rls-independent,fourier-ekf,nlms,previous-cycle,last-value"
+        default_value = "rls-correlated,rls-auto,rls-varx,rls-adaptive,rls-independent,fourier-ekf,nlms,previous-cycle,last-value"
     )]
     pub predictor: String,
-    /// Order M of the RLS and NLMS predictors (1 to 200)
-    #[arg(long, default_value_t = 25)]
-    pub order: usize,
     /// Horizon in samples of the decimated rate (1 to 500); lead times k D / rate
     #[arg(long, default_value_t = 7)]
     pub horizon: usize,
+    /// Also score the published spatio-temporal protocol: the POI one sample ahead from the record's further channels measured at that instant and every channel's past (an estimate from neighbours, not a forecast; needs further channels and --factor 1)
+    #[arg(long)]
+    pub given_channels: bool,
     /// Print JSON instead of a table
     #[arg(long)]
     pub json: bool,
@@ -287,9 +337,6 @@ pub struct PredictArgs {
 
 pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
     let (f, r) = (&a.filter, &a.record);
-    if !(1..=200).contains(&a.order) {
-        bail!("--order {}: must be in [1, 200]", a.order);
-    }
     if !(1..=500).contains(&a.horizon) {
         bail!("--horizon {}: must be in [1, 500]", a.horizon);
     }
@@ -314,11 +361,49 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
             "change detection acts on rls-adaptive only, not in --predictor",
         )?;
     }
+    if !kinds.iter().any(|k| k.has_order()) {
+        refuse_given(
+            m,
+            &["order", "history", "memory", "lambda", "delta", "form"],
+            "acts on the RLS and NLMS predictors only, none in --predictor",
+        )?;
+    }
     let data = r.load()?;
     let beats = load_beats(a.beats.as_deref())?;
     let low = data.sample_rate / f.factor as f64;
     let leads: Vec<f64> = (1..=a.horizon).map(|k| k as f64 / low).collect();
     let mode = r.mode();
+    let shape = f.shape(low)?;
+    let settings = f.settings(mode, low)?;
+    let given = if a.given_channels {
+        if f.factor != 1 || data.channel_count() == 0 {
+            bail!(
+                "--given-channels: needs a record with further channels at --factor 1 ({} has {} at D = {})",
+                r.data.display(),
+                data.channel_count(),
+                f.factor
+            );
+        }
+        let s = RlsSettings {
+            delta: settings.delta * predictor::predict::auto::VARX_DELTA_FACTOR,
+            ..settings
+        };
+        let mut est = ConcurrentEstimator::new(data.channel_count(), shape.lags(), s);
+        let warm = (r.warmup * data.sample_rate) as usize;
+        let (from, freeze) = match r.split {
+            Some(sp) => {
+                let at = (sp * data.len() as f64) as usize;
+                (at.max(warm), Some(at))
+            }
+            None => (warm, None),
+        };
+        if mode == Mode::Batch {
+            bail!("--given-channels: on line or with --split, not --batch");
+        }
+        Some(evaluate_concurrent(&data, &mut est, from, freeze))
+    } else {
+        None
+    };
     let mut results = Vec::new();
     for k in &kinds {
         results.push((
@@ -330,7 +415,7 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
                 beats.as_deref(),
                 &data,
                 *k,
-                a.order,
+                Some(shape),
                 f.factor,
                 &leads,
                 mode,
@@ -343,10 +428,12 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
             .map(|(k, e)| {
                 serde_json::json!({
                     "predictor": k.name(),
-                    "order": if k.has_order() { serde_json::json!(a.order) } else { serde_json::Value::Null },
+                    "taps": if k.has_order() { serde_json::json!(shape.taps) } else { serde_json::Value::Null },
+                    "span": if k.has_order() { serde_json::json!(shape.span) } else { serde_json::Value::Null },
                     "lead_ms": e.errors.iter().map(|x| x.lead * 1e3).collect::<Vec<_>>(),
                     "rms_mm": e.errors.iter().map(|x| x.rms).collect::<Vec<_>>(),
                     "mean_mm": e.errors.iter().map(|x| x.mean).collect::<Vec<_>>(),
+                    "rms_axes_mm": e.errors.iter().map(|x| x.axes).collect::<Vec<_>>(),
                     "count": e.errors.iter().map(|x| x.count).collect::<Vec<_>>(),
                 })
             })
@@ -357,21 +444,37 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
             "factor": f.factor,
             "predictor_rate_hz": low,
             "mode": mode.name(),
-            "lambda": f.settings(mode)?.lambda,
+            "lambda": settings.lambda,
+            "memory_s": shape::memory_of(settings.lambda, low),
+            "history_s": shape.span as f64 / low,
             "warmup_s": r.warmup,
+            "split": r.split,
             "predictors": preds,
+            "given_channels": given.map(|(rms, axes, count)| serde_json::json!({
+                "lead_ms": 1e3 / data.sample_rate,
+                "rms_mm": rms,
+                "rms_axes_mm": axes,
+                "count": count,
+            })),
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(());
     }
     println!(
-        "{}: {:.0} Hz, predictors at {:.1} Hz (D = {}), {} weights, order {}; error norm, mm (RMS / mean)",
+        "{}: {:.0} Hz, predictors at {:.1} Hz (D = {}), {} weights{}, {} taps over {} samples ({:.3} s), lambda {:.6} ({:.1} s); error norm, mm (RMS / mean)",
         r.data.display(),
         data.sample_rate,
         low,
         f.factor,
         mode.name(),
-        a.order
+        r.split
+            .map(|s| format!(" (adapted on the first {:.0}%, scored on the rest)", s * 100.0))
+            .unwrap_or_default(),
+        shape.taps,
+        shape.span,
+        shape.span as f64 / low,
+        settings.lambda,
+        shape::memory_of(settings.lambda, low),
     );
     print!("{:>9}", "lead ms");
     for (k, _) in &results {
@@ -382,6 +485,24 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
         print!("{:>9.2}", lead * 1e3);
         for (_, e) in &results {
             print!(" {:>10.4} / {:<8.4}", e.errors[i].rms, e.errors[i].mean);
+        }
+        println!();
+    }
+    if let Some((rms, axes, count)) = given {
+        println!(
+            "given channels (the further channels measured at the instant predicted, {:.2} ms ahead): {rms:.4} mm RMS (x/y/z {:.3}/{:.3}/{:.3}), {count} samples",
+            1e3 / data.sample_rate,
+            axes[0],
+            axes[1],
+            axes[2]
+        );
+    }
+    println!("RMS per axis, mm (x / y / z)");
+    for (i, lead) in leads.iter().enumerate() {
+        print!("{:>9.2}", lead * 1e3);
+        for (_, e) in &results {
+            let a = e.errors[i].axes;
+            print!(" {:>21}", format!("{:.3}/{:.3}/{:.3}", a[0], a[1], a[2]));
         }
         println!();
     }

@@ -136,6 +136,6 @@ def test_simulate_sets_controller_parameters_and_refuses_bad_ones(tmp_path):
     plain = json.loads(run().stdout)["results"][0]["rms_mm"]
     weighted = json.loads(run("--param", "reliability=true").stdout)["results"][0]["rms_mm"]
     assert weighted != plain  # the parameter reached the controller
-    for bad in ("nonsense=1", "lambda=7", "reliability=maybe", "oops"):
+    for bad in ("nonsense=1", "memory=0", "history=11", "reliability=maybe", "oops"):
         r = run("--param", bad)
         assert r.returncode != 0 and "--param" in r.stderr, (bad, r.stderr)

@@ -71,7 +71,7 @@ def test_bad_parameters_are_refused(ctrl):
     fmu.setupExperiment()
     fmu.enterInitializationMode()
     with pytest.raises(FMICallException):
-        fmu.setReal([vr["lambda"]], [1.5])
+        fmu.setReal([vr["memory"]], [0.0])
     fmu.setString([vr["reference"]], ["oracle"])
     with pytest.raises(FMICallException):
         fmu.exitInitializationMode()

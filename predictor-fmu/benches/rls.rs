@@ -64,15 +64,14 @@ fn whole_record(c: &mut Criterion) {
     let mut group = c.benchmark_group("60 s record offline");
     group.sample_size(10);
     for factor in [15, 1] {
-        let spec = EvalSpec {
-            leads: (1..=7).map(|k| k as f64 * factor as f64 / 2000.0).collect(),
-            warmup: 5.0,
-            multirate: MultirateSettings {
+        let spec = EvalSpec::online(
+            (1..=7).map(|k| k as f64 * factor as f64 / 2000.0).collect(),
+            5.0,
+            MultirateSettings {
                 factor,
                 ..Default::default()
             },
-            mode: Mode::Online,
-        };
+        );
         group.bench_function(format!("correlated order 25, D = {factor}"), |b| {
             b.iter(|| {
                 evaluate(

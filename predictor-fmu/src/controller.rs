@@ -11,7 +11,7 @@ use crate::heart::end::{AtEnd, DEFAULT_CROSSFADE};
 use crate::heart::HeartData;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::multirate::{Multirate, MultirateSettings};
-use crate::predict::{Adaptation, AnyPredictor, Kind};
+use crate::predict::{shape, Adaptation, AnyPredictor, Kind, Shape};
 use crate::rls::{Form, RlsSettings};
 use nalgebra::Vector3;
 use plant::control::{torque_map, NominalModel};
@@ -55,10 +55,20 @@ impl Reference {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ControllerSettings {
     pub reference: String,
-    /// RLS/NLMS order. Default 25.
+    /// Taps of the RLS/NLMS predictor (its order M when `history` is 0). Default 33,
+    /// range [1, 100].
     pub order: usize,
-    /// RLS forgetting factor. Default 0.999.
-    pub lambda: f64,
+    /// History the RLS regresses on, s: `order` taps spread over history x rate
+    /// samples. 0: the paper's dense lags 1..M. Default 1, range [0, 10].
+    #[serde(default = "one")]
+    pub history: f64,
+    /// RLS forgetting time constant, s: lambda = exp(-1 / (memory x rate)). Default 20,
+    /// range [0.1, 1000].
+    #[serde(default = "twenty")]
+    pub memory: f64,
+    /// RLS initialization P(0) = I / delta. Default 0.1, range [1e-6, 1e6].
+    #[serde(default = "tenth")]
+    pub delta: f64,
     /// Decimation factor of the predictor. Default 15.
     pub factor: usize,
     /// Anti-aliasing FIR length in multiples of the factor. Default 4.
@@ -108,6 +118,14 @@ fn two() -> f64 {
     2.0
 }
 
+fn twenty() -> f64 {
+    shape::MEMORY_S
+}
+
+fn tenth() -> f64 {
+    crate::rls::DEFAULT_DELTA
+}
+
 fn hold() -> AtEnd {
     AtEnd::Hold
 }
@@ -120,8 +138,10 @@ impl Default for ControllerSettings {
     fn default() -> Self {
         ControllerSettings {
             reference: "rls-correlated".into(),
-            order: 25,
-            lambda: 0.999,
+            order: shape::MAX_TAPS,
+            history: shape::HISTORY_S,
+            memory: shape::MEMORY_S,
+            delta: crate::rls::DEFAULT_DELTA,
             factor: 15,
             aa_taps: 4,
             mpc: MpcSettings::default(),
@@ -184,23 +204,31 @@ pub struct Controller {
 impl Controller {
     pub fn new(settings: ControllerSettings, rate: f64) -> Result<Self, String> {
         let reference = Reference::parse(&settings.reference)?;
-        let rls = RlsSettings {
-            lambda: settings.lambda,
-            ..RlsSettings::default()
-        };
-        rls.validate()?;
         let ms = MultirateSettings {
             factor: settings.factor,
             taps_per_factor: settings.aa_taps,
             ..MultirateSettings::default()
         };
         let low = rate / settings.factor as f64;
+        if !(0.1..=1000.0).contains(&settings.memory) {
+            return Err(format!(
+                "memory = {} s must be in [0.1, 1000]",
+                settings.memory
+            ));
+        }
+        let rls = RlsSettings {
+            lambda: shape::lambda_for(settings.memory, low),
+            delta: settings.delta,
+            ..RlsSettings::default()
+        };
+        rls.validate()?;
+        let shape = Shape::new(settings.history, settings.order, low)?;
         let kind = match reference {
             Reference::Predicted(k) => k,
             _ => Kind::LastValue,
         };
         let p = kind.build(
-            settings.order,
+            shape,
             rls,
             Form::Standard,
             Adaptation::at_rate(low),

@@ -18,6 +18,10 @@ pub enum Mode {
     /// The paper's Figures 5 to 7: fit once over the whole record (give the predictor
     /// lambda = 1 for least squares), then predict the record again with frozen weights.
     Batch,
+    /// The learning literature's protocol: adapt on line over the first fraction
+    /// [`EvalSpec::split`] of the record, then freeze the weights and score the rest
+    /// only (the window keeps moving; nothing adapts on the scored part).
+    Split,
 }
 
 impl Mode {
@@ -25,6 +29,7 @@ impl Mode {
         match self {
             Mode::Online => "online",
             Mode::Batch => "batch",
+            Mode::Split => "split",
         }
     }
 }
@@ -38,6 +43,21 @@ pub struct EvalSpec {
     pub warmup: f64,
     pub multirate: MultirateSettings,
     pub mode: Mode,
+    /// [`Mode::Split`]: the fraction of the record adapted on, (0, 1). Default 0.8.
+    pub split: f64,
+}
+
+impl EvalSpec {
+    /// On line at `leads` after a `warmup`, with `multirate`.
+    pub fn online(leads: Vec<f64>, warmup: f64, multirate: MultirateSettings) -> Self {
+        EvalSpec {
+            leads,
+            warmup,
+            multirate,
+            mode: Mode::Online,
+            split: 0.8,
+        }
+    }
 }
 
 /// Error at one lead time.
@@ -49,6 +69,8 @@ pub struct LeadError {
     pub rms: f64,
     /// Mean of |e|, mm.
     pub mean: f64,
+    /// RMS of each axis' error, mm.
+    pub axes: [f64; 3],
     /// Number of predictions compared.
     pub count: usize,
 }
@@ -67,8 +89,16 @@ impl Evaluation {
     }
 }
 
-/// One pass over the record; statistics when `score`.
-fn pass(data: &HeartData, m: &mut Multirate, spec: &EvalSpec, score: bool) -> Vec<LeadError> {
+/// One pass over the record; statistics when `score`, from sample `from` on (where
+/// the weights freeze when `freeze_at_start`).
+fn pass(
+    data: &HeartData,
+    m: &mut Multirate,
+    spec: &EvalSpec,
+    score: bool,
+    from: usize,
+    freeze_at_start: bool,
+) -> Vec<LeadError> {
     let fs = data.sample_rate;
     let n = data.len();
     let offsets: Vec<usize> = spec
@@ -77,11 +107,15 @@ fn pass(data: &HeartData, m: &mut Multirate, spec: &EvalSpec, score: bool) -> Ve
         .map(|l| (l * fs).round() as usize)
         .collect();
     let mut sq = vec![0.0; spec.leads.len()];
+    let mut sq_axes = vec![[0.0; 3]; spec.leads.len()];
     let mut abs = vec![0.0; spec.leads.len()];
     let mut count = vec![0usize; spec.leads.len()];
     let mut out = vec![[0.0; 3]; spec.leads.len()];
-    let warm = (spec.warmup * fs) as usize;
+    let warm = ((spec.warmup * fs) as usize).max(from);
     for i in 0..n {
+        if freeze_at_start && i == from {
+            m.inner.freeze(true);
+        }
         if !m.observe_with(data.t[i], data.p[i], data.channels_of(i)) || !score || i < warm {
             continue;
         }
@@ -98,6 +132,9 @@ fn pass(data: &HeartData, m: &mut Multirate, spec: &EvalSpec, score: bool) -> Ve
                 continue;
             }
             let e2: f64 = (0..3).map(|a| (o[a] - y[a]).powi(2)).sum();
+            for a in 0..3 {
+                sq_axes[k][a] += (o[a] - y[a]).powi(2);
+            }
             sq[k] += e2;
             abs[k] += e2.sqrt();
             count[k] += 1;
@@ -110,6 +147,7 @@ fn pass(data: &HeartData, m: &mut Multirate, spec: &EvalSpec, score: bool) -> Ve
             lead,
             rms: (sq[k] / count[k].max(1) as f64).sqrt(),
             mean: abs[k] / count[k].max(1) as f64,
+            axes: sq_axes[k].map(|v| (v / count[k].max(1) as f64).sqrt()),
             count: count[k],
         })
         .collect()
@@ -125,14 +163,18 @@ pub fn evaluate(
     let mut m = Multirate::new(make(low_rate), data.sample_rate, &spec.multirate);
     let name = m.inner.name();
     let errors = match spec.mode {
-        Mode::Online => pass(data, &mut m, spec, true),
+        Mode::Online => pass(data, &mut m, spec, true, 0, false),
+        Mode::Split => {
+            let from = ((spec.split.clamp(0.0, 1.0) * data.len() as f64) as usize).min(data.len());
+            pass(data, &mut m, spec, true, from, true)
+        }
         Mode::Batch => {
-            pass(data, &mut m, spec, false);
+            pass(data, &mut m, spec, false, 0, false);
             m.inner.freeze(true);
             let mut again = Multirate::new(make(low_rate), data.sample_rate, &spec.multirate);
             // Same fitted weights, a fresh window: move the fitted predictor over.
             std::mem::swap(&mut again.inner, &mut m.inner);
-            pass(data, &mut again, spec, true)
+            pass(data, &mut again, spec, true, 0, false)
         }
     };
     Evaluation {
@@ -189,12 +231,11 @@ mod tests {
             ..Default::default()
         })
         .unwrap();
-        let spec = EvalSpec {
-            leads: vec![0.0075, 0.0225, 0.0525],
-            warmup: 5.0,
-            multirate: MultirateSettings::default(),
-            mode: Mode::Online,
-        };
+        let spec = EvalSpec::online(
+            vec![0.0075, 0.0225, 0.0525],
+            5.0,
+            MultirateSettings::default(),
+        );
         let rls = evaluate(
             &g.data,
             &|_| {
@@ -234,10 +275,18 @@ mod tests {
         })
         .unwrap();
         let ms = MultirateSettings::default();
+        // The defaults in physical units: 33 taps over 1 s, a memory of 20 s.
         let rms = |k: Kind, a: f64, b: f64| {
             let tr = error_trace(
                 &g.data,
-                &|r| k.make(25, RlsSettings::default(), r),
+                &|r| {
+                    let shape = crate::predict::Shape::new(1.0, 33, r).unwrap();
+                    let s = RlsSettings {
+                        lambda: crate::predict::shape::lambda_for(20.0, r),
+                        ..RlsSettings::default()
+                    };
+                    k.make(shape, s, r)
+                },
                 &ms,
                 0.0525,
             );

@@ -60,25 +60,81 @@ impl Window {
     }
 }
 
-/// A one-step linear predictor y_{n+1} = sum_i A_i y_{n+1-i}, i = 1..M.
+/// Which past samples a predictor regresses on: lags l_1 < l_2 < ... (1 = the newest),
+/// so a history of a whole beat (1 s, 133 samples at 133 Hz) costs a bounded number of
+/// taps. Dense (1..=M) is the paper's model; spread keeps the recent half of the taps
+/// dense and spaces the rest evenly back to the span.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Lags(Vec<usize>);
+
+impl Lags {
+    /// 1, 2, ..., m.
+    pub fn dense(m: usize) -> Self {
+        assert!(m > 0);
+        Lags((1..=m).collect())
+    }
+
+    /// `taps` lags covering `span` samples: dense when `taps >= span`; otherwise
+    /// 1..=d with d = ceil(taps / 4), then `taps - d` lags evenly spaced from d to `span`
+    /// (the last is `span`). The quarter was chosen on both records (README): a half
+    /// dense cost 0.007 mm at 52.5 ms on the default record and 0.04 on the phantom.
+    pub fn spread(taps: usize, span: usize) -> Self {
+        assert!(taps > 0 && span > 0);
+        if taps >= span {
+            return Lags::dense(span);
+        }
+        let d = taps.div_ceil(4);
+        let r = taps - d;
+        let mut v: Vec<usize> = (1..=d).collect();
+        for j in 1..=r {
+            let l = d + ((j * (span - d)) as f64 / r as f64).round() as usize;
+            let l = l.max(v.last().copied().unwrap_or(0) + 1);
+            v.push(l);
+        }
+        Lags(v)
+    }
+
+    /// The lags, increasing.
+    pub fn as_slice(&self) -> &[usize] {
+        &self.0
+    }
+
+    /// Number of taps.
+    pub fn taps(&self) -> usize {
+        self.0.len()
+    }
+
+    /// The oldest lag: how many samples the window must keep.
+    pub fn span(&self) -> usize {
+        *self.0.last().expect("at least one lag")
+    }
+
+    /// Whether the lags are 1..=M.
+    pub fn is_dense(&self) -> bool {
+        self.span() == self.taps()
+    }
+}
+
+/// A one-step linear predictor y_{n+1} = sum_j A_j y_{n+1-l_j} over lags l_j.
 #[derive(Debug, Clone, Copy)]
 pub enum VarModel<'a> {
-    /// Correlated: weights W (3M x 3, row-major), row 3(i-1)+c, column j is A_i[j][c].
+    /// Correlated: weights W (3T x 3, row-major), row 3(i-1)+c, column j is A_i[j][c]
+    /// (tap i of T).
     Correlated(&'a [f64]),
-    /// Independent: one weight vector of M per axis.
+    /// Independent: one weight vector of T per axis.
     Independent([&'a [f64]; 3]),
 }
 
 impl VarModel<'_> {
-    /// The one-step prediction from `past(i)` = y_{n+1-i}, i = 1..=m.
+    /// The one-step prediction from `past(l)` = y_{n+1-l} at each lag l of `lags`.
     #[inline]
-    pub fn one_step(&self, m: usize, past: impl Fn(usize) -> [f64; 3]) -> [f64; 3] {
+    pub fn one_step(&self, lags: &[usize], past: impl Fn(usize) -> [f64; 3]) -> [f64; 3] {
         let mut y = [0.0; 3];
         match self {
             VarModel::Correlated(w) => {
-                for i in 1..=m {
-                    let x = past(i);
-                    let r = &w[9 * (i - 1)..9 * i];
+                for (i, &l) in lags.iter().enumerate() {
+                    let x = past(l);
+                    let r = &w[9 * i..9 * i + 9];
                     for c in 0..3 {
                         for (j, yj) in y.iter_mut().enumerate() {
                             *yj += r[3 * c + j] * x[c];
@@ -87,10 +143,10 @@ impl VarModel<'_> {
                 }
             }
             VarModel::Independent(w) => {
-                for i in 1..=m {
-                    let x = past(i);
+                for (i, &l) in lags.iter().enumerate() {
+                    let x = past(l);
                     for a in 0..3 {
-                        y[a] += w[a][i - 1] * x[a];
+                        y[a] += w[a][i] * x[a];
                     }
                 }
             }
@@ -99,10 +155,12 @@ impl VarModel<'_> {
     }
 }
 
-/// Iterate `model` from `window` (newest first, length M) to fill `out` with the
-/// predictions of the next `out.len()` samples. `scratch` is reused between calls.
+/// Iterate `model` over `lags` from `window` (newest first, at least the lags' span
+/// long) to fill `out` with the predictions of the next `out.len()` samples. `scratch`
+/// is reused between calls.
 pub fn iterate(
     model: VarModel<'_>,
+    lags: &[usize],
     window: &[[f64; 3]],
     out: &mut [[f64; 3]],
     scratch: &mut Vec<[f64; 3]>,
@@ -112,7 +170,7 @@ pub fn iterate(
     scratch.extend(window.iter().rev()); // oldest first
     for (k, o) in out.iter_mut().enumerate() {
         let top = m + k; // index the next value goes to
-        let y = model.one_step(m, |i| scratch[top - i]);
+        let y = model.one_step(lags, |i| scratch[top - i]);
         scratch.push(y);
         *o = y;
     }
@@ -122,6 +180,18 @@ pub fn iterate(
 mod tests {
     use super::*;
     use nalgebra::{DMatrix, DVector};
+
+    #[test]
+    fn spread_lags_are_increasing_and_reach_the_span() {
+        assert_eq!(Lags::spread(6, 4), Lags::dense(4));
+        let l = Lags::spread(33, 133);
+        assert_eq!(l.taps(), 33);
+        assert_eq!(l.span(), 133);
+        assert_eq!(&l.as_slice()[..9], Lags::dense(9).as_slice());
+        assert!(l.as_slice().windows(2).all(|w| w[0] < w[1]));
+        let l = Lags::spread(5, 9);
+        assert_eq!(l.as_slice(), &[1, 2, 4, 7, 9]);
+    }
 
     #[test]
     fn window_is_newest_first_and_contiguous() {
@@ -146,7 +216,14 @@ mod tests {
             .collect();
         let mut out = vec![[0.0; 3]; 6];
         let mut scratch = Vec::new();
-        iterate(VarModel::Correlated(&w), &window, &mut out, &mut scratch);
+        let lags = Lags::dense(m);
+        iterate(
+            VarModel::Correlated(&w),
+            lags.as_slice(),
+            &window,
+            &mut out,
+            &mut scratch,
+        );
         // Phi in companion form (eq. 3) on the stacked state X = [y_n; ...; y_{n-M+1}].
         let n = 3 * m;
         let mut phi = DMatrix::<f64>::zeros(n, n);

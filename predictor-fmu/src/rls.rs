@@ -15,17 +15,23 @@
 pub struct RlsSettings {
     /// Forgetting factor lambda in (0, 1]. Default 0.999 (memory about 1000 samples).
     pub lambda: f64,
-    /// Initialization P(0) = I / delta (Haykin's delta), delta > 0. Default 0.01.
+    /// Initialization P(0) = I / delta (Haykin's delta), delta > 0. Default
+    /// [`DEFAULT_DELTA`].
     pub delta: f64,
     /// Anti-windup: no forgetting while trace(P) > this factor x trace(P(0)). Default 1.
     pub max_trace_factor: f64,
 }
 
+/// The default delta: 0.1 (P(0) = 10 I, positions in mm). Chosen on both records:
+/// against 0.01, equal on the default record (0.3285 mm at 52.5 ms) and better on the
+/// phantom (0.241 against 0.248 mm at 40 ms).
+pub const DEFAULT_DELTA: f64 = 0.1;
+
 impl Default for RlsSettings {
     fn default() -> Self {
         RlsSettings {
             lambda: 0.999,
-            delta: 0.01,
+            delta: DEFAULT_DELTA,
             max_trace_factor: 1.0,
         }
     }
@@ -563,7 +569,7 @@ mod tests {
             }
         }
         let trace: f64 = (0..4).map(|i| p[i * 4 + i]).sum();
-        assert!(trace <= 4.0 / 0.01 / 0.95 + 1e-9, "{trace}");
+        assert!(trace <= 4.0 / DEFAULT_DELTA / 0.95 + 1e-9, "{trace}");
         // The weight still converges (the bias left is the delta prior: 2 n / (n + delta)).
         assert!((r.weights()[0] - 2.0).abs() < 1e-5, "{:?}", r.weights());
     }

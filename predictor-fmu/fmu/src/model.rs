@@ -187,7 +187,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         V::integer_parameter(
             "order",
             100,
-            "RLS/NLMS order M",
+            "RLS/NLMS taps M, spread over the history (history 0: the dense order M)",
             d.order as i32,
             |m| m.s.order as i32,
             |m, v| m.s.order = v as usize,
@@ -229,14 +229,38 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     );
     t.push(
         V::real_parameter(
-            "lambda",
+            "history",
             100,
-            "RLS forgetting factor",
-            d.lambda,
-            |m| m.s.lambda,
-            |m, v| m.s.lambda = v,
+            "History the RLS regresses on (history x rate samples); 0: the paper's dense lags 1..order",
+            d.history,
+            |m| m.s.history,
+            |m, v| m.s.history = v,
         )
-        .range(0.9, 1.0),
+        .unit("s")
+        .range(0.0, 10.0),
+    );
+    t.push(
+        V::real_parameter(
+            "memory",
+            120,
+            "RLS forgetting time constant: lambda = exp(-1 / (memory x rate))",
+            d.memory,
+            |m| m.s.memory,
+            |m, v| m.s.memory = v,
+        )
+        .unit("s")
+        .range(0.1, 1000.0),
+    );
+    t.push(
+        V::real_parameter(
+            "delta",
+            121,
+            "RLS initialization P(0) = I / delta (positions in mm)",
+            d.delta,
+            |m| m.s.delta,
+            |m, v| m.s.delta = v,
+        )
+        .range(1e-6, 1e6),
     );
     t.push(
         V::real_parameter(

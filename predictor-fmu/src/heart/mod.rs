@@ -138,6 +138,37 @@ impl HeartData {
     }
 
     /// How many further channels the record has.
+    /// The same record with the point `prefix` (its channels `prefix_x`, `prefix_y`,
+    /// `prefix_z`) as the POI and the POI as the channels `poi_x`, `poi_y`, `poi_z` in
+    /// its place: to predict another tracked point of a multi-point record.
+    pub fn with_poi(&self, prefix: &str) -> Result<Self, String> {
+        let find = |a: &str| {
+            let name = format!("{prefix}_{a}");
+            self.channel_names
+                .iter()
+                .position(|n| *n == name)
+                .ok_or_else(|| {
+                    format!(
+                        "no channel {name} (the record's further channels: {})",
+                        self.channel_names.join(", ")
+                    )
+                })
+        };
+        let idx = [find("x")?, find("y")?, find("z")?];
+        let n = self.channel_count();
+        let mut out = self.clone();
+        for (k, &c) in idx.iter().enumerate() {
+            out.channel_names[c] = format!("poi_{}", ["x", "y", "z"][k]);
+        }
+        for i in 0..self.len() {
+            for (k, &c) in idx.iter().enumerate() {
+                out.p[i][k] = self.channels[i * n + c];
+                out.channels[i * n + c] = self.p[i][k];
+            }
+        }
+        Ok(out)
+    }
+
     pub fn channel_count(&self) -> usize {
         self.channel_names.len()
     }

@@ -1,10 +1,11 @@
 //! `rls-auto`: a small bank of RLS predictors run side by side (forgetting, and the
 //! record's further channels when it has them), predicting with the blend that has
-//! done best lately: each member weighted by the inverse of its recent mean squared
-//! error `lead` samples ahead (the controller's horizon, 50 ms: one step ahead every
-//! member is nearly as good at 133 Hz). The bank's members are set in physical units from the
+//! done best lately: each member weighted by a sharp power of the inverse of its
+//! recent mean squared error `lead` samples ahead (the controller's horizon, 50 ms: one
+//! step ahead every member is nearly as good at 133 Hz). The bank's members are set in physical units from the
 //! rate, so the same bank serves 25 Hz, 133 Hz and 2 kHz.
 
+use super::shape::Shape;
 use super::var::{RlsPredictor, Structure};
 use super::varx::VarxPredictor;
 use super::Predictor;
@@ -49,6 +50,16 @@ pub struct AutoPredictor {
 pub const BLEND_S: f64 = 1.0;
 /// The lead the members are compared at, s (the MPC's horizon).
 pub const BLEND_LEAD: f64 = 0.05;
+/// Member k's weight is proportional to (best recent MSE / its recent MSE)^8: nearly
+/// the best member, blending those within a few percent of it. Chosen on both
+/// records: an exponent of 1 (inverse MSE) lost to the default member alone on the
+/// default record (0.331 against 0.329 mm at 52.5 ms), 8 beat it (0.326) and gained
+/// on the phantom (0.217 against 0.225).
+pub const BLEND_SHARPNESS: i32 = 8;
+/// The VARX member's P(0) = I / (delta x this): 4 times the weights of the VAR on the
+/// phantom's 4 points want a stronger prior (0.212 against 0.256 mm at 40 ms with
+/// delta alone; chosen on the phantom, the one record with further channels).
+pub const VARX_DELTA_FACTOR: f64 = 10.0;
 
 impl AutoPredictor {
     /// The bank at `rate` Hz for a record with `aux` further channels: the correlated
@@ -56,16 +67,23 @@ impl AutoPredictor {
     /// with a quarter of the memory (it follows change faster), one of half the order,
     /// and, with further channels, the VARX over them with the order that keeps its
     /// regressors near the VAR's.
-    pub fn new(order: usize, settings: RlsSettings, form: Form, rate: f64, aux: usize) -> Self {
+    pub fn new(
+        shape: impl Into<Shape>,
+        settings: RlsSettings,
+        form: Form,
+        rate: f64,
+        aux: usize,
+    ) -> Self {
+        let shape: Shape = shape.into();
         let lead = ((BLEND_LEAD * rate).round() as usize).clamp(1, 64);
         let fast = RlsSettings {
             lambda: 1.0 - 4.0 * (1.0 - settings.lambda),
             ..settings
         };
-        let var = |o: usize, s: RlsSettings| {
-            Member::Var(RlsPredictor::with_form(
+        let var = |sh: Shape, s: RlsSettings| {
+            Member::Var(RlsPredictor::with_lags(
                 Structure::Correlated,
-                o.max(2),
+                sh.lags(),
                 s,
                 form,
             ))
@@ -74,10 +92,18 @@ impl AutoPredictor {
             lambda: 1.0 - 0.25 * (1.0 - settings.lambda),
             ..settings
         };
-        let mut members = vec![var(order, settings), var(order, fast), var(order, slow)];
+        let mut members = vec![var(shape, settings), var(shape, fast), var(shape, slow)];
         if aux > 0 {
-            let o = ((3 * order) / (3 + aux)).max(2);
-            members.push(Member::Varx(VarxPredictor::new(aux, o, settings, form)));
+            let vs = RlsSettings {
+                delta: settings.delta * VARX_DELTA_FACTOR,
+                ..settings
+            };
+            members.push(Member::Varx(VarxPredictor::with_lags(
+                aux,
+                shape.lags(),
+                vs,
+                form,
+            )));
         }
         let n = members.len();
         AutoPredictor {
@@ -95,9 +121,8 @@ impl AutoPredictor {
 
     /// The blend's weights now (they sum to 1).
     pub fn weights(&self) -> Vec<f64> {
-        let inv: Vec<f64> = self.mse.iter().map(|m| 1.0 / m.max(1e-12)).collect();
-        let s: f64 = inv.iter().sum();
-        inv.iter().map(|w| w / s).collect()
+        let w = self.weights_fixed();
+        w[..self.mse.len()].to_vec()
     }
 }
 
@@ -166,8 +191,14 @@ impl AutoPredictor {
     fn weights_fixed(&self) -> [f64; 8] {
         let mut w = [0.0; 8];
         let mut s = 0.0;
+        let best = self
+            .mse
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+            .max(1e-12);
         for (k, m) in self.mse.iter().enumerate().take(8) {
-            w[k] = 1.0 / m.max(1e-12);
+            w[k] = (best / m.max(1e-12)).powi(BLEND_SHARPNESS);
             s += w[k];
         }
         w.iter_mut().for_each(|v| *v /= s);
@@ -209,8 +240,12 @@ mod tests {
             alone.predict(&mut ho);
             if k as f64 / rate > 21.0 {
                 let y = signal(k + lead, rate);
-                ea += (0..3).map(|a| (ha[lead - 1][a] - y[a]).powi(2)).sum::<f64>();
-                eo += (0..3).map(|a| (ho[lead - 1][a] - y[a]).powi(2)).sum::<f64>();
+                ea += (0..3)
+                    .map(|a| (ha[lead - 1][a] - y[a]).powi(2))
+                    .sum::<f64>();
+                eo += (0..3)
+                    .map(|a| (ho[lead - 1][a] - y[a]).powi(2))
+                    .sum::<f64>();
             }
         }
         let w = auto.weights();

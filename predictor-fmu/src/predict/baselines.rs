@@ -4,7 +4,7 @@
 
 use super::period::Autocorrelation;
 use super::Predictor;
-use crate::horizon::{iterate, VarModel, Window};
+use crate::horizon::{iterate, Lags, VarModel, Window};
 
 /// The last observation, held over the horizon: what a controller without prediction
 /// tracks.
@@ -37,6 +37,7 @@ impl Predictor for LastValue {
 pub struct Nlms {
     /// The last M increments (newest first).
     window: Window,
+    lags: Lags,
     w: [Vec<f64>; 3],
     mu: f64,
     last: Option<[f64; 3]>,
@@ -49,6 +50,7 @@ impl Nlms {
     pub fn new(order: usize, mu: f64) -> Self {
         Nlms {
             window: Window::new(order),
+            lags: Lags::dense(order),
             w: [vec![0.0; order], vec![0.0; order], vec![0.0; order]],
             mu,
             last: None,
@@ -73,7 +75,7 @@ impl Predictor for Nlms {
         };
         let d_hat = if self.window.is_full() {
             let w = self.window.newest_first();
-            self.model().one_step(w.len(), |i| w[i - 1])
+            self.model().one_step(self.lags.as_slice(), |i| w[i - 1])
         } else {
             [0.0; 3]
         };
@@ -106,7 +108,13 @@ impl Predictor for Nlms {
         }
         // The increments, iterated, then summed onto the last position.
         let mut scratch = std::mem::take(&mut self.scratch);
-        iterate(self.model(), self.window.newest_first(), out, &mut scratch);
+        iterate(
+            self.model(),
+            self.lags.as_slice(),
+            self.window.newest_first(),
+            out,
+            &mut scratch,
+        );
         self.scratch = scratch;
         let mut y = last;
         for o in out.iter_mut() {

@@ -3,6 +3,7 @@
 use super::auto::AutoPredictor;
 use super::baselines::{LastValue, Nlms, PreviousCycle};
 use super::fourier::{FourierEkf, FourierSettings};
+use super::shape::Shape;
 use super::var::{Adaptation, RlsPredictor, Structure};
 use super::varx::VarxPredictor;
 use super::Predictor;
@@ -151,7 +152,12 @@ impl Kind {
 
     /// A predictor of this kind. `order` is M (the RLS and NLMS memory), `rate` the
     /// sample rate it runs at (Hz).
-    pub fn make(self, order: usize, settings: RlsSettings, rate: f64) -> Box<dyn Predictor> {
+    pub fn make(
+        self,
+        order: impl Into<Shape>,
+        settings: RlsSettings,
+        rate: f64,
+    ) -> Box<dyn Predictor> {
         Box::new(self.build(
             order,
             settings,
@@ -167,22 +173,23 @@ impl Kind {
     /// synchronize `previous-cycle` by beat marks instead of estimating the period.
     pub fn build(
         self,
-        order: usize,
+        order: impl Into<Shape>,
         settings: RlsSettings,
         form: Form,
         adaptation: Adaptation,
         beats: Option<(&[f64], f64)>,
         rate: f64,
     ) -> AnyPredictor {
-        self.build_with_channels(order, settings, form, adaptation, beats, rate, 0)
+        self.build_with_channels(order.into(), settings, form, adaptation, beats, rate, 0)
     }
 
     /// As [`Kind::build`], for a record with `channels` further channels (what
-    /// `rls-varx` regresses on; the others ignore them).
+    /// `rls-varx` regresses on; the others ignore them). `shape` is the RLS kinds'
+    /// taps and span; NLMS takes its taps as a dense order.
     #[allow(clippy::too_many_arguments)]
     pub fn build_with_channels(
         self,
-        order: usize,
+        shape: Shape,
         settings: RlsSettings,
         form: Form,
         adaptation: Adaptation,
@@ -190,11 +197,12 @@ impl Kind {
         rate: f64,
         channels: usize,
     ) -> AnyPredictor {
-        let rls = |s| AnyPredictor::Rls(RlsPredictor::with_form(s, order, settings, form));
+        let order = shape.taps;
+        let rls = |s| AnyPredictor::Rls(RlsPredictor::with_lags(s, shape.lags(), settings, form));
         match self {
             Kind::RlsCorrelated => rls(Structure::Correlated),
             Kind::RlsAdaptive => AnyPredictor::Rls(
-                RlsPredictor::with_form(Structure::Correlated, order, settings, form)
+                RlsPredictor::with_lags(Structure::Correlated, shape.lags(), settings, form)
                     .with_adaptation(adaptation, settings),
             ),
             Kind::RlsIndependent => rls(Structure::Independent),
@@ -208,10 +216,14 @@ impl Kind {
                 AnyPredictor::Fourier(FourierEkf::new(rate, FourierSettings::default()))
             }
             Kind::RlsVarx => {
-                AnyPredictor::Varx(VarxPredictor::new(channels, order, settings, form))
+                let s = RlsSettings {
+                    delta: settings.delta * super::auto::VARX_DELTA_FACTOR,
+                    ..settings
+                };
+                AnyPredictor::Varx(VarxPredictor::with_lags(channels, shape.lags(), s, form))
             }
             Kind::RlsAuto => {
-                AnyPredictor::Auto(AutoPredictor::new(order, settings, form, rate, channels))
+                AnyPredictor::Auto(AutoPredictor::new(shape, settings, form, rate, channels))
             }
         }
     }

@@ -9,20 +9,26 @@
 //! - [`auto`]: `rls-auto`, a bank of RLS predictors blended by their recent error;
 //! - [`baselines`]: last value, NLMS, previous cycle;
 //! - [`fourier`]: the adaptive Fourier series tracked by an EKF;
+//! - [`concurrent`]: the published protocol's estimate from neighbours measured at
+//!   the same instant (an evaluation, not a predictor);
 //! - [`period`]: the sliding autocorrelation that finds a beat's period;
+//! - [`shape`]: settings in physical units (history s, memory s, a bound on the taps);
 //! - [`kinds`]: every predictor by name ([`Kind`]) and as one serializable value
 //!   ([`AnyPredictor`], what an FMU's state holds).
 
 pub mod auto;
 pub mod baselines;
+pub mod concurrent;
 pub mod fourier;
 pub mod kinds;
 pub mod period;
+pub mod shape;
 pub mod var;
 pub mod varx;
 
 pub use baselines::{LastValue, Nlms, PreviousCycle};
 pub use kinds::{AnyPredictor, Kind};
+pub use shape::Shape;
 pub use var::{Adaptation, RlsPredictor, Structure};
 
 /// A one-sample-at-a-time predictor of the 3-D POI position (mm).

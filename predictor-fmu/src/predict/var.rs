@@ -3,7 +3,7 @@
 //! with change detection and variable forgetting for `rls-adaptive`.
 
 use super::Predictor;
-use crate::horizon::{iterate, VarModel, Window};
+use crate::horizon::{iterate, Lags, VarModel, Window};
 use crate::rls::{Filter, Form, RlsSettings};
 
 /// How the three axes are modelled.
@@ -109,6 +109,8 @@ impl Detector {
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RlsPredictor {
     structure: Structure,
+    /// The past samples regressed on (dense 1..=M: the paper's).
+    lags: Lags,
     window: Window,
     rls: Vec<Filter>,
     phi: Vec<f64>,
@@ -138,19 +140,27 @@ impl RlsPredictor {
         settings: RlsSettings,
         form: Form,
     ) -> Self {
+        Self::with_lags(structure, Lags::dense(order), settings, form)
+    }
+
+    /// The predictor over `lags` (its taps; the window keeps their span).
+    pub fn with_lags(structure: Structure, lags: Lags, settings: RlsSettings, form: Form) -> Self {
+        let taps = lags.taps();
+        let span = lags.span();
         let rls = match structure {
-            Structure::Correlated => vec![Filter::new(form, 3 * order, 3, settings)],
+            Structure::Correlated => vec![Filter::new(form, 3 * taps, 3, settings)],
             Structure::Independent => (0..3)
-                .map(|_| Filter::new(form, order, 1, settings))
+                .map(|_| Filter::new(form, taps, 1, settings))
                 .collect(),
         };
         RlsPredictor {
             structure,
-            window: Window::new(order),
+            lags,
+            window: Window::new(span),
             rls,
-            phi: vec![0.0; 3 * order],
+            phi: vec![0.0; 3 * taps],
             err: [0.0; 3],
-            scratch: Vec::with_capacity(4 * order + 64),
+            scratch: Vec::with_capacity(span + 4 * taps + 64),
             frozen: false,
             detector: None,
             lead_buf: Vec::new(),
@@ -179,8 +189,18 @@ impl RlsPredictor {
         self.detector.as_ref().map_or(0, |d| d.triggers)
     }
 
+    /// The number of taps (the order M when the lags are dense).
     pub fn order(&self) -> usize {
-        self.window.order()
+        self.lags.taps()
+    }
+
+    /// The oldest sample regressed on, in samples (the history).
+    pub fn span(&self) -> usize {
+        self.lags.span()
+    }
+
+    pub fn lags(&self) -> &Lags {
+        &self.lags
     }
 
     fn model(&self) -> VarModel<'_> {
@@ -194,7 +214,8 @@ impl RlsPredictor {
         }
     }
 
-    /// The weights as the paper's A_i (3x3, row j output, column c input), i = 1..=M.
+    /// The weights as the paper's A_i (3x3, row j output, column c input), one per tap
+    /// (tap i at lag `lags()[i]`; i = 1..=M for dense lags).
     pub fn coefficient_matrices(&self) -> Vec<[[f64; 3]; 3]> {
         let m = self.order();
         (0..m)
@@ -217,24 +238,25 @@ impl RlsPredictor {
     /// The one-step prediction from the current window.
     fn one_step(&self) -> [f64; 3] {
         let w = self.window.newest_first();
-        self.model().one_step(self.order(), |i| w[i - 1])
+        self.model().one_step(self.lags.as_slice(), |i| w[i - 1])
     }
 
     /// Adapt the weights to `y` observed after the current window.
     fn adapt(&mut self, y: [f64; 3]) {
         let w = self.window.newest_first();
-        let m = w.len();
+        let lags = self.lags.as_slice();
+        let m = lags.len();
         match self.structure {
             Structure::Correlated => {
-                for (i, x) in w.iter().enumerate() {
-                    self.phi[3 * i..3 * i + 3].copy_from_slice(x);
+                for (i, &l) in lags.iter().enumerate() {
+                    self.phi[3 * i..3 * i + 3].copy_from_slice(&w[l - 1]);
                 }
                 self.rls[0].update(&self.phi, &y, &mut self.err);
             }
             Structure::Independent => {
                 for a in 0..3 {
-                    for (i, x) in w.iter().enumerate() {
-                        self.phi[i] = x[a];
+                    for (i, &l) in lags.iter().enumerate() {
+                        self.phi[i] = w[l - 1][a];
                     }
                     let (phi, rls) = (&self.phi[..m], &mut self.rls[a]);
                     rls.update(phi, &[y[a]], &mut self.err[a..a + 1]);
@@ -264,7 +286,7 @@ impl RlsPredictor {
         let f = self.one_step();
         let r = [0, 1, 2].map(|a| y[a] - f[a]);
         let g = self.gap;
-        for idx in 0..g.min(self.order()) {
+        for idx in 0..g.min(self.span()) {
             let w = (g - idx) as f64 / (g + 1) as f64;
             self.window.correct(idx, r.map(|v| v * w));
         }
@@ -294,6 +316,7 @@ impl RlsPredictor {
         let mut scratch = std::mem::take(&mut self.scratch);
         iterate(
             self.model(),
+            self.lags.as_slice(),
             self.window.newest_first(),
             &mut h,
             &mut scratch,
@@ -308,9 +331,14 @@ impl RlsPredictor {
 
 impl Predictor for RlsPredictor {
     fn name(&self) -> String {
+        let taps = if self.lags.is_dense() {
+            self.order().to_string()
+        } else {
+            format!("{}of{}", self.order(), self.span())
+        };
         let base = match self.structure {
-            Structure::Correlated => format!("rls-correlated-{}", self.order()),
-            Structure::Independent => format!("rls-independent-{}", self.order()),
+            Structure::Correlated => format!("rls-correlated-{taps}"),
+            Structure::Independent => format!("rls-independent-{taps}"),
         };
         if self.detector.is_some() {
             base + "-adaptive"
@@ -341,7 +369,7 @@ impl Predictor for RlsPredictor {
             // detector's queue stays `lead` long.
             None if self.window.is_full() => {
                 self.skip_forecast();
-                self.imputed = self.order();
+                self.imputed = self.span();
                 self.gap += 1;
                 self.one_step()
             }
@@ -363,7 +391,13 @@ impl Predictor for RlsPredictor {
             return;
         }
         let mut scratch = std::mem::take(&mut self.scratch);
-        iterate(self.model(), self.window.newest_first(), out, &mut scratch);
+        iterate(
+            self.model(),
+            self.lags.as_slice(),
+            self.window.newest_first(),
+            out,
+            &mut scratch,
+        );
         self.scratch = scratch;
     }
 

@@ -11,17 +11,22 @@
 //! own one-step prediction, and the weights adapt only on windows of real samples.
 
 use super::Predictor;
+use crate::horizon::Lags;
 use crate::rls::{Filter, Form, RlsSettings};
 
 /// The VAR over the POI and `aux` further channels.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct VarxPredictor {
-    /// Channels (3 + aux) and order.
+    /// Channels (3 + aux) and the span of the lags (samples kept).
     c: usize,
     m: usize,
+    /// The lags regressed on (1 = the newest sample).
+    lags: Lags,
     /// The last m samples of c channels, newest first, as a doubled ring so the
     /// window is always one contiguous slice of m * c values.
     ring: Vec<f64>,
+    /// The regressor: the lags' samples of every channel (taps * c).
+    phi: Vec<f64>,
     head: usize,
     filled: usize,
     rls: Filter,
@@ -37,16 +42,24 @@ pub struct VarxPredictor {
 }
 
 impl VarxPredictor {
-    /// Order `m` over the POI and `aux` further channels.
+    /// Order `m` (dense lags) over the POI and `aux` further channels.
     pub fn new(aux: usize, m: usize, settings: RlsSettings, form: Form) -> Self {
+        Self::with_lags(aux, Lags::dense(m), settings, form)
+    }
+
+    /// Over `lags` (their span kept) of the POI and `aux` further channels.
+    pub fn with_lags(aux: usize, lags: Lags, settings: RlsSettings, form: Form) -> Self {
         let c = 3 + aux;
+        let (m, taps) = (lags.span(), lags.taps());
         VarxPredictor {
             c,
             m,
+            lags,
             ring: vec![0.0; 2 * m * c],
+            phi: vec![0.0; taps * c],
             head: 0,
             filled: 0,
-            rls: Filter::new(form, c * m, c, settings),
+            rls: Filter::new(form, c * taps, c, settings),
             sample: vec![0.0; c],
             err: vec![0.0; c],
             pred: vec![0.0; c],
@@ -73,10 +86,17 @@ impl VarxPredictor {
         self.filled = (self.filled + 1).min(m);
     }
 
-    /// The one-step prediction of every channel from `window` (newest first, m * c).
-    fn one_step(w: &[f64], weights: &[f64], c: usize, out: &mut [f64]) {
+    /// Gather the lags' samples of the window (newest first, m * c) into `phi`.
+    fn gather(lags: &[usize], w: &[f64], c: usize, phi: &mut [f64]) {
+        for (i, &l) in lags.iter().enumerate() {
+            phi[i * c..(i + 1) * c].copy_from_slice(&w[(l - 1) * c..l * c]);
+        }
+    }
+
+    /// The one-step prediction of every channel from the regressor `phi`.
+    fn one_step(phi: &[f64], weights: &[f64], c: usize, out: &mut [f64]) {
         out.iter_mut().for_each(|o| *o = 0.0);
-        for (r, x) in w.iter().enumerate() {
+        for (r, x) in phi.iter().enumerate() {
             let row = &weights[r * c..(r + 1) * c];
             for (o, wj) in out.iter_mut().zip(row) {
                 *o += wj * x;
@@ -87,7 +107,11 @@ impl VarxPredictor {
 
 impl Predictor for VarxPredictor {
     fn name(&self) -> String {
-        format!("rls-varx-{}x{}", self.c, self.m)
+        if self.lags.is_dense() {
+            format!("rls-varx-{}x{}", self.c, self.m)
+        } else {
+            format!("rls-varx-{}x{}of{}", self.c, self.lags.taps(), self.m)
+        }
     }
 
     fn observe(&mut self, y: Option<[f64; 3]>) {
@@ -102,11 +126,9 @@ impl Predictor for VarxPredictor {
         let c = self.c;
         let full = self.filled == self.m;
         if full {
-            let (w, weights) = (
-                &self.ring[self.head * c..(self.head + self.m) * c],
-                self.rls.weights(),
-            );
-            Self::one_step(w, weights, c, &mut self.pred);
+            let w = &self.ring[self.head * c..(self.head + self.m) * c];
+            Self::gather(self.lags.as_slice(), w, c, &mut self.phi);
+            Self::one_step(&self.phi, self.rls.weights(), c, &mut self.pred);
         }
         let mut guessed = false;
         match y {
@@ -139,12 +161,8 @@ impl Predictor for VarxPredictor {
             };
         }
         if full && !self.frozen && !guessed && self.imputed == 0 {
-            let (w, sample, err) = (
-                &self.ring[self.head * c..(self.head + self.m) * c],
-                &self.sample,
-                &mut self.err,
-            );
-            self.rls.update(w, sample, err);
+            // phi holds this window's lags (gathered for the prediction above).
+            self.rls.update(&self.phi, &self.sample, &mut self.err);
         }
         if guessed {
             self.imputed = self.m + 1;
@@ -179,9 +197,9 @@ impl Predictor for VarxPredictor {
             let (hist, rest) = s.split_at_mut((step + m) * c);
             let next = &mut rest[..c];
             next.iter_mut().for_each(|v| *v = 0.0);
-            for i in 0..m {
-                // Lag i + 1 of the sample being predicted.
-                let x = &hist[(step + m - 1 - i) * c..(step + m - i) * c];
+            for (i, &l) in self.lags.as_slice().iter().enumerate() {
+                // Lag l of the sample being predicted.
+                let x = &hist[(step + m - l) * c..(step + m - l + 1) * c];
                 for (ch, xv) in x.iter().enumerate() {
                     let row = &weights[(i * c + ch) * c..(i * c + ch + 1) * c];
                     for (nv, wj) in next.iter_mut().zip(row) {

@@ -1,0 +1,113 @@
+//! Predictor settings in physical units, so one default serves 25 Hz, 133 Hz and 2 kHz:
+//! the history regressed on in seconds (not an order in samples), the forgetting as a
+//! time constant (not a factor per sample), and a bound on the taps (the cost).
+
+use crate::horizon::Lags;
+
+/// Default history, s: one heart beat (chosen on both records: see the README).
+pub const HISTORY_S: f64 = 1.0;
+/// Default memory of the forgetting, s (lambda = exp(-1 / (memory x rate))).
+pub const MEMORY_S: f64 = 20.0;
+/// Default bound on the taps (the cost: 3 x 33 = 99 regressors, under 10 us an update).
+pub const MAX_TAPS: usize = 33;
+
+/// The taps and the span (samples) of a predictor's regression.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shape {
+    /// Number of lags regressed on (the order M when dense), >= 1.
+    pub taps: usize,
+    /// The oldest lag, samples, >= taps.
+    pub span: usize,
+}
+
+impl Shape {
+    /// The paper's dense order M: lags 1..=M.
+    pub fn dense(order: usize) -> Self {
+        Shape {
+            taps: order,
+            span: order,
+        }
+    }
+
+    /// The settings' shape: `history_s` seconds with at most `taps` taps, or with
+    /// `history_s` = 0 the paper's dense order `taps`.
+    pub fn new(history_s: f64, taps: usize, rate: f64) -> Result<Self, String> {
+        if !(1..=200).contains(&taps) {
+            return Err(format!("order (taps) {taps}: must be in [1, 200]"));
+        }
+        if history_s == 0.0 {
+            return Ok(Shape::dense(taps));
+        }
+        Self::from_history(history_s, rate, taps)
+    }
+
+    /// `history_s` seconds at `rate` Hz with at most `max_taps` taps (spread when the
+    /// history holds more samples).
+    pub fn from_history(history_s: f64, rate: f64, max_taps: usize) -> Result<Self, String> {
+        if !(history_s.is_finite() && history_s > 0.0 && history_s <= 10.0) {
+            return Err(format!("history {history_s} s: must be in [0, 10]"));
+        }
+        if !(1..=200).contains(&max_taps) {
+            return Err(format!("taps {max_taps}: must be in [1, 200]"));
+        }
+        let span = ((history_s * rate).round() as usize).max(2);
+        if span > 4000 {
+            return Err(format!(
+                "history {history_s} s at {rate} Hz is {span} samples: at most 4000"
+            ));
+        }
+        Ok(Shape {
+            taps: max_taps.min(span),
+            span,
+        })
+    }
+
+    /// The lags: dense when taps = span, else [`Lags::spread`].
+    pub fn lags(&self) -> Lags {
+        Lags::spread(self.taps, self.span)
+    }
+
+    /// The same history with at most `taps` taps.
+    pub fn with_taps(self, taps: usize) -> Self {
+        Shape {
+            taps: taps.clamp(1, self.span),
+            span: self.span,
+        }
+    }
+}
+
+impl From<usize> for Shape {
+    fn from(order: usize) -> Self {
+        Shape::dense(order)
+    }
+}
+
+/// The forgetting factor of a memory of `memory_s` seconds at `rate` Hz.
+pub fn lambda_for(memory_s: f64, rate: f64) -> f64 {
+    (-1.0 / (memory_s * rate)).exp()
+}
+
+/// The memory in seconds of forgetting factor `lambda` at `rate` Hz (infinite at 1).
+pub fn memory_of(lambda: f64, rate: f64) -> f64 {
+    -1.0 / (rate * lambda.ln())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_history_serves_every_rate() {
+        let s = Shape::from_history(1.0, 25.0, 33).unwrap();
+        assert_eq!((s.taps, s.span), (25, 25));
+        let s = Shape::from_history(1.0, 2000.0 / 15.0, 33).unwrap();
+        assert_eq!((s.taps, s.span), (33, 133));
+        assert!(Shape::from_history(0.0, 25.0, 33).is_err());
+        assert!(Shape::from_history(f64::NAN, 25.0, 33).is_err());
+        assert_eq!(Shape::new(0.0, 25, 133.0).unwrap(), Shape::dense(25));
+        assert!(Shape::new(1.0, 0, 133.0).is_err());
+        let l = lambda_for(20.0, 2000.0 / 15.0);
+        assert!((l - 0.999625).abs() < 1e-6, "{l}");
+        assert!((memory_of(l, 2000.0 / 15.0) - 20.0).abs() < 1e-9);
+    }
+}
