@@ -553,6 +553,7 @@ mod tests {
             1,
             RlsSettings {
                 lambda: 0.95,
+                delta: 0.01,
                 ..Default::default()
             },
         );
@@ -569,7 +570,7 @@ mod tests {
             }
         }
         let trace: f64 = (0..4).map(|i| p[i * 4 + i]).sum();
-        assert!(trace <= 4.0 / DEFAULT_DELTA / 0.95 + 1e-9, "{trace}");
+        assert!(trace <= 4.0 / 0.01 / 0.95 + 1e-9, "{trace}");
         // The weight still converges (the bias left is the delta prior: 2 n / (n + delta)).
         assert!((r.weights()[0] - 2.0).abs() < 1e-5, "{:?}", r.weights());
     }
