@@ -24,14 +24,14 @@ pub struct FilterArgs {
     /// RLS forgetting factor per sample, (0, 1]; replaces --memory
     #[arg(long, conflicts_with = "memory")]
     pub lambda: Option<f64>,
-    /// RLS initialization P(0) = I / delta, > 0 (rls-varx: I / (10 delta))
+    /// RLS initialization P(0) = I / delta, > 0 (rls-varx: I / (100 delta))
     #[arg(long, default_value_t = predictor::rls::DEFAULT_DELTA)]
     pub delta: f64,
     /// Decimation factor D >= 1 (15: 2 kHz to 133 Hz)
     #[arg(long, default_value_t = 15)]
     pub factor: usize,
     /// Anti-aliasing FIR length in multiples of D (taps = k D + 1), 1 to 16
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = predictor::multirate::DEFAULT_AA_TAPS)]
     pub aa_taps: usize,
     /// RLS form: standard (covariance) or inverse-qr (square root, robust)
     #[arg(long, default_value = "standard", value_parser = ["standard", "inverse-qr"])]

@@ -63,6 +63,9 @@ pub struct SimulateArgs {
     /// paper ran its simulations ten times. Range [2, 100]
     #[arg(long)]
     pub seeds: Option<usize>,
+    /// Score the tracking against this record instead of the driving one: the same motion without the sensor's noise (e.g. `generate --config models/heart_default.json --noise 0`), so the error is the arm's from the heart, not from the measurement; same times as --data
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
     /// Output folder of Table I (table1.csv, table1.svg), the sweeps and Figure 8
     #[arg(long, default_value = "out/figures")]
     pub out: PathBuf,
@@ -84,6 +87,8 @@ pub struct LoopOptions {
     pub report: Vec<String>,
     /// Past the record's end: stop the run there (the default), hold or loop.
     pub at_end: Option<AtEnd>,
+    /// The record the error is scored against (None: the driving one).
+    pub truth: Option<std::sync::Arc<HeartData>>,
 }
 
 /// Refuse `--param NAME=VALUE` outside the range the controller's model description
@@ -349,7 +354,12 @@ pub fn run_loop_with(
             .inst
             .get_real(&p_ee, &mut tip)
             .map_err(e("plant p_ee"))?;
-        let target = poi_at(k + 1);
+        let target = match &opt.truth {
+            Some(tr) => tr
+                .at_extended((k + 1) as f64 * h, end, DEFAULT_CROSSFADE)
+                .unwrap_or([f64::NAN; 3]),
+            None => poi_at(k + 1),
+        };
         if t + h >= warmup && target[0].is_finite() {
             let err: f64 = (0..3).map(|a| (tip[a] - target[a]).powi(2)).sum();
             sq += err;
@@ -513,6 +523,28 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         );
     }
     let params = parse_params(&a.params)?;
+    let truth = match &a.truth {
+        None => None,
+        Some(path) => {
+            if a.seeds.is_some() || a.sweep_factor.is_some() || a.sweep_param.is_some() || a.figure8
+            {
+                bail!("--truth scores Table I of one record: not with --seeds, sweeps or Figure 8");
+            }
+            let tr = loop_record(path)?.data;
+            let d = &recs[0].data;
+            if tr.len() != d.len() || (tr.t[0] - d.t[0]).abs() > 1e-9 {
+                bail!(
+                    "--truth {}: {} samples from t = {} s at the loop's rate, the record {} from {} s: not the same times",
+                    path.display(),
+                    tr.len(),
+                    tr.t[0],
+                    d.len(),
+                    d.t[0]
+                );
+            }
+            Some(tr)
+        }
+    };
     let refs: Vec<&str> = a.reference.split(',').map(str::trim).collect();
     for r in &refs {
         predictor::controller::Reference::parse(r)
@@ -526,6 +558,7 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             let opt = LoopOptions {
                 params: params.clone(),
                 at_end: Some(at_end),
+                truth: truth.clone(),
                 ..LoopOptions::default()
             };
             per.push(run_loop_with(
@@ -673,9 +706,13 @@ fn print_table1_json(a: &SimulateArgs, rows: &[Summary], duration: f64) -> Resul
 
 fn print_table1(a: &SimulateArgs, rows: &[Summary], duration: f64) {
     println!(
-        "Table I. Closed loop, {} ({duration:.0} s at 2 kHz, error after {} s): end-effector error |p_ee - poi|, mm",
+        "Table I. Closed loop, {} ({duration:.0} s at 2 kHz, error after {} s): end-effector error |p_ee - poi|, mm{}",
         table1_source(a),
-        a.warmup
+        a.warmup,
+        a.truth
+            .as_ref()
+            .map(|t| format!(", poi from {}", t.display()))
+            .unwrap_or_default()
     );
     let seeded = a.seeds.is_some();
     if seeded {

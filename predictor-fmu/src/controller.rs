@@ -66,12 +66,13 @@ pub struct ControllerSettings {
     /// range [0.1, 1000].
     #[serde(default = "twenty")]
     pub memory: f64,
-    /// RLS initialization P(0) = I / delta. Default 0.1, range [1e-6, 1e6].
-    #[serde(default = "tenth")]
+    /// RLS initialization P(0) = I / delta. Default 0.01, range [1e-6, 1e6].
+    #[serde(default = "default_delta")]
     pub delta: f64,
     /// Decimation factor of the predictor. Default 15.
     pub factor: usize,
-    /// Anti-aliasing FIR length in multiples of the factor. Default 4.
+    /// Anti-aliasing FIR length in multiples of the factor. Default 2 (see
+    /// [`crate::multirate::DEFAULT_AA_TAPS`]), range [1, 16].
     pub aa_taps: usize,
     pub mpc: MpcSettings,
     /// Scale of the nominal model's masses and inertias against the plant's. Default 1.
@@ -122,7 +123,7 @@ fn twenty() -> f64 {
     shape::MEMORY_S
 }
 
-fn tenth() -> f64 {
+fn default_delta() -> f64 {
     crate::rls::DEFAULT_DELTA
 }
 
@@ -143,7 +144,7 @@ impl Default for ControllerSettings {
             memory: shape::MEMORY_S,
             delta: crate::rls::DEFAULT_DELTA,
             factor: 15,
-            aa_taps: 4,
+            aa_taps: crate::multirate::DEFAULT_AA_TAPS,
             mpc: MpcSettings::default(),
             mass_scale: 1.0,
             base: [0.0; 3],

@@ -15,17 +15,26 @@ use std::f64::consts::PI;
 pub struct MultirateSettings {
     /// Decimation factor D >= 1. Default 15 (2 kHz to 133 Hz, the paper's optimum).
     pub factor: usize,
-    /// FIR length as a multiple of D (L = taps_per_factor x D + 1). Default 2.
+    /// FIR length as a multiple of D (L = taps_per_factor x D + 1). Default
+    /// [`DEFAULT_AA_TAPS`].
     pub taps_per_factor: usize,
     /// Cut-off as a fraction of the decimated Nyquist frequency. Default 0.8.
     pub cutoff: f64,
 }
 
+/// The anti-aliasing FIR's default length in multiples of D: 2 (31 taps at D = 15, a
+/// group delay of 7.5 ms). Chosen in the loop on both records, where the delay is what
+/// costs: RMS tracking with rls-correlated 0.339 / 0.345 / 0.364 mm for 1 / 2 / 4 on
+/// the default record, 0.244 / 0.250 / 0.263 on the phantom; off line at 52.5 ms 2 is
+/// the best (0.327 / 0.321 / 0.329). 1 would pass a 120 Hz tone at 0.65 (aliased to
+/// 13 Hz, in the heart's band); 2 damps it to 0.23 and 200 Hz to 0.005.
+pub const DEFAULT_AA_TAPS: usize = 2;
+
 impl Default for MultirateSettings {
     fn default() -> Self {
         MultirateSettings {
             factor: 15,
-            taps_per_factor: 8,
+            taps_per_factor: DEFAULT_AA_TAPS,
             cutoff: 0.8,
         }
     }
@@ -445,9 +454,26 @@ mod tests {
     }
 
     #[test]
+    fn the_default_short_filter_keeps_the_band_and_damps_what_would_alias() {
+        // 2 D + 1 taps: the heart's band passes, 200 Hz (which would alias to 67 Hz)
+        // is 46 dB down, 120 Hz (to 13 Hz) only 13 dB: the price of a 7.5 ms delay
+        // instead of 30 ms (see DEFAULT_AA_TAPS).
+        let s = MultirateSettings::default();
+        assert_eq!(s.taps_per_factor, 2);
+        assert!(amplitude_after(10.0, s) > 0.98);
+        assert!(amplitude_after(25.0, s) > 0.9);
+        assert!(amplitude_after(120.0, s) < 0.25);
+        assert!(amplitude_after(200.0, s) < 0.01);
+    }
+
+    #[test]
     fn decimation_keeps_the_band_and_does_not_alias_a_tone() {
         // 133 Hz after decimation: Nyquist 66.7 Hz. Heart content (< 25 Hz) passes...
-        let s = MultirateSettings::default();
+        // (a filter of 8 D + 1 taps: the delay the loop's default avoids buys this)
+        let s = MultirateSettings {
+            taps_per_factor: 8,
+            ..MultirateSettings::default()
+        };
         assert!(amplitude_after(10.0, s) > 0.97);
         assert!(amplitude_after(25.0, s) > 0.85);
         // ... a tone at 120 Hz would alias to 13 Hz, into the heart band; it must not.

@@ -22,10 +22,13 @@ pub struct RlsSettings {
     pub max_trace_factor: f64,
 }
 
-/// The default delta: 0.1 (P(0) = 10 I, positions in mm). Chosen on both records:
-/// against 0.01, equal on the default record (0.3285 mm at 52.5 ms) and better on the
-/// phantom (0.241 against 0.248 mm at 40 ms).
-pub const DEFAULT_DELTA: f64 = 0.1;
+/// The default delta: 0.01 (P(0) = 100 I, positions in mm). Chosen on both records,
+/// on line and in the loop: the default record does not care (0.3285 mm at 52.5 ms
+/// for 0.001 to 0.1; the loop 0.364 mm); the phantom at its 25 Hz prefers 0.1 (0.241
+/// against 0.248 mm at 40 ms) but in the loop at 133 Hz 0.01 (0.263 mm, 0.273 at 0.1):
+/// the anti-windup bound on trace(P) is a multiple of trace(P(0)) = n / delta, and the
+/// oversampled record's weak directions reach a low bound and stop the forgetting.
+pub const DEFAULT_DELTA: f64 = 0.01;
 
 impl Default for RlsSettings {
     fn default() -> Self {

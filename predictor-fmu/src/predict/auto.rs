@@ -56,10 +56,10 @@ pub const BLEND_LEAD: f64 = 0.05;
 /// default record (0.331 against 0.329 mm at 52.5 ms), 8 beat it (0.326) and gained
 /// on the phantom (0.217 against 0.225).
 pub const BLEND_SHARPNESS: i32 = 8;
-/// The VARX member's P(0) = I / (delta x this): 4 times the weights of the VAR on the
+/// The VARX's P(0) = I / (delta x this): 4 times the weights of the VAR on the
 /// phantom's 4 points want a stronger prior (0.212 against 0.256 mm at 40 ms with
 /// delta alone; chosen on the phantom, the one record with further channels).
-pub const VARX_DELTA_FACTOR: f64 = 10.0;
+pub const VARX_DELTA_FACTOR: f64 = 100.0;
 
 impl AutoPredictor {
     /// The bank at `rate` Hz for a record with `aux` further channels: the correlated
