@@ -5,6 +5,7 @@ use predictor::eval::{evaluate, EvalSpec, Evaluation, Mode};
 use predictor::heart::HeartData;
 use predictor::multirate::MultirateSettings;
 use predictor::predict::concurrent::{evaluate_concurrent, ConcurrentEstimator};
+use predictor::predict::kinds::Extras;
 use predictor::predict::{shape, Adaptation, Kind, Shape};
 use predictor::rls::{Form, RlsSettings};
 use std::path::PathBuf;
@@ -12,7 +13,7 @@ use std::path::PathBuf;
 /// The RLS filter and the decimation: every predictor command takes these.
 #[derive(clap::Args, Debug, Clone)]
 pub struct FilterArgs {
-    /// History the RLS regresses on, s, [0, 10]: history x rate samples (1 s: 25 at 25 Hz, 133 at 133 Hz) with at most --order taps spread over them; 0: the paper's dense lags 1..M
+    /// History the RLS regresses on, s, [0, 10]: history x rate samples (0.5 s: 13 at 25 Hz, 67 at 133 Hz) with at most --order taps spread over them; 0: the paper's dense lags 1..M
     #[arg(long, default_value_t = shape::HISTORY_S)]
     pub history: f64,
     /// Taps M of the RLS and NLMS predictors, 1 to 200 (the order M with --history 0)
@@ -238,7 +239,10 @@ pub fn evaluate_kind(
                 detect.adaptation(rate),
                 b,
                 rate,
-                data.channel_count(),
+                Extras {
+                    channels: data.channel_count(),
+                    ..Extras::default()
+                },
             ))
         },
         &spec,

@@ -64,7 +64,9 @@ def test_the_fmpy_loop_takes_the_dropouts_and_equals_the_rust_master(dropout_rec
                                                                       tmp_path):
     rec = np.genfromtxt(dropout_record, delimiter=",", skip_header=1)
     clean = np.genfromtxt(DATA, delimiter=",", skip_header=1)
-    seconds = 8.0
+    # The window of the Rust master's test: in the first seconds the predictor is
+    # still converging and one 0.16 s gap at 4 to 6 s costs more (README, Dropouts).
+    seconds = SECONDS
     fmpy = loop("rls-correlated", rec, tmp_path, seconds=seconds)
     assert fmpy <= 1.2 * loop("rls-correlated", clean, tmp_path, seconds=seconds)
     out = subprocess.run(
@@ -92,7 +94,8 @@ def test_the_ssp_plays_the_dropout_record(dropout_record, monkeypatch):
         types.SimpleNamespace(name="heart.data_file", value=str(dropout_record))])
 
     def rms(**kw):
-        r = simulate_ssp(str(FMU_DIR / "armc_loop.ssp"), stop_time=6.0, step_size=0.0005, **kw)
+        r = simulate_ssp(str(FMU_DIR / "armc_loop.ssp"), stop_time=SECONDS, step_size=0.0005,
+                         **kw)
         tip = np.stack([r[f"plant.p_ee[{i}]"] for i in (1, 2, 3)], -1)
         poi = np.stack([r[f"heart.poi[{i}]"] for i in (1, 2, 3)], -1)
         keep = (r["time"] >= 4.0) & np.all(np.isfinite(poi), -1)

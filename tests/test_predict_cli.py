@@ -2,6 +2,7 @@
 (--json), figure, and the errors a bad file gets."""
 
 import json
+import re
 import subprocess
 
 import pytest
@@ -46,6 +47,8 @@ def test_predict_json(record):
     by = {p["predictor"]: p for p in r["predictors"]}
     assert set(by) == {
         "rls-correlated",
+        "rls-auto",
+        "rls-varx",
         "rls-adaptive",
         "rls-independent",
         "fourier-ekf",
@@ -127,7 +130,9 @@ def test_adapt_reports_recovery(tmp_path):
     r = armc("adapt", "--out", tmp_path)
     assert "Recovery after a 120 -> 90 bpm step" in r.stdout
     step = json.loads((tmp_path / "adapt_step.json").read_text())["rows"]
-    # Rows follow the printed predictor order: correlated RLS, then with detection.
-    plain, adaptive = step[0], step[1]
+    # Rows follow the printed predictor order, which the legend line names.
+    legend = re.search(r"\(predictor column: (.*?)\)", r.stdout).group(1)
+    index = {name: int(i) for i, name in re.findall(r"(\d+) = ([a-z-]+)", legend)}
+    plain, adaptive = step[index["rls-correlated"]], step[index["rls-adaptive"]]
     assert adaptive["recovery_s"] < plain["recovery_s"]
     assert (tmp_path / "adapt_step.svg").exists()

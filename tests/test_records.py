@@ -115,13 +115,14 @@ def test_predict_and_simulate_take_the_phantom_record(tmp_path):
 
 
 def test_the_fallback_keeps_a_lost_predictor_no_worse_than_no_prediction(tmp_path):
-    """NLMS on the default record is worse than holding the measurement 50 ms out
-    (1.52 against 0.95 mm in closed loop without the fallback): the controller sees it
-    and follows the held measurement instead."""
+    """NLMS forced to lose lock (its normalized step at 1, 20 times its default, so
+    every update overshoots) is worse than holding the measurement (1.56 against 0.95
+    mm in closed loop without the fallback): the controller sees it and follows the
+    held measurement instead."""
     def run(*extra):
         out = subprocess.run(
             [str(ARMC), "simulate", "--json", "--duration", "20", "--reference", "nlms,none",
-             "--out", str(tmp_path), *extra],
+             "--param", "nlms_step=1", "--out", str(tmp_path), *extra],
             check=True, capture_output=True, text=True).stdout
         return {r["reference"]: r for r in json.loads(out)["results"]}
     on = run()

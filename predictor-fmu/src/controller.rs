@@ -11,6 +11,7 @@ use crate::heart::end::{AtEnd, DEFAULT_CROSSFADE};
 use crate::heart::HeartData;
 use crate::mpc::{Mpc, MpcSettings};
 use crate::multirate::{Multirate, MultirateSettings};
+use crate::predict::kinds::Extras;
 use crate::predict::{shape, Adaptation, AnyPredictor, Kind, Shape};
 use crate::rls::{Form, RlsSettings};
 use nalgebra::Vector3;
@@ -59,13 +60,17 @@ pub struct ControllerSettings {
     /// range [1, 100].
     pub order: usize,
     /// History the RLS regresses on, s: `order` taps spread over history x rate
-    /// samples. 0: the paper's dense lags 1..M. Default 1, range [0, 10].
-    #[serde(default = "one")]
+    /// samples. 0: the paper's dense lags 1..M. Default 0.5, range [0, 10].
+    #[serde(default = "half")]
     pub history: f64,
     /// RLS forgetting time constant, s: lambda = exp(-1 / (memory x rate)). Default 20,
     /// range [0.1, 1000].
     #[serde(default = "twenty")]
     pub memory: f64,
+    /// NLMS's normalized step, (0, 2): near 2 it overshoots every update (a way to make
+    /// a predictor lose lock on purpose). Default [`crate::predict::kinds::NLMS_STEP`].
+    #[serde(default = "nlms_step")]
+    pub nlms_step: f64,
     /// RLS initialization P(0) = I / delta. Default 0.01, range [1e-6, 1e6].
     #[serde(default = "default_delta")]
     pub delta: f64,
@@ -119,6 +124,14 @@ fn two() -> f64 {
     2.0
 }
 
+fn nlms_step() -> f64 {
+    crate::predict::kinds::NLMS_STEP
+}
+
+fn half() -> f64 {
+    shape::HISTORY_S
+}
+
 fn twenty() -> f64 {
     shape::MEMORY_S
 }
@@ -143,6 +156,7 @@ impl Default for ControllerSettings {
             history: shape::HISTORY_S,
             memory: shape::MEMORY_S,
             delta: crate::rls::DEFAULT_DELTA,
+            nlms_step: crate::predict::kinds::NLMS_STEP,
             factor: 15,
             aa_taps: crate::multirate::DEFAULT_AA_TAPS,
             mpc: MpcSettings::default(),
@@ -228,13 +242,23 @@ impl Controller {
             Reference::Predicted(k) => k,
             _ => Kind::LastValue,
         };
-        let p = kind.build(
+        if !(settings.nlms_step > 0.0 && settings.nlms_step < 2.0) {
+            return Err(format!(
+                "nlms_step = {} must be in (0, 2)",
+                settings.nlms_step
+            ));
+        }
+        let p = kind.build_with_channels(
             shape,
             rls,
             Form::Standard,
             Adaptation::at_rate(low),
             None,
             low,
+            Extras {
+                channels: 0,
+                nlms_step: settings.nlms_step,
+            },
         );
         let mut nominal = NominalModel::phantom();
         nominal.inertial = nominal.inertial.scaled(settings.mass_scale);

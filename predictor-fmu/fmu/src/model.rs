@@ -253,6 +253,17 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     );
     t.push(
         V::real_parameter(
+            "nlms_step",
+            122,
+            "NLMS normalized step (near 2 it overshoots: a predictor made to lose lock)",
+            d.nlms_step,
+            |m| m.s.nlms_step,
+            |m, v| m.s.nlms_step = v,
+        )
+        .range(1e-6, 1.999),
+    );
+    t.push(
+        V::real_parameter(
             "delta",
             121,
             "RLS initialization P(0) = I / delta (positions in mm)",

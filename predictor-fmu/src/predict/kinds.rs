@@ -14,6 +14,24 @@ use crate::rls::{Form, RlsSettings};
 /// 40 ms 0.59 against 1.19); 0.5 lost to holding on both.
 pub const NLMS_STEP: f64 = 0.05;
 
+/// The choices only some kinds take.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Extras {
+    /// Further channels of the record (rls-varx, rls-auto). Default 0.
+    pub channels: usize,
+    /// NLMS's normalized step, (0, 2). Default [`NLMS_STEP`].
+    pub nlms_step: f64,
+}
+
+impl Default for Extras {
+    fn default() -> Self {
+        Extras {
+            channels: 0,
+            nlms_step: NLMS_STEP,
+        }
+    }
+}
+
 /// Any predictor of this module as one serializable value: what an FMU keeps in its
 /// state (a boxed trait object could not be saved and restored).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -180,12 +198,20 @@ impl Kind {
         beats: Option<(&[f64], f64)>,
         rate: f64,
     ) -> AnyPredictor {
-        self.build_with_channels(order.into(), settings, form, adaptation, beats, rate, 0)
+        self.build_with_channels(
+            order.into(),
+            settings,
+            form,
+            adaptation,
+            beats,
+            rate,
+            Extras::default(),
+        )
     }
 
-    /// As [`Kind::build`], for a record with `channels` further channels (what
-    /// `rls-varx` regresses on; the others ignore them). `shape` is the RLS kinds'
-    /// taps and span; NLMS takes its taps as a dense order.
+    /// As [`Kind::build`], with the [`Extras`]: a record's further channels (what
+    /// `rls-varx` regresses on; the others ignore them) and the NLMS step. `shape` is
+    /// the RLS kinds' taps and span; NLMS takes its taps as a dense order.
     #[allow(clippy::too_many_arguments)]
     pub fn build_with_channels(
         self,
@@ -195,8 +221,9 @@ impl Kind {
         adaptation: Adaptation,
         beats: Option<(&[f64], f64)>,
         rate: f64,
-        channels: usize,
+        extras: Extras,
     ) -> AnyPredictor {
+        let channels = extras.channels;
         let order = shape.taps;
         let rls = |s| AnyPredictor::Rls(RlsPredictor::with_lags(s, shape.lags(), settings, form));
         match self {
@@ -207,7 +234,7 @@ impl Kind {
             ),
             Kind::RlsIndependent => rls(Structure::Independent),
             Kind::LastValue => AnyPredictor::LastValue(LastValue::default()),
-            Kind::Nlms => AnyPredictor::Nlms(Nlms::new(order, NLMS_STEP)),
+            Kind::Nlms => AnyPredictor::Nlms(Nlms::new(order, extras.nlms_step)),
             Kind::PreviousCycle => AnyPredictor::PreviousCycle(match beats {
                 Some((b, t0)) => PreviousCycle::with_beats(rate, b.to_vec(), t0),
                 None => PreviousCycle::new(rate),

@@ -4,8 +4,14 @@
 
 use crate::horizon::Lags;
 
-/// Default history, s: one heart beat (chosen on both records: see the README).
-pub const HISTORY_S: f64 = 1.0;
+/// Default history, s: half a beat at 120 bpm. Chosen on both records, in the loop
+/// and off line (README, *Predictors*): in the loop 0.5 / 0.75 / 1 s track to 0.344 /
+/// 0.340 / 0.345 mm on the default record and 0.245 / 0.245 / 0.250 mm on the phantom,
+/// but through sensor dropouts (12 a minute) 0.371 / 0.405 / 0.468 mm (1.12 / 1.22 /
+/// 1.38 times the record without them): every lag regresses on the guesses that fill
+/// a gap until they leave the window. Off line a longer history predicts better (at
+/// 52.5 ms 0.340 / 0.318 / 0.321 mm; the phantom at 40 ms 0.271 / 0.254 / 0.248 mm).
+pub const HISTORY_S: f64 = 0.5;
 /// Default memory of the forgetting, s (lambda = exp(-1 / (memory x rate))).
 pub const MEMORY_S: f64 = 20.0;
 /// Default bound on the taps (the cost: 3 x 33 = 99 regressors, under 10 us an update).
@@ -102,6 +108,8 @@ mod tests {
         assert_eq!((s.taps, s.span), (25, 25));
         let s = Shape::from_history(1.0, 2000.0 / 15.0, 33).unwrap();
         assert_eq!((s.taps, s.span), (33, 133));
+        let s = Shape::from_history(HISTORY_S, 2000.0 / 15.0, MAX_TAPS).unwrap();
+        assert_eq!((s.taps, s.span), (33, 67));
         assert!(Shape::from_history(0.0, 25.0, 33).is_err());
         assert!(Shape::from_history(f64::NAN, 25.0, 33).is_err());
         assert_eq!(Shape::new(0.0, 25, 133.0).unwrap(), Shape::dense(25));
