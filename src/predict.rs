@@ -13,7 +13,7 @@ use std::path::PathBuf;
 /// The RLS filter and the decimation: every predictor command takes these.
 #[derive(clap::Args, Debug, Clone)]
 pub struct FilterArgs {
-    /// History the RLS regresses on, s, [0, 10]: history x rate samples (0.5 s: 13 at 25 Hz, 67 at 133 Hz) with at most --order taps spread over them; 0: the paper's dense lags 1..M
+    /// History the RLS regresses on at least, s, [0, 10]: --order taps spread over history x rate samples (0.5 s: 67 at 133 Hz), or dense where that is fewer (33 at 25 Hz); 0: the paper's dense lags 1..M
     #[arg(long, default_value_t = shape::HISTORY_S)]
     pub history: f64,
     /// Taps M of the RLS and NLMS predictors, 1 to 200 (the order M with --history 0)

@@ -91,7 +91,71 @@ fn whole_record(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, update_and_horizon, whole_record);
+/// The defaults in physical units, on both records at their predictors' rates: the
+/// default record at 133 Hz (history 0.5 s: 33 taps over 67 samples) and the phantom at
+/// its 25 Hz (13 taps, dense), with the kinds that use its three further points.
+fn defaults(c: &mut Criterion) {
+    use predictor::heart::HeartData;
+    use predictor::predict::kinds::Extras;
+    use predictor::predict::{shape, Adaptation, Kind, Shape};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let default = HeartData::read_csv(&root.join("models/heart_default.csv")).unwrap();
+    let phantom = HeartData::read_csv(&root.join("models/phantom_25hz.csv")).unwrap();
+    let cases: [(&str, &HeartData, usize, Kind); 5] = [
+        ("default record, 133 Hz", &default, 15, Kind::RlsCorrelated),
+        ("default record, 133 Hz", &default, 15, Kind::RlsAuto),
+        ("phantom, 25 Hz", &phantom, 1, Kind::RlsCorrelated),
+        ("phantom, 25 Hz", &phantom, 1, Kind::RlsVarx),
+        ("phantom, 25 Hz", &phantom, 1, Kind::RlsAuto),
+    ];
+    for (what, data, factor, kind) in cases {
+        let rate = data.sample_rate / factor as f64;
+        let sh = Shape::from_history(shape::HISTORY_S, rate, shape::MAX_TAPS).unwrap();
+        let settings = RlsSettings {
+            lambda: shape::lambda_for(shape::MEMORY_S, rate),
+            ..RlsSettings::default()
+        };
+        let channels = data.channel_count();
+        let mut p = kind.build_with_channels(
+            sh,
+            settings,
+            Form::Standard,
+            Adaptation::at_rate(rate),
+            None,
+            rate,
+            Extras {
+                channels,
+                ..Extras::default()
+            },
+        );
+        let samples: Vec<usize> = (0..data.len()).step_by(factor).collect();
+        for &i in &samples[..samples.len() / 2] {
+            p.observe_aux(Some(data.p[i]), data.channels_of(i));
+        }
+        let mut k = samples.len() / 2;
+        let horizon = ((0.05 * rate).round() as usize).max(1);
+        let mut out = vec![[0.0; 3]; horizon];
+        c.bench_function(
+            &format!(
+                "{}, {} taps over {} ({what}): update + {horizon}-step horizon",
+                kind.name(),
+                sh.taps,
+                sh.span
+            ),
+            |b| {
+                b.iter(|| {
+                    k = if k + 1 < samples.len() { k + 1 } else { samples.len() / 2 };
+                    let i = samples[k];
+                    p.observe_aux(Some(black_box(data.p[i])), data.channels_of(i));
+                    p.predict(&mut out);
+                    black_box(out[horizon - 1]);
+                })
+            },
+        );
+    }
+}
+
+criterion_group!(benches, defaults, update_and_horizon, whole_record);
 criterion_main!(benches, raw);
 
 fn raw_update(c: &mut Criterion) {

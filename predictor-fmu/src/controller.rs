@@ -59,8 +59,8 @@ pub struct ControllerSettings {
     /// Taps of the RLS/NLMS predictor (its order M when `history` is 0). Default 33,
     /// range [1, 100].
     pub order: usize,
-    /// History the RLS regresses on, s: `order` taps spread over history x rate
-    /// samples. 0: the paper's dense lags 1..M. Default 0.5, range [0, 10].
+    /// History the RLS regresses on at least, s: `order` taps spread over
+    /// history x rate samples, dense where that is fewer. 0: the paper's dense lags 1..M. Default 0.5, range [0, 10].
     #[serde(default = "half")]
     pub history: f64,
     /// RLS forgetting time constant, s: lambda = exp(-1 / (memory x rate)). Default 20,

@@ -231,7 +231,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         V::real_parameter(
             "history",
             100,
-            "History the RLS regresses on (history x rate samples); 0: the paper's dense lags 1..order",
+            "History the RLS regresses on at least: order taps spread over history x rate samples, dense where fewer; 0: the paper's dense lags 1..order",
             d.history,
             |m| m.s.history,
             |m, v| m.s.history = v,

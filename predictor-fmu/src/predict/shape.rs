@@ -47,23 +47,25 @@ impl Shape {
         Self::from_history(history_s, rate, taps)
     }
 
-    /// `history_s` seconds at `rate` Hz with at most `max_taps` taps (spread when the
-    /// history holds more samples).
-    pub fn from_history(history_s: f64, rate: f64, max_taps: usize) -> Result<Self, String> {
+    /// At least `history_s` seconds at `rate` Hz with `taps` taps: spread over the
+    /// history when it holds more samples, dense (reaching further back) when it holds
+    /// fewer, so a slow record gets every tap the cost allows (at 25 Hz, 0.5 s is only
+    /// 13 samples: 0.271 mm at 40 ms on the phantom, 33 dense taps 0.249).
+    pub fn from_history(history_s: f64, rate: f64, taps: usize) -> Result<Self, String> {
         if !(history_s.is_finite() && history_s > 0.0 && history_s <= 10.0) {
             return Err(format!("history {history_s} s: must be in [0, 10]"));
         }
-        if !(1..=200).contains(&max_taps) {
-            return Err(format!("taps {max_taps}: must be in [1, 200]"));
+        if !(1..=200).contains(&taps) {
+            return Err(format!("taps {taps}: must be in [1, 200]"));
         }
-        let span = ((history_s * rate).round() as usize).max(2);
+        let span = ((history_s * rate).round() as usize).max(taps).max(2);
         if span > 4000 {
             return Err(format!(
                 "history {history_s} s at {rate} Hz is {span} samples: at most 4000"
             ));
         }
         Ok(Shape {
-            taps: max_taps.min(span),
+            taps: taps.min(span),
             span,
         })
     }
@@ -105,7 +107,9 @@ mod tests {
     #[test]
     fn one_history_serves_every_rate() {
         let s = Shape::from_history(1.0, 25.0, 33).unwrap();
-        assert_eq!((s.taps, s.span), (25, 25));
+        assert_eq!((s.taps, s.span), (33, 33));
+        let s = Shape::from_history(1.0, 25.0, 20).unwrap();
+        assert_eq!((s.taps, s.span), (20, 25));
         let s = Shape::from_history(1.0, 2000.0 / 15.0, 33).unwrap();
         assert_eq!((s.taps, s.span), (33, 133));
         let s = Shape::from_history(HISTORY_S, 2000.0 / 15.0, MAX_TAPS).unwrap();
