@@ -92,11 +92,12 @@ def test_table_one_ordering_on_the_default_record(tmp_path):
     """Table I's ordering on the whole record (56 s after the approach), through the
     Rust master, which the test above shows equal to FMPy's to 1e-12.
 
-    Factors, from `armc simulate --seeds 10` (mean over ten records, default record in
-    brackets): rls-correlated / exact 1.40 (1.54), none / rls-correlated 2.48 (2.19),
-    none / exact 3.48 (3.37). With a loop of about 11 Hz bandwidth the MPC needs the
-    future: holding the measurement lags the 0.1 s fast phases; the 25th-order RLS
-    recovers most of what the exact future gives."""
+    Factors, from `armc simulate --seeds 10` (mean over ten records, worst seed and
+    default record in brackets): rls-correlated / exact 1.16 (1.22, 1.22), none /
+    rls-correlated 2.99 (2.76, 2.76), none / exact 3.48 (3.28, 3.37). With a loop of
+    about 11 Hz bandwidth the MPC needs the future: holding the measurement lags the
+    0.1 s fast phases; the RLS recovers most of what the exact future gives. Issue 10
+    asks the estimator within 1.25 times the exact future on this record."""
     out = subprocess.run(
         [str(ARMC), "simulate", "--json", "--reference", "exact,rls-correlated,none",
          "--out", str(tmp_path)],
@@ -105,8 +106,8 @@ def test_table_one_ordering_on_the_default_record(tmp_path):
     rms = {r["reference"]: r["rms_mm"] for r in json.loads(out)["results"]}
     # The exact-future row near the paper's simulated 0.283 mm (what effort is set to).
     assert 0.25 < rms["exact"] < 0.32, rms
-    assert rms["rls-correlated"] < 1.8 * rms["exact"], rms
-    assert rms["none"] > 2.0 * rms["rls-correlated"], rms
+    assert rms["rls-correlated"] < 1.25 * rms["exact"], rms
+    assert rms["none"] > 2.5 * rms["rls-correlated"], rms
     assert rms["none"] > 3.0 * rms["exact"], rms
     assert (tmp_path / "table1.svg").stat().st_size > 1000
     table = (tmp_path / "table1.csv").read_text().splitlines()

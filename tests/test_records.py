@@ -130,3 +130,92 @@ def test_the_fallback_keeps_a_lost_predictor_no_worse_than_no_prediction(tmp_pat
     assert off["nlms"]["rms_mm"] > 1.2 * off["none"]["rms_mm"], off
     assert on["nlms"]["rms_mm"] < 1.05 * on["none"]["rms_mm"], on
     assert on["nlms"]["fallback_fraction"] > 0.9 and on["none"]["fallback_fraction"] == 0.0
+
+
+def predict_phantom(*extra):
+    out = json.loads(subprocess.run(
+        [str(ARMC), "predict", "--data", str(PHANTOM), "--factor", "1", "--horizon", "3",
+         "--json", *extra], check=True, capture_output=True, text=True).stdout)
+    return out, {p["predictor"]: p for p in out["predictors"]}
+
+
+def test_every_predictor_beats_holding_on_the_phantom_and_the_further_points_help():
+    """Issue 10: on the real record every predictor is below last-value hold at 40, 80
+    and 120 ms (the Fourier/EKF and NLMS were worse than holding), and the VARX over
+    the three auxiliary points beats the POI alone."""
+    _, by = predict_phantom()
+    hold = by.pop("last-value")["rms_mm"]
+    assert len(by) == 8
+    for name, p in by.items():
+        assert all(a < b for a, b in zip(p["rms_mm"], hold)), (name, p["rms_mm"], hold)
+    assert by["rls-varx"]["rms_mm"][0] < 0.9 * by["rls-correlated"]["rms_mm"][0]
+    # Per axis: the stereo depth (z) carries most of the error.
+    x, y, z = by["rls-correlated"]["rms_axes_mm"][0]
+    assert z > 3 * max(x, y)
+    e = by["rls-correlated"]
+    assert e["rms_mm"][0] == pytest.approx(np.sqrt(x * x + y * y + z * z), rel=1e-9)
+
+
+def test_split_freezes_after_the_fraction_and_scores_the_rest():
+    out, by = predict_phantom("--split", "0.8", "--predictor", "rls-correlated,last-value")
+    assert out["mode"] == "split" and out["split"] == 0.8
+    # 750 samples: adapted on 600, scored on the 150 after (less the horizon).
+    assert by["last-value"]["count"][0] == 149
+    # The held-out hold figure is the one published beside the LSTM (1.184 mm).
+    assert by["last-value"]["rms_mm"][0] == pytest.approx(1.184, abs=0.005)
+    _, online = predict_phantom("--predictor", "rls-correlated")
+    assert by["rls-correlated"]["rms_mm"] != online["rls-correlated"]["rms_mm"]
+    bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--split", "1.5"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "--split 1.5: must be in (0, 1)" in bad.stderr
+
+
+def test_given_channels_and_another_point_as_the_poi():
+    """The published spatio-temporal protocol (neighbours measured at the instant
+    predicted) is estimation, not forecasting: it is better than any forecast."""
+    out, by = predict_phantom("--given-channels", "--predictor", "rls-varx")
+    g = out["given_channels"]
+    assert g["lead_ms"] == pytest.approx(40.0) and g["count"] > 600
+    assert g["rms_mm"] < 0.8 * by["rls-varx"]["rms_mm"][0]
+    a3, by3 = predict_phantom("--poi", "a3", "--predictor", "last-value")
+    assert by3["last-value"]["rms_mm"][0] != pytest.approx(
+        predict_phantom("--predictor", "last-value")[1]["last-value"]["rms_mm"][0])
+    bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--poi", "a9"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "no channel a9_x" in bad.stderr
+    plain = subprocess.run([str(ARMC), "predict", "--given-channels", "--predictor",
+                            "rls-correlated"], capture_output=True, text=True)
+    assert plain.returncode != 0 and "needs a record with further channels" in plain.stderr
+
+
+def test_the_closed_loop_on_the_phantom_is_never_worse_than_none(tmp_path):
+    """Issue 10: on the phantom at its own 25 Hz (brought to the loop's 2 kHz) no
+    reference tracks worse than none, and the default predictor is within 1.15 times
+    the exact future (measured 1.04)."""
+    out = subprocess.run(
+        [str(ARMC), "simulate", "--data", str(PHANTOM), "--json", "--out", str(tmp_path)],
+        check=True, capture_output=True, text=True).stdout
+    rms = {x["reference"]: x["rms_mm"] for x in json.loads(out)["results"]}
+    assert len(rms) == 7
+    for ref, v in rms.items():
+        assert v <= rms["none"], (ref, rms)
+    assert rms["rls-correlated"] < 1.15 * rms["exact"], rms
+
+
+def test_truth_scores_against_another_record_of_the_same_times(tmp_path):
+    clean = tmp_path / "clean.csv"
+    subprocess.run([str(ARMC), "generate", "--config", str(ROOT / "models" / "heart_default.json"),
+                    "--noise", "0", "--out", str(clean)], check=True, capture_output=True)
+    def run(*extra):
+        out = subprocess.run(
+            [str(ARMC), "simulate", "--json", "--duration", "8", "--reference", "exact",
+             "--out", str(tmp_path), *extra], check=True, capture_output=True, text=True).stdout
+        return json.loads(out)["results"][0]["rms_mm"]
+    noisy, against_clean = run(), run("--truth", str(clean))
+    # The sensor's noise (0.07 mm per axis) is in the error against the record only.
+    assert against_clean < noisy - 0.01
+    short = tmp_path / "short.csv"
+    short.write_text("\n".join(clean.read_text().splitlines()[:4001]) + "\n")
+    bad = subprocess.run([str(ARMC), "simulate", "--truth", str(short)],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "not the same times" in bad.stderr
