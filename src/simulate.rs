@@ -863,7 +863,7 @@ fn sweep(
         })
         .collect::<Result<_>>()?;
     let mut t = Table::new(
-        "Closed loop: RMS end-effector error (mm) against the predictor's downsampling factor (rls-correlated, order 25)",
+        "Closed loop: RMS end-effector error (mm) against the predictor's downsampling factor (rls-correlated, its history in seconds at every rate)",
         &["factor", "rate_hz", "rms_mm", "max_mm"],
     );
     for f in factors {
