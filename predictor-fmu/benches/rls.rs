@@ -144,7 +144,11 @@ fn defaults(c: &mut Criterion) {
             ),
             |b| {
                 b.iter(|| {
-                    k = if k + 1 < samples.len() { k + 1 } else { samples.len() / 2 };
+                    k = if k + 1 < samples.len() {
+                        k + 1
+                    } else {
+                        samples.len() / 2
+                    };
                     let i = samples[k];
                     p.observe_aux(Some(black_box(data.p[i])), data.channels_of(i));
                     p.predict(&mut out);
