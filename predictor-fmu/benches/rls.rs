@@ -4,7 +4,7 @@
 //!     cargo bench -p predictor-fmu --bench rls
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use predictor::eval::{evaluate, EvalSpec, Mode};
+use predictor::eval::{evaluate, EvalSpec};
 use predictor::heart::generate::{generate, HeartParams};
 use predictor::multirate::MultirateSettings;
 use predictor::predict::{Predictor, RlsPredictor, Structure};

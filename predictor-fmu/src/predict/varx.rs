@@ -262,7 +262,7 @@ mod tests {
         let mut with = VarxPredictor::new(1, 3, settings(), Form::Standard);
         let mut without = VarxPredictor::new(0, 3, settings(), Form::Standard);
         let (mut ew, mut eo) = (0.0, 0.0);
-        for k in 2..3000 {
+        for (k, &uk) in u.iter().enumerate().skip(2) {
             if k > 2500 {
                 let (mut a, mut b) = ([[0.0; 3]; 1], [[0.0; 3]; 1]);
                 with.predict(&mut a);
@@ -270,7 +270,7 @@ mod tests {
                 ew += (a[0][0] - poi(k)[0]).powi(2);
                 eo += (b[0][0] - poi(k)[0]).powi(2);
             }
-            with.observe_aux(Some(poi(k)), &[u[k]]);
+            with.observe_aux(Some(poi(k)), &[uk]);
             without.observe(Some(poi(k)));
         }
         assert!(ew < 1e-6 * eo, "with the channel {ew}, without {eo}");
