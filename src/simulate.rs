@@ -301,6 +301,25 @@ pub fn run_loop_with(
             .set_integer(&[vr(cmd, "factor")?], &[f])
             .map_err(e("controller factor"))?;
     }
+    // The record's further channels go to the controller's aux inputs (the heart FMU's
+    // aux outputs in an FMI tool), at most 16; a --param aux_channels= overrides.
+    let n_aux = data.channel_count().min(16);
+    if data.channel_count() > 16 {
+        eprintln!(
+            "{}: {} further channels, the controller takes the first 16",
+            data_path.display(),
+            data.channel_count()
+        );
+    }
+    let c_aux: Vec<u32> = (1..=n_aux)
+        .map(|k| vr(cmd, &format!("aux[{k}]")))
+        .collect::<Result<_>>()?;
+    if n_aux > 0 {
+        ctrl.inst
+            .set_integer(&[vr(cmd, "aux_channels")?], &[n_aux as i32])
+            .map_err(e("controller aux_channels"))?;
+    }
+    let mut aux = vec![f64::NAN; n_aux];
     if !opt.params.is_empty() {
         let declared =
             fmi2_export::docs::declared_variables(&crate::proxy_fmu::read_description(ctrl_fmu)?)
@@ -337,6 +356,12 @@ pub fn run_loop_with(
         ctrl.inst
             .set_real(&c_poi, &poi_at(k))
             .map_err(e("controller poi"))?;
+        if n_aux > 0 {
+            data.channels_at_extended(k as f64 * h, end, DEFAULT_CROSSFADE, &mut aux);
+            ctrl.inst
+                .set_real(&c_aux, &aux)
+                .map_err(e("controller aux"))?;
+        }
         ctrl.inst.set_real(&c_q, &q).map_err(e("controller q"))?;
         ctrl.inst.set_real(&c_qd, &qd).map_err(e("controller qd"))?;
         ctrl.inst

@@ -219,3 +219,22 @@ def test_truth_scores_against_another_record_of_the_same_times(tmp_path):
     bad = subprocess.run([str(ARMC), "simulate", "--truth", str(short)],
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "not the same times" in bad.stderr
+
+
+def test_the_further_points_reach_the_controller_in_the_loop(tmp_path):
+    """The record's further channels go to the controller's aux inputs: rls-varx in the
+    loop regresses on them (measured 0.264 mm with them, 0.273 without), the others
+    ignore them (rls-correlated bit-identical either way)."""
+    def run(*extra):
+        out = subprocess.run(
+            [str(ARMC), "simulate", "--data", str(PHANTOM), "--json", "--reference",
+             "rls-varx,rls-correlated", "--out", str(tmp_path), *extra],
+            check=True, capture_output=True, text=True).stdout
+        return {x["reference"]: x["rms_mm"] for x in json.loads(out)["results"]}
+    with_aux, without = run(), run("--param", "aux_channels=0")
+    assert with_aux["rls-varx"] < without["rls-varx"] - 0.003, (with_aux, without)
+    assert with_aux["rls-correlated"] == without["rls-correlated"]
+    bad = subprocess.run([str(ARMC), "simulate", "--data", str(PHANTOM), "--reference",
+                          "rls-varx", "--param", "aux_channels=17"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "aux_channels" in bad.stderr

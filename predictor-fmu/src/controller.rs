@@ -74,6 +74,11 @@ pub struct ControllerSettings {
     /// RLS initialization P(0) = I / delta. Default 0.01, range [1e-6, 1e6].
     #[serde(default = "default_delta")]
     pub delta: f64,
+    /// How many further channels of the record (auxiliary points, ECG, respiration)
+    /// come with each sample for the predictor (rls-varx and rls-auto regress on
+    /// them). Default 0, range [0, 16].
+    #[serde(default)]
+    pub aux_channels: usize,
     /// Decimation factor of the predictor. Default 15.
     pub factor: usize,
     /// Anti-aliasing FIR length in multiples of the factor. Default 2 (see
@@ -157,6 +162,7 @@ impl Default for ControllerSettings {
             memory: shape::MEMORY_S,
             delta: crate::rls::DEFAULT_DELTA,
             nlms_step: crate::predict::kinds::NLMS_STEP,
+            aux_channels: 0,
             factor: 15,
             aa_taps: crate::multirate::DEFAULT_AA_TAPS,
             mpc: MpcSettings::default(),
@@ -231,6 +237,12 @@ impl Controller {
                 settings.memory
             ));
         }
+        if settings.aux_channels > 16 {
+            return Err(format!(
+                "aux_channels = {} must be in [0, 16]",
+                settings.aux_channels
+            ));
+        }
         let rls = RlsSettings {
             lambda: shape::lambda_for(settings.memory, low),
             delta: settings.delta,
@@ -256,7 +268,7 @@ impl Controller {
             None,
             low,
             Extras {
-                channels: 0,
+                channels: settings.aux_channels,
                 nlms_step: settings.nlms_step,
             },
         );
@@ -344,10 +356,24 @@ impl Controller {
     /// One control step at time t with the measured POI (mm, NaN for a dropout) and the
     /// joint angles and velocities; sets `tau` and the diagnostics.
     pub fn step(&mut self, t: f64, poi: [f64; 3], q: [f64; 3], qd: [f64; 3]) -> Result<(), String> {
+        self.step_with(t, poi, &[], q, qd)
+    }
+
+    /// [`Controller::step`] with the record's further channels at the same instant
+    /// (the first `aux_channels` of them are used; NaN where missing).
+    pub fn step_with(
+        &mut self,
+        t: f64,
+        poi: [f64; 3],
+        aux: &[f64],
+        q: [f64; 3],
+        qd: [f64; 3],
+    ) -> Result<(), String> {
         // A sample with any component missing is a dropout as a whole.
         let have = poi.iter().all(|v| v.is_finite());
         let poi = if have { poi } else { [f64::NAN; 3] };
-        self.predictor.observe(t, poi);
+        let n = self.settings.aux_channels.min(aux.len());
+        self.predictor.observe_with(t, poi, &aux[..n]);
         let qv = Vector3::from(q);
         let qdv = Vector3::from(qd);
         let l = &self.nominal.inertial;

@@ -28,6 +28,9 @@ pub struct ControllerFmu {
     /// Communication step the controller is built for, s.
     pub step: f64,
     pub poi: [f64; 3],
+    /// The record's further channels at the same instant (`aux[1..16]`; the first
+    /// `aux_channels` reach the predictor).
+    pub aux: [f64; MAX_AUX],
     pub q: [f64; 3],
     pub qd: [f64; 3],
     resource_dir: Option<PathBuf>,
@@ -55,6 +58,27 @@ pub const PLAN_LEN: usize = 20;
 /// Value reference of `tau_plan[1,1]`; element k (from 0), joint i (from 0) is
 /// `PLAN_VR + 3 k + i`.
 pub const PLAN_VR: u32 = 300;
+
+/// Further channels the controller takes (`aux[1..16]`, as the heart FMU gives them).
+pub const MAX_AUX: usize = 16;
+/// Value reference of `aux[k + 1]`: `AUX_VR + k`.
+pub const AUX_VR: u32 = 400;
+
+macro_rules! aux_inputs {
+    ($t:ident; $($k:literal)*) => {
+        $(
+            $t.push(Variable::real_input(
+                Box::leak(format!("aux[{}]", $k + 1).into_boxed_str()),
+                AUX_VR + $k,
+                "Further channel of the record at the instant of poi (auxiliary points, ECG, respiration: the heart FMU's aux[k]); the first aux_channels are regressed on by rls-varx and rls-auto",
+                f64::NAN,
+                |m: &ControllerFmu| m.aux[$k],
+                |m: &mut ControllerFmu, v| m.aux[$k] = v)
+                .range(-1e6, 1e6)
+                .nan_means("missing (the predictor imputes it from its own prediction)"));
+        )*
+    };
+}
 
 impl ControllerFmu {
     fn plan(&self, k: usize, i: usize) -> f64 {
@@ -85,6 +109,18 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         name("poi", n), I as u32, "Measured POI position (data frame)",
         0.0, |m| m.poi[I], |m, v| m.poi[I] = v).unit("mm").range(-1e3, 1e3)
         .nan_means("a sensor dropout (any NaN component drops the whole sample; the predictor coasts)"));
+    aux_inputs!(t; 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15);
+    t.push(
+        V::integer_parameter(
+            "aux_channels",
+            105,
+            "How many of aux[1..16] the predictor regresses on (rls-varx, rls-auto; the others ignore them)",
+            0,
+            |m| m.s.aux_channels as i32,
+            |m, v| m.s.aux_channels = v as usize,
+        )
+        .int_range(0, MAX_AUX as i32),
+    );
     per_component!(t, I, n => V::real_input(
         name("q", n), 3 + I as u32, "Joint angle (from the encoders)",
         0.0, |m| m.q[I], |m, v| m.q[I] = v).unit("rad").range(-2.0 * PI, 2.0 * PI));
@@ -436,6 +472,7 @@ impl Model for ControllerFmu {
             slope_mm_s: 8.0,
             step: 0.0005,
             poi: [0.0; 3],
+            aux: [f64::NAN; MAX_AUX],
             q: [0.0; 3],
             qd: [0.0; 3],
             resource_dir: ctx.resource_dir.clone(),
@@ -490,7 +527,8 @@ impl Model for ControllerFmu {
             ));
         }
         let c = self.ctrl.as_mut().ok_or("not initialized")?;
-        c.step(t, self.poi, self.q, self.qd)?;
+        let n = self.s.aux_channels.min(MAX_AUX);
+        c.step_with(t, self.poi, &self.aux[..n], self.q, self.qd)?;
         Ok(StepOutcome::Complete)
     }
 
