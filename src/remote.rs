@@ -46,6 +46,29 @@ pub struct ServeArgs {
     /// would, to test a client's timeout
     #[arg(long, default_value_t = 0.0)]
     pub stall_ms: f64,
+    /// Stall only the instances opened with this instance name (default: all)
+    #[arg(long, requires = "stall_ms")]
+    pub stall_name: Option<String>,
+    /// Free an instance after this many seconds without a request, in [0.05, 86400]
+    #[arg(long, default_value_t = 60.0)]
+    pub lease: f64,
+    /// Most instances open at once, in [1, 100000]
+    #[arg(long, default_value_t = 64)]
+    pub max_instances: usize,
+    /// Largest request frame, bytes, in [4096, 2^30] (zenoh's own message limit is set
+    /// 64 KiB above it)
+    #[arg(long, default_value_t = 1 << 20)]
+    pub max_frame: usize,
+    /// Most values set and read in one request, in [1, 1e7]
+    #[arg(long, default_value_t = 4096)]
+    pub max_values: usize,
+    /// Longest string (instance name, String value), bytes, in [16, 2^20]
+    #[arg(long, default_value_t = 4096)]
+    pub max_string: usize,
+    /// Let clients name files (`data_file`) inside this directory only: resolved,
+    /// regular files of at most 512 MiB (default: clients may name no file)
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
 }
 
 pub fn session_options(
@@ -91,20 +114,47 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
         a.multicast,
         a.config.clone(),
     );
-    let opts = ServerOptions {
-        fmu: fmu.clone(),
-        name: a.name.clone(),
-        session: session.clone(),
-        stall: std::time::Duration::from_secs_f64(a.stall_ms / 1000.0),
+    if !(a.stall_ms >= 0.0 && a.stall_ms <= 3.6e6) {
+        bail!("--stall-ms {} must be in [0, 3600000]", a.stall_ms);
+    }
+    if !(0.05..=86400.0).contains(&a.lease) {
+        bail!("--lease {} s must be in [0.05, 86400]", a.lease);
+    }
+    let mut opts = ServerOptions::new(fmu.clone(), &a.name, session.clone());
+    opts.stall = std::time::Duration::from_secs_f64(a.stall_ms / 1000.0);
+    opts.stall_name = a.stall_name.clone();
+    opts.lease = std::time::Duration::from_secs_f64(a.lease);
+    opts.limits = bridge::catalog::Limits {
+        max_instances: a.max_instances,
+        max_frame: a.max_frame,
+        max_values: a.max_values,
+        max_string: a.max_string,
     };
-    let s = server::start(opts)?;
+    opts.limits.check().map_err(|e| anyhow!("armc serve: {e}"))?;
+    opts.data_dir = a.data_dir.clone();
+    let mut s = server::start(opts)?;
     eprintln!(
-        "armc serve: hosting {} (GUID {}) as {}/{}/*, {:?}, listen {:?}, connect {:?}",
-        s.model_identifier, s.guid, a.prefix, a.name, session.mode, session.listen, session.connect
+        "armc serve: hosting {} (GUID {}) as {}/{}/*, {:?}, listen {:?}, connect {:?}; lease {} s, at most {} instances, frames of {} bytes, files {}",
+        s.model_identifier,
+        s.guid,
+        a.prefix,
+        a.name,
+        session.mode,
+        session.listen,
+        session.connect,
+        a.lease,
+        a.max_instances,
+        a.max_frame,
+        a.data_dir
+            .as_ref()
+            .map_or("none".to_string(), |d| format!("under {}", d.display()))
     );
     let t0 = std::time::Instant::now();
     loop {
         std::thread::sleep(std::time::Duration::from_millis(100));
+        if let Some(e) = s.failed() {
+            bail!("armc serve: the server stopped serving: {e:#}");
+        }
         if a.seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
             break;
         }
@@ -135,23 +185,31 @@ pub struct LocalServer {
 }
 
 impl LocalServer {
-    pub fn start(fmu: &Path, name: &str) -> Result<LocalServer> {
-        Self::start_with(fmu, name, std::time::Duration::ZERO)
+    /// Clients may name files in `data_dir` only (the record the loop plays).
+    pub fn start(fmu: &Path, name: &str, data_dir: Option<&Path>) -> Result<LocalServer> {
+        Self::start_with(fmu, name, data_dir, std::time::Duration::ZERO)
     }
 
     /// As [`LocalServer::start`], stalling each step by `stall` (fault injection).
-    pub fn start_with(fmu: &Path, name: &str, stall: std::time::Duration) -> Result<LocalServer> {
+    pub fn start_with(
+        fmu: &Path,
+        name: &str,
+        data_dir: Option<&Path>,
+        stall: std::time::Duration,
+    ) -> Result<LocalServer> {
         let port = free_port()?;
         let endpoint = format!("tcp/127.0.0.1:{port}");
-        let server = server::start(ServerOptions {
-            fmu: fmu.to_path_buf(),
-            name: name.to_string(),
-            session: SessionOptions {
+        let mut opts = ServerOptions::new(
+            fmu.to_path_buf(),
+            name,
+            SessionOptions {
                 listen: vec![endpoint.clone()],
                 ..SessionOptions::default()
             },
-            stall,
-        })?;
+        );
+        opts.stall = stall;
+        opts.data_dir = data_dir.map(Path::to_path_buf);
+        let server = server::start(opts)?;
         Ok(LocalServer {
             server,
             endpoint,
@@ -261,7 +319,14 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             None
         }
         None => {
-            let s = LocalServer::start(&crate::fmus::fmu_path("armc_controller"), &a.server)?;
+            let dir = std::fs::canonicalize(&a.data)
+                .ok()
+                .and_then(|p| p.parent().map(Path::to_path_buf));
+            let s = LocalServer::start(
+                &crate::fmus::fmu_path("armc_controller"),
+                &a.server,
+                dir.as_deref(),
+            )?;
             s.export_env();
             Some(s)
         }

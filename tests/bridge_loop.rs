@@ -29,6 +29,7 @@ fn set_env(endpoint: &str, server: &str) {
 fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let data_path = root.join("models/heart_default.csv");
+    let models = root.join("models").canonicalize().unwrap();
     let data = HeartData::read_csv(&data_path).unwrap();
     let (plant, ctrl, proxy) = (
         fmu("phantom_plant"),
@@ -45,13 +46,13 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
 
     // 2. A server hosting another FMU: the GUID check refuses it at instantiate.
-    let wrong = LocalServer::start(&plant, "armc").unwrap();
+    let wrong = LocalServer::start(&plant, "armc", None).unwrap();
     wrong.export_env();
     assert!(import.instantiate_cs("foreign", false, false).is_err());
     wrong.server.stop().unwrap();
 
     // 3. Lock-step: the remote run is the local run, step for step, bit for bit.
-    let srv = LocalServer::start(&ctrl, "armc").unwrap();
+    let srv = LocalServer::start(&ctrl, "armc", Some(&models)).unwrap();
     srv.export_env();
     let trace = LoopOptions {
         trace: true,
@@ -140,7 +141,7 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
 
     // 4b. In real time the same loss is not an error: the outputs hold (the safe
     // fallback) and the counters report it.
-    let rt = LocalServer::start(&ctrl, "armc").unwrap();
+    let rt = LocalServer::start(&ctrl, "armc", Some(&models)).unwrap();
     rt.export_env();
     let mut inst = import.instantiate_cs("realtime", false, false).unwrap();
     Common::setup_experiment(&mut inst, None, 0.0, None).unwrap();
@@ -170,7 +171,7 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     assert!(after[0] >= before[0] + 39, "held {before:?} -> {after:?}");
     assert!(after[1] > before[1], "lost {before:?} -> {after:?}");
     drop(inst);
-    let again = LocalServer::start(&ctrl, "armc").unwrap();
+    let again = LocalServer::start(&ctrl, "armc", Some(&models)).unwrap();
     again.export_env();
     let after = run(&proxy, LoopOptions::default());
     assert_eq!(after.rms_mm.to_bits(), local.rms_mm.to_bits());
@@ -178,7 +179,7 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
 
     // 5. A hung remote FMU (the server stalls 1.5 s in each step) does not hang the
     // master: with bridge.timeout 0.3 s the step is an error well before the stall ends.
-    let hung = LocalServer::start_with(&ctrl, "armc", Duration::from_millis(1500)).unwrap();
+    let hung = LocalServer::start_with(&ctrl, "armc", Some(&models), Duration::from_millis(1500)).unwrap();
     hung.export_env();
     let mut inst = import.instantiate_cs("hung", false, false).unwrap();
     Common::setup_experiment(&mut inst, None, 0.0, None).unwrap();
@@ -197,7 +198,7 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
 
     // 6. Free releases everything: after a warm-up, ten more instances made and freed
     // leave no thread and no socket behind (zenoh's shared runtime stays, once).
-    let srv = LocalServer::start(&ctrl, "armc").unwrap();
+    let srv = LocalServer::start(&ctrl, "armc", Some(&models)).unwrap();
     srv.export_env();
     let count = |dir: &str| std::fs::read_dir(dir).map(|d| d.count()).unwrap_or(0);
     let cycle = |n: usize| {

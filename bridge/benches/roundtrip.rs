@@ -57,15 +57,14 @@ fn main() {
         .collect();
 
     let bridge_ep = free_endpoint();
-    let srv = server::start(ServerOptions {
-        fmu: fmu.clone(),
-        name: "bench".into(),
-        session: SessionOptions {
+    let srv = server::start(ServerOptions::new(
+        fmu.clone(),
+        "bench",
+        SessionOptions {
             listen: vec![bridge_ep.clone()],
             ..SessionOptions::default()
         },
-        stall: Duration::ZERO,
-    })
+    ))
     .unwrap();
     let mut c = Client::connect(
         &ClientOptions {
@@ -112,9 +111,10 @@ fn main() {
     // Frame sizes of one step, for the raw exchange.
     let req_len = bridge::wire::encode(
         &bridge::wire::Envelope {
-            version: 1,
+            version: bridge::wire::VERSION,
             guid: srv.guid.clone(),
-            instance: c.instance(),
+            instance: c.instance().to_string(),
+            token: c.token().to_string(),
             seq: 1000,
             body: bridge::wire::Request::Step {
                 sets: sets(1),
@@ -126,7 +126,21 @@ fn main() {
         bridge::wire::Encoding::Postcard,
     )
     .len();
-    let rep_len = 5 + 45 + 8 + 8 + 2 + 8 * outputs.len() + 4;
+    let rep_len = bridge::wire::encode(
+        &bridge::wire::Envelope {
+            version: bridge::wire::VERSION,
+            guid: srv.guid.clone(),
+            instance: c.instance().to_string(),
+            token: String::new(),
+            seq: 1000,
+            body: bridge::wire::Reply::Stepped(bridge::wire::Values {
+                real: vec![0.5; outputs.len()],
+                ..bridge::wire::Values::default()
+            }),
+        },
+        bridge::wire::Encoding::Postcard,
+    )
+    .len();
 
     // A raw zenoh queryable answering a fixed payload, on its own peer session.
     let raw_ep = free_endpoint();

@@ -57,9 +57,14 @@ pub struct Client {
     guid: String,
     timeout: Duration,
     seq: u64,
-    instance: u64,
+    instance: String,
+    /// The instance's secret (from Opened), carried by every later request.
+    token: String,
     /// Declared once per instance: repeated steps skip the key's parsing and routing.
     querier: Option<zenoh::query::Querier<'static>>,
+    /// This client's liveliness token for its instance: when this session ends (or
+    /// the process dies), the server frees the instance at once.
+    lease: Option<zenoh::liveliness::LivelinessToken>,
     /// Model identifier the server reported.
     pub model_identifier: String,
 }
@@ -79,8 +84,10 @@ impl Client {
             guid: guid.to_string(),
             timeout: Duration::from_secs_f64(o.timeout),
             seq: 0,
-            instance: 0,
+            instance: String::new(),
+            token: String::new(),
             querier: None,
+            lease: None,
             model_identifier: String::new(),
         };
         match c.exchange("ping", Request::Ping)? {
@@ -115,9 +122,14 @@ impl Client {
         Ok(())
     }
 
-    /// The instance id the server gave (0 before `open`).
-    pub fn instance(&self) -> u64 {
-        self.instance
+    /// The instance id the server gave (empty before `open`).
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+
+    /// The instance's secret token (empty before `open`).
+    pub fn token(&self) -> &str {
+        &self.token
     }
 
     /// Send a frame to `<base>/<key>`: through the instance's querier for its steps,
@@ -146,7 +158,8 @@ impl Client {
         Envelope {
             version: wire::VERSION,
             guid: self.guid.clone(),
-            instance: self.instance,
+            instance: self.instance.clone(),
+            token: self.token.clone(),
             seq: self.seq,
             body,
         }
@@ -216,9 +229,18 @@ impl Client {
                 );
             }
         }
-        if matches!(back.body, Reply::Opened(_)) {
-            self.instance = back.instance;
+        if let Reply::Opened { token, .. } = &back.body {
+            self.instance = back.instance.clone();
+            self.token = token.clone();
             self.declare_querier()?;
+            let key = format!("{}/lease/{}", self.base, self.instance);
+            self.lease = Some(
+                self.session
+                    .liveliness()
+                    .declare_token(key.clone())
+                    .wait()
+                    .map_err(|e| anyhow!("declaring the liveliness token {key}: {e}"))?,
+            );
         } else if back.instance != self.instance {
             bail!(
                 "reply for instance {}, not {}",
@@ -248,27 +270,48 @@ impl Client {
                 get,
             },
         )? {
-            Reply::Opened(v) => Ok(v),
+            Reply::Opened { values, .. } => Ok(values),
             r => bail!("open: unexpected reply {r:?}"),
         }
     }
 
     /// One communication step (one round trip).
     pub fn step(&mut self, sets: Sets, t: f64, h: f64, get: Gets) -> Result<Values> {
-        let key = self.instance.to_string();
+        let key = self.instance.clone();
         match self.exchange(&key, Request::Step { sets, t, h, get })? {
             Reply::Stepped(v) => Ok(v),
             r => bail!("step: unexpected reply {r:?}"),
         }
     }
 
+    /// fmi2Reset and initialize again (one round trip): the way back after the FMU
+    /// refused a step.
+    pub fn reset(
+        &mut self,
+        start_time: f64,
+        stop_time: Option<f64>,
+        sets: Sets,
+        get: Gets,
+    ) -> Result<Values> {
+        let key = self.instance.clone();
+        match self.exchange(
+            &key,
+            Request::Reset {
+                start_time,
+                stop_time,
+                sets,
+                get,
+            },
+        )? {
+            Reply::Reset(v) => Ok(v),
+            r => bail!("reset: unexpected reply {r:?}"),
+        }
+    }
+
     /// Send one step without waiting (real-time mode).
     pub fn send_step(&mut self, sets: Sets, t: f64, h: f64, get: Gets) -> Result<Pending> {
         let env = self.next(Request::Step { sets, t, h, get });
-        let rx = self.query(
-            &self.instance.to_string(),
-            wire::encode(&env, Encoding::Postcard),
-        )?;
+        let rx = self.query(&self.instance, wire::encode(&env, Encoding::Postcard))?;
         Ok(Pending {
             seq: self.seq,
             t_end: t + h,
@@ -307,13 +350,15 @@ impl Client {
 
     /// Terminate and free the remote instance.
     pub fn close(&mut self) -> Result<()> {
-        if self.instance == 0 {
+        if self.instance.is_empty() {
             return Ok(());
         }
-        let key = self.instance.to_string();
+        let key = self.instance.clone();
         let r = self.exchange(&key, Request::Close);
-        self.instance = 0;
+        self.instance.clear();
+        self.token.clear();
         self.querier = None;
+        self.lease = None;
         match r? {
             Reply::Closed => Ok(()),
             r => bail!("close: unexpected reply {r:?}"),

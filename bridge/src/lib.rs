@@ -4,6 +4,7 @@
 //! importer's calls to it through the [`client`], one request per communication step
 //! in the [`wire`] format; [`link`] emulates delay, jitter and loss in simulation time.
 
+pub mod catalog;
 pub mod client;
 pub mod link;
 pub mod proxy_spec;

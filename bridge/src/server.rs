@@ -2,23 +2,36 @@
 //! crate) and serves its instances on a Zenoh session.
 //!
 //! Keys, under `<prefix>/<server>/`: `ping`, `open`, and `<instance id>` for the
-//! instance's steps and close. One thread owns the FMU and answers the queries in
-//! arrival order, so an instance's calls are never concurrent.
+//! instance's steps, resets and close; any other key under the server is answered
+//! Malformed. The serving thread only routes: each instance has its own worker thread,
+//! which decodes, checks (token, sequence, every value reference and value) and calls
+//! the FMU, so a big request or a hung FMU delays only its own instance. An instance is
+//! freed by its owner's Close, when its owner's liveliness token goes away, or after
+//! `lease` without a request.
 
-use crate::session::{open_session, SessionOptions};
+use crate::catalog::{self, Catalog, Limits, Phase, Refusal};
+use crate::session::{config, SessionOptions};
 use crate::wire::{self, Encoding, Envelope, ErrorKind, Gets, Reply, Request, Sets, Values};
-use anyhow::{anyhow, Context as _, Result};
+use anyhow::{anyhow, bail, Context as _, Result};
 use fmi::fmi2::import::Fmi2Import;
 use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
 use fmi::traits::FmiImport;
 use std::collections::HashMap;
 use std::ffi::CString;
+use std::io::Read as _;
+use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::{mpsc, Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use zenoh::Wait;
+
+/// Requests queued for one instance before further ones are refused with `Limit`.
+pub const QUEUE: usize = 16;
+/// Largest forward jump of an instance's sequence number (strictly increasing, never
+/// near a wrap).
+pub const MAX_SEQ_GAP: u64 = 1 << 32;
 
 /// What to host and where.
 #[derive(Debug, Clone)]
@@ -32,6 +45,32 @@ pub struct ServerOptions {
     /// Fault injection: wait this long before each step, as a hung FMU's doStep
     /// would (to test the clients' timeouts). Default zero.
     pub stall: Duration,
+    /// Stall only instances opened with this name (None: all). Default None.
+    pub stall_name: Option<String>,
+    /// An instance without a request for this long is freed. Default 60 s, range
+    /// [0.05 s, 1 day].
+    pub lease: Duration,
+    /// Sizes and counts. Defaults in [`Limits`].
+    pub limits: Limits,
+    /// Where clients may name files (`data_file`): none by default, so a client
+    /// cannot make the server read any path.
+    pub data_dir: Option<PathBuf>,
+}
+
+impl ServerOptions {
+    /// Defaults for hosting `fmu` as `name`.
+    pub fn new(fmu: PathBuf, name: &str, session: SessionOptions) -> ServerOptions {
+        ServerOptions {
+            fmu,
+            name: name.into(),
+            session,
+            stall: Duration::ZERO,
+            stall_name: None,
+            lease: Duration::from_secs(60),
+            limits: Limits::default(),
+            data_dir: None,
+        }
+    }
 }
 
 /// Counters a server keeps (also printed when it stops).
@@ -40,21 +79,109 @@ pub struct ServerStats {
     pub requests: AtomicU64,
     pub errors: AtomicU64,
     pub opened: AtomicU64,
+    /// Instances freed without a Close (lease, or the owner's session gone).
+    pub expired: AtomicU64,
+    /// Requests with another instance's token.
+    pub forbidden: AtomicU64,
 }
 
-struct Hosted {
-    inst: InstanceCS,
-    last_seq: u64,
-    terminated: bool,
-}
-
-struct Host {
-    import: Box<Fmi2Import>,
+/// What the workers share.
+struct Shared {
+    import: Fmi2Import,
+    catalog: Catalog,
     guid: String,
     model_identifier: String,
     model_name: String,
-    instances: HashMap<u64, Hosted>,
-    next_id: u64,
+    opts: ServerOptions,
+    stats: Arc<ServerStats>,
+    /// The live instances, by id.
+    table: Mutex<HashMap<String, Slot>>,
+    /// Instances open or being opened (the `max_instances` count).
+    count: AtomicU64,
+    t0: Instant,
+}
+
+impl Shared {
+    fn now_ms(&self) -> u64 {
+        self.t0.elapsed().as_millis() as u64
+    }
+
+    fn envelope(&self, instance: &str, seq: u64, body: Reply) -> Envelope<Reply> {
+        Envelope {
+            version: wire::VERSION,
+            guid: self.guid.clone(),
+            instance: instance.to_string(),
+            token: String::new(),
+            seq,
+            body,
+        }
+    }
+
+    fn refusal(&self, instance: &str, seq: u64, kind: ErrorKind, m: String) -> Envelope<Reply> {
+        self.envelope(instance, seq, Reply::Error { kind, message: m })
+    }
+
+    /// Send a reply, counting and logging refusals.
+    fn answer(&self, q: &zenoh::query::Query, reply: &Envelope<Reply>, enc: Encoding) {
+        if let Reply::Error { kind, message } = &reply.body {
+            self.stats.errors.fetch_add(1, Ordering::Relaxed);
+            if *kind == ErrorKind::Forbidden {
+                self.stats.forbidden.fetch_add(1, Ordering::Relaxed);
+            }
+            eprintln!(
+                "bridge server {}: refused a request on {}: {kind:?}: {message}",
+                self.opts.name,
+                q.key_expr().as_str()
+            );
+        }
+        if let Err(e) = q.reply(q.key_expr().clone(), wire::encode(reply, enc)).wait() {
+            eprintln!("bridge server {}: reply failed: {e}", self.opts.name);
+        }
+    }
+
+    fn free(&self, id: &str, why: &str) {
+        let slot = self.table.lock().unwrap_or_else(|p| p.into_inner()).remove(id);
+        if let Some(s) = slot {
+            self.stats.expired.fetch_add(1, Ordering::Relaxed);
+            eprintln!("bridge server {}: freed instance {id}: {why}", self.opts.name);
+            let _ = s.tx.try_send(Job::Expire);
+        }
+    }
+}
+
+/// A live instance as the router sees it.
+struct Slot {
+    tx: mpsc::SyncSender<Job>,
+    /// When its last request arrived (ms since the server started).
+    active: Arc<AtomicU64>,
+}
+
+enum Job {
+    Request(zenoh::query::Query, Vec<u8>),
+    Expire,
+}
+
+/// An FMU instance moved to its worker thread. The FMI 2.0 functions of one instance
+/// are only ever called from that thread, one call at a time; different instances run
+/// on different threads, as FMI 3 requires of every FMU and this project's FMUs allow.
+struct Owned(InstanceCS);
+// SAFETY: see above; the instance holds its own handle of the library.
+unsafe impl Send for Owned {}
+
+/// 128 bits from the operating system's generator, as 32 hex digits.
+fn secret() -> Result<String> {
+    let mut b = [0u8; 16];
+    getrandom::fill(&mut b).map_err(|e| anyhow!("the system's random generator: {e}"))?;
+    Ok(b.iter().map(|x| format!("{x:02x}")).collect())
+}
+
+/// Compare secrets in time independent of where they differ.
+fn same_secret(a: &str, b: &str) -> bool {
+    a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
+}
+
+fn is_instance_key(s: &str) -> bool {
+    s.len() == 32 && s.bytes().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase())
 }
 
 fn cstrings(v: &[(u32, String)]) -> Result<(Vec<u32>, Vec<CString>), String> {
@@ -123,184 +250,381 @@ fn read_gets(inst: &mut InstanceCS, g: &Gets) -> Result<Values, String> {
     Ok(v)
 }
 
-impl Host {
-    fn load(path: &std::path::Path) -> Result<Host> {
-        let import: Box<Fmi2Import> = Box::new(
-            fmi::import::from_path(path).with_context(|| format!("loading {}", path.display()))?,
+fn refused(r: Refusal) -> (ErrorKind, String) {
+    match r {
+        Refusal::Limit(m) => (ErrorKind::Limit, m),
+        Refusal::Invalid(m) => (ErrorKind::Invalid, m),
+        Refusal::Forbidden(m) => (ErrorKind::Forbidden, m),
+    }
+}
+
+/// Check an experiment's times before they reach the FMU.
+fn check_times(start: f64, stop: Option<f64>) -> Result<(), (ErrorKind, String)> {
+    if !start.is_finite() || stop.is_some_and(|s| !s.is_finite() || s < start) {
+        return Err((
+            ErrorKind::Invalid,
+            format!("start {start}, stop {stop:?}: finite, stop not before start"),
+        ));
+    }
+    Ok(())
+}
+
+/// setupExperiment, enterInitializationMode, set, exit, get: Open's and Reset's common
+/// part, on an instantiated (or reset) instance.
+fn initialize(
+    inst: &mut InstanceCS,
+    start: f64,
+    stop: Option<f64>,
+    sets: &Sets,
+    get: &Gets,
+) -> Result<Values, String> {
+    Common::setup_experiment(inst, None, start, stop)
+        .map_err(|e| format!("fmi2SetupExperiment: {e}"))?;
+    Common::enter_initialization_mode(inst)
+        .map_err(|e| format!("fmi2EnterInitializationMode: {e}"))?;
+    apply_sets(inst, sets)?;
+    Common::exit_initialization_mode(inst)
+        .map_err(|e| format!("fmi2ExitInitializationMode: {e}"))?;
+    read_gets(inst, get)
+}
+
+/// One instance's life: open it, then serve its requests until Close, expiry or the
+/// server's end.
+struct Worker {
+    shared: Arc<Shared>,
+    id: String,
+    token: String,
+    name: String,
+    inst: Owned,
+    last_seq: u64,
+    /// The last executed request's digest and reply, for a repeat of its seq.
+    last: Option<(u64, Envelope<Reply>)>,
+    active: Arc<AtomicU64>,
+}
+
+fn digest(body: &Request) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    postcard::to_allocvec(body).unwrap_or_default().hash(&mut h);
+    h.finish()
+}
+
+impl Worker {
+    /// Handle an Open frame for the fresh id: on success the instance is in the table
+    /// before the reply leaves.
+    fn open(shared: Arc<Shared>, id: String, q: zenoh::query::Query, bytes: Vec<u8>) {
+        let enc = wire::encoding_of(&bytes);
+        let fail = |seq: u64, kind, m: String| {
+            shared.answer(&q, &shared.refusal("", seq, kind, m), enc);
+            shared.count.fetch_sub(1, Ordering::SeqCst);
+        };
+        let env = match wire::decode::<Request>(&bytes) {
+            Ok((_, env)) => env,
+            Err(e) => return fail(0, e.kind, e.message),
+        };
+        let seq = env.seq;
+        if env.guid != shared.guid {
+            return fail(seq, ErrorKind::Guid, guid_message(&shared, &env.guid));
+        }
+        let Request::Open {
+            name,
+            start_time,
+            stop_time,
+            sets,
+            get,
+        } = env.body
+        else {
+            return fail(
+                seq,
+                ErrorKind::Malformed,
+                "the `open` key takes Open only".into(),
+            );
+        };
+        let checked = catalog::check_string("instance name", &name, &shared.opts.limits)
+            .and_then(|_| {
+                shared.catalog.check(
+                    &sets,
+                    &get,
+                    Phase::Init,
+                    &shared.opts.limits,
+                    shared.opts.data_dir.as_deref(),
+                )
+            })
+            .map_err(refused)
+            .and_then(|s| check_times(start_time, stop_time).map(|_| s));
+        let sets = match checked {
+            Ok(s) => s,
+            Err((k, m)) => return fail(seq, k, m),
+        };
+        let token = match secret() {
+            Ok(t) => t,
+            Err(e) => return fail(seq, ErrorKind::Fmu, format!("{e:#}")),
+        };
+        let made = catch_unwind(AssertUnwindSafe(|| -> Result<(InstanceCS, Values), String> {
+            let mut inst = shared
+                .import
+                .instantiate_cs(&name, false, false)
+                .map_err(|e| format!("fmi2Instantiate: {e}"))?;
+            let v = initialize(&mut inst, start_time, stop_time, &sets, &get)?;
+            Ok((inst, v))
+        }))
+        .unwrap_or_else(|_| Err("the FMU panicked while opening".into()));
+        let (inst, values) = match made {
+            Ok(x) => x,
+            Err(m) => return fail(seq, ErrorKind::Fmu, m),
+        };
+        let (tx, rx) = mpsc::sync_channel(QUEUE);
+        let active = Arc::new(AtomicU64::new(shared.now_ms()));
+        shared
+            .table
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(
+                id.clone(),
+                Slot {
+                    tx,
+                    active: active.clone(),
+                },
+            );
+        shared.stats.opened.fetch_add(1, Ordering::Relaxed);
+        let reply = shared.envelope(
+            &id,
+            seq,
+            Reply::Opened {
+                token: token.clone(),
+                values,
+            },
         );
-        let md = import.model_description();
-        let guid = md.guid.clone();
-        let model_name = md.model_name.clone();
-        let model_identifier = md
-            .co_simulation
-            .as_ref()
-            .map(|c| c.model_identifier.clone())
-            .ok_or_else(|| anyhow!("{}: not a Co-Simulation FMU", path.display()))?;
-        // Instance ids differ between server runs, so a client of a restarted server
-        // gets NoInstance, never another client's instance.
-        let run = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos() as u64)
-            .unwrap_or(1);
-        Ok(Host {
-            import,
-            guid,
-            model_identifier,
-            model_name,
-            instances: HashMap::new(),
-            next_id: (run & 0xffff_ffff) << 20 | 1,
-        })
+        shared.answer(&q, &reply, enc);
+        // Dropping the query finalizes it: a client consolidating replies gets its
+        // answer now, not at its timeout.
+        drop(q);
+        let mut w = Worker {
+            shared,
+            id,
+            token,
+            name,
+            inst: Owned(inst),
+            last_seq: seq,
+            last: None,
+            active,
+        };
+        w.run(rx);
     }
 
-    /// Answer one request (already decoded) for `instance` (`None`: the `open` or
-    /// `ping` key).
-    fn handle(&mut self, env: Envelope<Request>, key_instance: Option<u64>) -> Envelope<Reply> {
-        let mut out = Envelope {
-            version: wire::VERSION,
-            guid: self.guid.clone(),
-            instance: env.instance,
-            seq: env.seq,
-            body: Reply::Closed,
-        };
-        let err = |kind, message: String| Reply::Error { kind, message };
-        if env.guid != self.guid && !matches!(env.body, Request::Ping) {
-            out.body = err(
-                ErrorKind::Guid,
-                format!(
-                    "this server hosts {} (GUID {}), not GUID {}",
-                    self.model_identifier, self.guid, env.guid
-                ),
-            );
-            return out;
-        }
-        out.body = match (env.body, key_instance) {
-            (Request::Ping, _) => Reply::Pong {
-                model_identifier: self.model_identifier.clone(),
-                model_name: self.model_name.clone(),
-            },
-            (
-                Request::Open {
-                    name,
-                    start_time,
-                    stop_time,
-                    sets,
-                    get,
-                },
-                None,
-            ) => match self.open(&name, start_time, stop_time, &sets, &get) {
-                Ok((id, v)) => {
-                    out.instance = id;
-                    if let Some(h) = self.instances.get_mut(&id) {
-                        h.last_seq = env.seq;
+    fn run(&mut self, rx: mpsc::Receiver<Job>) {
+        let why = loop {
+            match rx.recv() {
+                Ok(Job::Request(q, bytes)) => {
+                    let enc = wire::encoding_of(&bytes);
+                    let r = catch_unwind(AssertUnwindSafe(|| self.handle(&bytes)));
+                    match r {
+                        Ok((reply, close)) => {
+                            self.shared.answer(&q, &reply, enc);
+                            if close {
+                                break "closed by its owner";
+                            }
+                        }
+                        Err(_) => {
+                            let reply = self.shared.refusal(
+                                &self.id,
+                                0,
+                                ErrorKind::Fmu,
+                                "internal error serving this instance; it is freed".into(),
+                            );
+                            self.shared.answer(&q, &reply, enc);
+                            break "a request panicked";
+                        }
                     }
-                    Reply::Opened(v)
+                    self.active.store(self.shared.now_ms(), Ordering::Relaxed);
                 }
-                Err(m) => err(ErrorKind::Fmu, m),
-            },
-            (Request::Open { .. }, Some(_)) => err(
+                Ok(Job::Expire) => break "",
+                Err(_) => break "",
+            }
+        };
+        self.shared
+            .table
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(&self.id);
+        let _ = catch_unwind(AssertUnwindSafe(|| {
+            let _ = Common::terminate(&mut self.inst.0);
+        }));
+        self.shared.count.fetch_sub(1, Ordering::SeqCst);
+        if !why.is_empty() {
+            eprintln!(
+                "bridge server {}: instance {} ({}) {why}",
+                self.shared.opts.name, self.id, self.name
+            );
+        }
+    }
+
+    /// One request for this instance: the reply, and whether the instance is done.
+    fn handle(&mut self, bytes: &[u8]) -> (Envelope<Reply>, bool) {
+        let sh = self.shared.clone();
+        let env = match wire::decode::<Request>(bytes) {
+            Ok((_, env)) => env,
+            Err(e) => return (sh.refusal(&self.id, 0, e.kind, e.message), false),
+        };
+        let seq = env.seq;
+        let no = |kind, m: String| (sh.refusal(&self.id, seq, kind, m), false);
+        if env.guid != sh.guid {
+            return no(ErrorKind::Guid, guid_message(&sh, &env.guid));
+        }
+        if env.instance != self.id {
+            return no(
+                ErrorKind::Malformed,
+                format!("key names instance {}, envelope {:?}", self.id, env.instance),
+            );
+        }
+        if !same_secret(&env.token, &self.token) {
+            return no(
+                ErrorKind::Forbidden,
+                format!("instance {} belongs to another client (wrong token)", self.id),
+            );
+        }
+        match env.body {
+            Request::Ping => (
+                sh.envelope(
+                    &self.id,
+                    seq,
+                    Reply::Pong {
+                        model_identifier: sh.model_identifier.clone(),
+                        model_name: sh.model_name.clone(),
+                    },
+                ),
+                false,
+            ),
+            Request::Open { .. } => no(
                 ErrorKind::Malformed,
                 "Open goes to the server's `open` key".into(),
             ),
-            (_, None) => err(
-                ErrorKind::Malformed,
-                "Step and Close go to the instance's key".into(),
-            ),
-            (body, Some(id)) => {
-                if id != env.instance {
-                    err(
-                        ErrorKind::Malformed,
-                        format!("key names instance {id}, envelope {}", env.instance),
-                    )
-                } else if let Some(h) = self.instances.get_mut(&id) {
-                    if env.seq <= h.last_seq {
-                        err(
+            Request::Close => (sh.envelope(&self.id, seq, Reply::Closed), true),
+            body => {
+                let d = digest(&body);
+                if seq == self.last_seq {
+                    return match &self.last {
+                        Some((ld, reply)) if *ld == d => (reply.clone(), false),
+                        Some(_) => no(
                             ErrorKind::Stale,
-                            format!(
-                                "sequence {} after {}: stale or repeated",
-                                env.seq, h.last_seq
-                            ),
-                        )
-                    } else {
-                        h.last_seq = env.seq;
-                        match body {
-                            Request::Step {
-                                sets,
-                                t,
-                                h: dt,
-                                get,
-                            } => match Self::step(&mut h.inst, &sets, t, dt, &get) {
-                                Ok(v) => Reply::Stepped(v),
-                                Err(m) => err(ErrorKind::Fmu, m),
+                            format!("sequence {seq} repeated with another request"),
+                        ),
+                        None => no(
+                            ErrorKind::Stale,
+                            format!("sequence {seq} was the Open's; steps go above it"),
+                        ),
+                    };
+                }
+                if seq < self.last_seq || seq - self.last_seq > MAX_SEQ_GAP {
+                    return no(
+                        ErrorKind::Stale,
+                        format!(
+                            "sequence {seq} after {}: the next must be above it (by at most 2^32), or equal to repeat it",
+                            self.last_seq
+                        ),
+                    );
+                }
+                let (phase, sets, get) = match &body {
+                    Request::Step { sets, get, .. } => (Phase::Step, sets, get),
+                    Request::Reset { sets, get, .. } => (Phase::Init, sets, get),
+                    _ => unreachable!("Ping, Open and Close handled above"),
+                };
+                let checked = sh
+                    .catalog
+                    .check(
+                        sets,
+                        get,
+                        phase,
+                        &sh.opts.limits,
+                        sh.opts.data_dir.as_deref(),
+                    )
+                    .map_err(refused)
+                    .and_then(|s| match &body {
+                        Request::Step { t, h, .. } if !(t.is_finite() && *h > 0.0 && h.is_finite()) => {
+                            Err((
+                                ErrorKind::Invalid,
+                                format!("doStep(t = {t}, h = {h}): t finite, h finite and > 0"),
+                            ))
+                        }
+                        Request::Reset {
+                            start_time,
+                            stop_time,
+                            ..
+                        } => check_times(*start_time, *stop_time).map(|_| s),
+                        _ => Ok(s),
+                    });
+                let sets = match checked {
+                    Ok(s) => s,
+                    Err((k, m)) => return no(k, m),
+                };
+                let reply = match body {
+                    Request::Step { t, h, get, .. } => {
+                        if !sh.opts.stall.is_zero()
+                            && sh.opts.stall_name.as_ref().is_none_or(|n| *n == self.name)
+                        {
+                            std::thread::sleep(sh.opts.stall);
+                        }
+                        let inst = &mut self.inst.0;
+                        let r = apply_sets(inst, &sets)
+                            .and_then(|_| {
+                                inst.do_step(t, h, true)
+                                    .map_err(|e| format!("fmi2DoStep(t = {t}, h = {h}): {e}"))
+                            })
+                            .and_then(|_| read_gets(inst, &get));
+                        match r {
+                            Ok(v) => Reply::Stepped(v),
+                            Err(m) => Reply::Error {
+                                kind: ErrorKind::Fmu,
+                                message: m,
                             },
-                            Request::Close => {
-                                if let Some(mut h) = self.instances.remove(&id) {
-                                    if !h.terminated {
-                                        let _ = Common::terminate(&mut h.inst);
-                                    }
-                                }
-                                Reply::Closed
-                            }
-                            _ => unreachable!("Ping and Open handled above"),
                         }
                     }
-                } else {
-                    err(
-                        ErrorKind::NoInstance,
-                        format!(
-                            "no instance {id} on this server (closed, or the server restarted)"
-                        ),
-                    )
-                }
+                    Request::Reset {
+                        start_time,
+                        stop_time,
+                        get,
+                        ..
+                    } => {
+                        let inst = &mut self.inst.0;
+                        let r = Common::reset(inst)
+                            .map_err(|e| format!("fmi2Reset: {e}"))
+                            .and_then(|_| initialize(inst, start_time, stop_time, &sets, &get));
+                        match r {
+                            Ok(v) => Reply::Reset(v),
+                            Err(m) => Reply::Error {
+                                kind: ErrorKind::Fmu,
+                                message: m,
+                            },
+                        }
+                    }
+                    _ => unreachable!(),
+                };
+                let reply = sh.envelope(&self.id, seq, reply);
+                self.last_seq = seq;
+                self.last = Some((d, reply.clone()));
+                (reply, false)
             }
-        };
-        out
+        }
     }
+}
 
-    fn open(
-        &mut self,
-        name: &str,
-        start: f64,
-        stop: Option<f64>,
-        sets: &Sets,
-        get: &Gets,
-    ) -> Result<(u64, Values), String> {
-        let mut inst = self
-            .import
-            .instantiate_cs(name, false, false)
-            .map_err(|e| format!("fmi2Instantiate: {e}"))?;
-        Common::setup_experiment(&mut inst, None, start, stop)
-            .map_err(|e| format!("fmi2SetupExperiment: {e}"))?;
-        Common::enter_initialization_mode(&mut inst)
-            .map_err(|e| format!("fmi2EnterInitializationMode: {e}"))?;
-        apply_sets(&mut inst, sets)?;
-        Common::exit_initialization_mode(&mut inst)
-            .map_err(|e| format!("fmi2ExitInitializationMode: {e}"))?;
-        let v = read_gets(&mut inst, get)?;
-        let id = self.next_id;
-        self.next_id += 1;
-        self.instances.insert(
-            id,
-            Hosted {
-                inst,
-                last_seq: 0,
-                terminated: false,
-            },
-        );
-        Ok((id, v))
-    }
+fn guid_message(sh: &Shared, theirs: &str) -> String {
+    format!(
+        "this server hosts {} (GUID {}), not GUID {theirs}",
+        sh.model_identifier, sh.guid
+    )
+}
 
-    fn step(
-        inst: &mut InstanceCS,
-        sets: &Sets,
-        t: f64,
-        h: f64,
-        get: &Gets,
-    ) -> Result<Values, String> {
-        apply_sets(inst, sets)?;
-        inst.do_step(t, h, true)
-            .map_err(|e| format!("fmi2DoStep(t = {t}, h = {h}): {e}"))?;
-        read_gets(inst, get)
-    }
+/// The hosted FMU's modelDescription.xml, read from the archive.
+fn description_text(fmu: &std::path::Path) -> Result<String> {
+    let f = std::fs::File::open(fmu).with_context(|| format!("{}", fmu.display()))?;
+    let mut z = zip::ZipArchive::new(f).with_context(|| format!("{}", fmu.display()))?;
+    let mut e = z
+        .by_name("modelDescription.xml")
+        .with_context(|| format!("{}: no modelDescription.xml", fmu.display()))?;
+    let mut s = String::new();
+    e.read_to_string(&mut s)?;
+    Ok(s)
 }
 
 /// A server running on its own thread; stops when dropped or on [`RunningServer::stop`].
@@ -317,6 +641,18 @@ impl RunningServer {
     /// Stop serving, close the session and unload the FMU.
     pub fn stop(mut self) -> Result<()> {
         self.shutdown()
+    }
+
+    /// Has the serving thread ended by itself (an error, or a panic)? Then the error.
+    pub fn failed(&mut self) -> Option<anyhow::Error> {
+        if !self.thread.as_ref().is_some_and(|t| t.is_finished()) {
+            return None;
+        }
+        Some(match self.thread.take().map(|t| t.join()) {
+            Some(Ok(Err(e))) => e,
+            Some(Ok(Ok(()))) => anyhow!("the serving thread ended"),
+            Some(Err(_)) | None => anyhow!("the serving thread panicked"),
+        })
     }
 
     fn shutdown(&mut self) -> Result<()> {
@@ -342,7 +678,7 @@ pub fn start(opts: ServerOptions) -> Result<RunningServer> {
     let (s2, st2) = (stop.clone(), stats.clone());
     let thread = std::thread::Builder::new()
         .name(format!("bridge-server-{}", opts.name))
-        .spawn(move || serve(&opts, &s2, &st2, Some(tx)))?;
+        .spawn(move || serve(&opts, &s2, st2, Some(tx)))?;
     match rx.recv() {
         Ok(Ok((model_identifier, guid))) => Ok(RunningServer {
             stop,
@@ -364,25 +700,80 @@ pub fn start(opts: ServerOptions) -> Result<RunningServer> {
 
 type Ready = mpsc::Sender<Result<(String, String), String>>;
 
+/// The zenoh configuration of a server: the session's, with the transport's message
+/// limit just above the frame limit, so a larger message never reaches the server.
+fn server_config(o: &ServerOptions) -> Result<zenoh::Config> {
+    let mut c = config(&o.session)?;
+    let max = o.limits.max_frame + 64 * 1024;
+    c.insert_json5("transport/link/rx/max_message_size", &max.to_string())
+        .map_err(|e| anyhow!("zenoh config max_message_size: {e}"))?;
+    Ok(c)
+}
+
+fn load(opts: &ServerOptions, stats: Arc<ServerStats>) -> Result<Shared> {
+    opts.limits.check().map_err(|e| anyhow!(e))?;
+    let lease = opts.lease.as_secs_f64();
+    if !(0.05..=86400.0).contains(&lease) {
+        bail!("lease {lease} s must be in [0.05, 86400]");
+    }
+    if let Some(d) = &opts.data_dir {
+        if !d.is_dir() {
+            bail!("--data-dir {}: not a directory", d.display());
+        }
+    }
+    let import: Fmi2Import = fmi::import::from_path(&opts.fmu)
+        .with_context(|| format!("loading {}", opts.fmu.display()))?;
+    let catalog = Catalog::from_xml(&description_text(&opts.fmu)?)
+        .map_err(|e| anyhow!("{}: {e}", opts.fmu.display()))?;
+    let md = import.model_description();
+    let guid = md.guid.clone();
+    let model_name = md.model_name.clone();
+    let model_identifier = md
+        .co_simulation
+        .as_ref()
+        .map(|c| c.model_identifier.clone())
+        .ok_or_else(|| anyhow!("{}: not a Co-Simulation FMU", opts.fmu.display()))?;
+    Ok(Shared {
+        import,
+        catalog,
+        guid,
+        model_identifier,
+        model_name,
+        opts: opts.clone(),
+        stats,
+        table: Mutex::new(HashMap::new()),
+        count: AtomicU64::new(0),
+        t0: Instant::now(),
+    })
+}
+
 /// Serve until `stop` is set (checked every 50 ms). `ready` hears once the queryable
 /// is declared (model identifier, GUID) or why starting failed.
 pub fn serve(
     opts: &ServerOptions,
     stop: &AtomicBool,
-    stats: &ServerStats,
+    stats: Arc<ServerStats>,
     ready: Option<Ready>,
 ) -> Result<()> {
     let started = (|| -> Result<_> {
-        let host = Host::load(&opts.fmu)?;
-        let session = open_session(&opts.session)?;
-        let key = format!("{}/{}/*", opts.session.prefix, opts.name);
+        let shared = Arc::new(load(opts, stats)?);
+        let session = zenoh::open(server_config(opts)?)
+            .wait()
+            .map_err(|e| anyhow!("opening a zenoh session: {e}"))?;
+        let base = format!("{}/{}", opts.session.prefix, opts.name);
+        let key = format!("{base}/**");
         let queryable = session
             .declare_queryable(&key)
             .wait()
             .map_err(|e| anyhow!("declaring queryable {key}: {e}"))?;
-        Ok((host, session, queryable))
+        let leases = session
+            .liveliness()
+            .declare_subscriber(format!("{base}/lease/*"))
+            .wait()
+            .map_err(|e| anyhow!("subscribing to the clients' liveliness: {e}"))?;
+        Ok((shared, session, queryable, leases, base))
     })();
-    let (mut host, session, queryable) = match started {
+    let (shared, session, queryable, leases, base) = match started {
         Ok(s) => s,
         Err(e) => {
             if let Some(r) = &ready {
@@ -392,92 +783,203 @@ pub fn serve(
         }
     };
     if let Some(r) = ready {
-        let _ = r.send(Ok((host.model_identifier.clone(), host.guid.clone())));
+        let _ = r.send(Ok((shared.model_identifier.clone(), shared.guid.clone())));
     }
-    while !stop.load(Ordering::SeqCst) {
-        let query = match queryable.recv_timeout(Duration::from_millis(50)) {
+    let mut workers: Vec<JoinHandle<()>> = Vec::new();
+    let lease_ms = opts.lease.as_millis() as u64;
+    let mut last_sweep = Instant::now();
+    let result = loop {
+        if stop.load(Ordering::SeqCst) {
+            break Ok(());
+        }
+        // The owners' sessions that went away: free their instances once zenoh
+        // confirms that no token of that key remains (another session declaring the
+        // same key cannot free an instance it does not own).
+        while let Ok(Some(sample)) = leases.try_recv() {
+            if sample.kind() != zenoh::sample::SampleKind::Delete {
+                continue;
+            }
+            let key = sample.key_expr().as_str().to_string();
+            let id = key.rsplit('/').next().unwrap_or("").to_string();
+            let alive = session
+                .liveliness()
+                .get(&key)
+                .timeout(Duration::from_millis(200))
+                .wait()
+                .ok()
+                .and_then(|r| r.recv_timeout(Duration::from_millis(400)).ok().flatten())
+                .is_some_and(|r| r.result().is_ok());
+            if !alive {
+                shared.free(&id, "its client's session ended (liveliness token gone)");
+            }
+        }
+        if last_sweep.elapsed() >= Duration::from_millis(50) {
+            last_sweep = Instant::now();
+            let now = shared.now_ms();
+            let idle: Vec<String> = shared
+                .table
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .iter()
+                .filter(|(_, s)| now.saturating_sub(s.active.load(Ordering::Relaxed)) > lease_ms)
+                .map(|(id, _)| id.clone())
+                .collect();
+            for id in idle {
+                shared.free(&id, &format!("no request for the lease of {:?}", opts.lease));
+            }
+            workers.retain(|w| !w.is_finished());
+        }
+        let query = match queryable.recv_timeout(Duration::from_millis(20)) {
             Ok(Some(q)) => q,
             Ok(None) => continue,
-            Err(e) => return Err(anyhow!("queryable closed: {e}")),
+            Err(e) => break Err(anyhow!("queryable closed: {e}")),
         };
-        stats.requests.fetch_add(1, Ordering::Relaxed);
-        let last = query.key_expr().as_str().rsplit('/').next().unwrap_or("");
-        let key_instance = match last {
-            "ping" | "open" => None,
-            id => id.parse::<u64>().ok(),
-        };
-        let bytes = query
-            .payload()
-            .map(|p| p.to_bytes().into_owned())
-            .unwrap_or_default();
-        let (enc, reply) = match wire::decode::<Request>(&bytes) {
-            Ok((enc, env)) => {
-                if key_instance.is_none() && !matches!(last, "ping" | "open") {
-                    (
-                        enc,
-                        Envelope {
-                            version: wire::VERSION,
-                            guid: host.guid.clone(),
-                            instance: env.instance,
-                            seq: env.seq,
-                            body: Reply::Error {
-                                kind: ErrorKind::Malformed,
-                                message: format!(
-                                    "key {:?} names no instance",
-                                    query.key_expr().as_str()
-                                ),
-                            },
-                        },
-                    )
-                } else {
-                    if matches!(env.body, Request::Open { .. }) {
-                        stats.opened.fetch_add(1, Ordering::Relaxed);
-                    }
-                    if matches!(env.body, Request::Step { .. }) && !opts.stall.is_zero() {
-                        std::thread::sleep(opts.stall);
-                    }
-                    (enc, host.handle(env, key_instance))
-                }
-            }
-            Err(e) => (
-                Encoding::Json,
-                Envelope {
-                    version: wire::VERSION,
-                    guid: host.guid.clone(),
-                    instance: 0,
-                    seq: 0,
-                    body: Reply::Error {
-                        kind: e.kind,
-                        message: e.message,
-                    },
-                },
-            ),
-        };
-        if let Reply::Error { kind, message } = &reply.body {
-            stats.errors.fetch_add(1, Ordering::Relaxed);
-            eprintln!(
-                "bridge server {}: refused a request on {}: {kind:?}: {message}",
-                opts.name,
-                query.key_expr().as_str()
-            );
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            route(&shared, &base, query, &mut workers)
+        }));
+        if r.is_err() {
+            eprintln!("bridge server {}: a request panicked while routed", opts.name);
         }
-        if let Err(e) = query
-            .reply(query.key_expr().clone(), wire::encode(&reply, enc))
-            .wait()
-        {
-            eprintln!("bridge server {}: reply failed: {e}", opts.name);
-        }
-    }
+    };
     drop(queryable);
-    // Instances still open are terminated and freed with the import.
-    for (_, mut h) in host.instances.drain() {
-        if !h.terminated {
-            let _ = Common::terminate(&mut h.inst);
-        }
+    // Instances still open are terminated and freed by their workers.
+    let slots: Vec<Slot> = shared
+        .table
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .drain()
+        .map(|(_, s)| s)
+        .collect();
+    for s in slots {
+        let _ = s.tx.send(Job::Expire);
+    }
+    for w in workers {
+        let _ = w.join();
     }
     session
         .close()
         .wait()
         .map_err(|e| anyhow!("closing the session: {e}"))?;
-    Ok(())
+    result
+}
+
+/// The serving thread's whole part of a request: look at its key and size, answer a
+/// ping, start an instance's worker, or queue the frame for its instance's worker.
+fn route(
+    shared: &Arc<Shared>,
+    base: &str,
+    query: zenoh::query::Query,
+    workers: &mut Vec<JoinHandle<()>>,
+) {
+    shared.stats.requests.fetch_add(1, Ordering::Relaxed);
+    let key = query.key_expr().as_str().to_string();
+    let bytes = query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default();
+    let enc = wire::encoding_of(&bytes);
+    let no = |kind, m: String| shared.answer(&query, &shared.refusal("", 0, kind, m), enc);
+    if bytes.len() > shared.opts.limits.max_frame {
+        return no(
+            ErrorKind::Limit,
+            format!(
+                "a frame of {} bytes, at most {}",
+                bytes.len(),
+                shared.opts.limits.max_frame
+            ),
+        );
+    }
+    let rest = key.strip_prefix(base).and_then(|r| r.strip_prefix('/')).unwrap_or("");
+    match rest {
+        "ping" => {
+            let reply = match wire::decode::<Request>(&bytes) {
+                Ok((_, env)) if matches!(env.body, Request::Ping) => shared.envelope(
+                    &env.instance,
+                    env.seq,
+                    Reply::Pong {
+                        model_identifier: shared.model_identifier.clone(),
+                        model_name: shared.model_name.clone(),
+                    },
+                ),
+                Ok((_, env)) => shared.refusal(
+                    &env.instance,
+                    env.seq,
+                    ErrorKind::Malformed,
+                    "the `ping` key takes Ping only".into(),
+                ),
+                Err(e) => shared.refusal("", 0, e.kind, e.message),
+            };
+            shared.answer(&query, &reply, enc);
+        }
+        "open" => {
+            let max = shared.opts.limits.max_instances as u64;
+            if shared.count.fetch_add(1, Ordering::SeqCst) >= max {
+                shared.count.fetch_sub(1, Ordering::SeqCst);
+                return no(
+                    ErrorKind::Limit,
+                    format!("{max} instances open, the server's limit (--max-instances)"),
+                );
+            }
+            let id = match secret() {
+                Ok(id) => id,
+                Err(e) => {
+                    shared.count.fetch_sub(1, Ordering::SeqCst);
+                    return no(ErrorKind::Fmu, format!("{e:#}"));
+                }
+            };
+            let sh = shared.clone();
+            match std::thread::Builder::new()
+                .name(format!("bridge-{}", &id[..8]))
+                .spawn(move || Worker::open(sh, id, query, bytes))
+            {
+                Ok(h) => workers.push(h),
+                Err(e) => {
+                    shared.count.fetch_sub(1, Ordering::SeqCst);
+                    eprintln!("bridge server: no thread for an instance: {e}");
+                }
+            }
+        }
+        id if is_instance_key(id) => {
+            let tx = shared
+                .table
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .get(id)
+                .map(|s| s.tx.clone());
+            let Some(tx) = tx else {
+                return no(
+                    ErrorKind::NoInstance,
+                    format!("no instance {id} on this server (closed, expired, or the server restarted)"),
+                );
+            };
+            match tx.try_send(Job::Request(query, bytes)) {
+                Ok(()) => {}
+                Err(mpsc::TrySendError::Full(Job::Request(q, _))) => shared.answer(
+                    &q,
+                    &shared.refusal(
+                        id,
+                        0,
+                        ErrorKind::Limit,
+                        format!("{QUEUE} requests already queued for instance {id}"),
+                    ),
+                    enc,
+                ),
+                Err(mpsc::TrySendError::Disconnected(Job::Request(q, _))) => shared.answer(
+                    &q,
+                    &shared.refusal(
+                        id,
+                        0,
+                        ErrorKind::NoInstance,
+                        format!("instance {id} was just freed"),
+                    ),
+                    enc,
+                ),
+                Err(_) => {}
+            }
+        }
+        _ => no(
+            ErrorKind::Malformed,
+            format!("key {key:?} names nothing this server serves (ping, open, or an instance id of 32 hex digits)"),
+        ),
+    }
 }

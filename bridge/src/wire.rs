@@ -4,16 +4,18 @@
 //! b"ARMB" | encoding: b'P' (postcard) or b'J' (JSON) | Envelope<Request or Reply>
 //! ```
 //!
-//! Every envelope carries the protocol version, the FMU's GUID, the instance id and a
-//! sequence number (DCP's habit), so a stale, foreign or garbled message is refused by
-//! name rather than applied. The proxy FMU speaks postcard (compact, serde's); a client
-//! in another language may speak JSON, which the server answers in kind. The README
-//! gives the JSON shapes; the serde definitions below are the source of truth.
+//! Every envelope carries the protocol version, the FMU's GUID, the instance id, the
+//! instance's secret token and a sequence number (DCP's habit), so a stale, foreign,
+//! garbled or unauthorised message is refused by name rather than applied. The proxy FMU speaks postcard (compact, serde's); a client
+//! in another language may speak JSON, which the server answers in kind (reals that are
+//! not finite travel as the strings "NaN", "Infinity", "-Infinity" there, as JSON has no
+//! such numbers). The README gives the JSON shapes; the serde definitions below are the
+//! source of truth.
 
 use serde::{Deserialize, Serialize};
 
 /// Protocol version; a server refuses any other.
-pub const VERSION: u16 = 1;
+pub const VERSION: u16 = 2;
 /// First four bytes of every frame.
 pub const MAGIC: &[u8; 4] = b"ARMB";
 
@@ -39,8 +41,13 @@ pub struct Envelope<B> {
     pub version: u16,
     /// GUID of the hosted FMU; a server hosting another FMU refuses the message.
     pub guid: String,
-    /// Instance id the server gave at `Open` (0 before).
-    pub instance: u64,
+    /// Instance id the server gave at `Open`: 32 lowercase hex digits (128 random
+    /// bits), empty before.
+    pub instance: String,
+    /// The instance's secret, from `Opened`; every Step, Reset and Close carries it
+    /// (empty on Ping and Open, and in replies other than `Opened`).
+    #[serde(default)]
+    pub token: String,
     /// Sequence number, increasing per instance; a reply echoes its request's.
     pub seq: u64,
     pub body: B,
@@ -49,6 +56,7 @@ pub struct Envelope<B> {
 /// Values to set before an action, by value reference, per base type.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Sets {
+    #[serde(with = "real_pairs")]
     pub real: Vec<(u32, f64)>,
     pub integer: Vec<(u32, i32)>,
     pub boolean: Vec<(u32, bool)>,
@@ -76,6 +84,7 @@ pub struct Gets {
 /// Values read, in the order of the [`Gets`] that asked for them.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Values {
+    #[serde(with = "reals")]
     pub real: Vec<f64>,
     pub integer: Vec<i32>,
     pub boolean: Vec<bool>,
@@ -91,7 +100,9 @@ pub enum Request {
     /// Instantiate, setupExperiment(start), enterInitializationMode, set, exit, get.
     Open {
         name: String,
+        #[serde(with = "real")]
         start_time: f64,
+        #[serde(with = "opt_real")]
         stop_time: Option<f64>,
         sets: Sets,
         get: Gets,
@@ -99,8 +110,20 @@ pub enum Request {
     /// Set, doStep(t, h), get.
     Step {
         sets: Sets,
+        #[serde(with = "real")]
         t: f64,
+        #[serde(with = "real")]
         h: f64,
+        get: Gets,
+    },
+    /// fmi2Reset, then as Open on the same instance: setupExperiment(start),
+    /// enterInitializationMode, set, exit, get (the way back after a refused doStep).
+    Reset {
+        #[serde(with = "real")]
+        start_time: f64,
+        #[serde(with = "opt_real")]
+        stop_time: Option<f64>,
+        sets: Sets,
         get: Gets,
     },
     /// Terminate and free the instance.
@@ -118,10 +141,20 @@ pub enum ErrorKind {
     Guid,
     /// No such instance (never opened, closed, or the server restarted).
     NoInstance,
-    /// Sequence number not above the last one seen for this instance.
+    /// Sequence number not above the last one seen for this instance (or a repeat of
+    /// it with another request).
     Stale,
     /// The FMU refused the call.
     Fmu,
+    /// The request's token is not the instance's: another client's instance.
+    Forbidden,
+    /// Over one of the server's limits (instances, frame size, list or string length,
+    /// requests in flight); nothing was done.
+    Limit,
+    /// A value reference, value or name the hosted FMU's description does not allow
+    /// there (unknown variable, wrong causality, out of range, not finite, NUL byte, a
+    /// file outside the server's data directory); nothing was done.
+    Invalid,
 }
 
 /// What a server answers.
@@ -131,9 +164,12 @@ pub enum Reply {
         model_identifier: String,
         model_name: String,
     },
-    /// The instance is open (its id is in the envelope) and initialized.
-    Opened(Values),
+    /// The instance is open (its id in the envelope) and initialized; `token` is the
+    /// secret every later request for it must carry.
+    Opened { token: String, values: Values },
     Stepped(Values),
+    /// Reset and initialized again.
+    Reset(Values),
     Closed,
     Error {
         kind: ErrorKind,
@@ -234,6 +270,119 @@ pub fn decode<B: for<'de> Deserialize<'de>>(
     Ok((enc, env))
 }
 
+
+/// Reals in a human-readable encoding (JSON): a finite number as a number, NaN and the
+/// infinities as the strings "NaN", "Infinity", "-Infinity" (read back either way);
+/// postcard carries the IEEE value as is.
+mod real {
+    use serde::{de, Deserialize, Deserializer, Serializer};
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Text {
+        Number(f64),
+        Name(String),
+    }
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if s.is_human_readable() && !v.is_finite() {
+            s.serialize_str(if v.is_nan() {
+                "NaN"
+            } else if *v > 0.0 {
+                "Infinity"
+            } else {
+                "-Infinity"
+            })
+        } else {
+            s.serialize_f64(*v)
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        if !d.is_human_readable() {
+            return f64::deserialize(d);
+        }
+        match Text::deserialize(d)? {
+            Text::Number(v) => Ok(v),
+            Text::Name(n) => match n.as_str() {
+                "NaN" => Ok(f64::NAN),
+                "Infinity" => Ok(f64::INFINITY),
+                "-Infinity" => Ok(f64::NEG_INFINITY),
+                _ => Err(de::Error::custom(format!(
+                    "{n:?} is not a number (nor \"NaN\", \"Infinity\", \"-Infinity\")"
+                ))),
+            },
+        }
+    }
+
+    /// A real inside a container.
+    #[derive(Clone, Copy)]
+    pub struct R(pub f64);
+
+    impl serde::Serialize for R {
+        fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            serialize(&self.0, s)
+        }
+    }
+
+    impl<'de> Deserialize<'de> for R {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<R, D::Error> {
+            deserialize(d).map(R)
+        }
+    }
+}
+
+mod opt_real {
+    use super::real::R;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        v.map(R).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        Ok(Option::<R>::deserialize(d)?.map(|r| r.0))
+    }
+}
+
+mod reals {
+    use super::real::R;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter().map(|x| R(*x)))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        Ok(Vec::<R>::deserialize(d)?.into_iter().map(|r| r.0).collect())
+    }
+}
+
+mod real_pairs {
+    use super::real::R;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[(u32, f64)], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter().map(|(r, x)| (*r, R(*x))))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<(u32, f64)>, D::Error> {
+        Ok(Vec::<(u32, R)>::deserialize(d)?
+            .into_iter()
+            .map(|(r, x)| (r, x.0))
+            .collect())
+    }
+}
+
+/// The encoding a frame says it is in (JSON when it says nothing readable), to answer
+/// a refused frame in kind without decoding it.
+pub fn encoding_of(bytes: &[u8]) -> Encoding {
+    match bytes.get(4) {
+        Some(b'P') if bytes.starts_with(MAGIC) => Encoding::Postcard,
+        _ => Encoding::Json,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -242,7 +391,8 @@ mod tests {
         Envelope {
             version: VERSION,
             guid: "{abc}".into(),
-            instance: 7,
+            instance: "0123456789abcdef0123456789abcdef".into(),
+            token: "fedcba9876543210fedcba9876543210".into(),
             seq: 42,
             body: Request::Step {
                 sets: Sets {
@@ -272,7 +422,8 @@ mod tests {
         let r = Envelope {
             version: VERSION,
             guid: "g".into(),
-            instance: 1,
+            instance: "1".into(),
+            token: String::new(),
             seq: 2,
             body: Reply::Stepped(Values {
                 real: vec![f64::MIN_POSITIVE, -0.0, 1e300],
@@ -285,8 +436,9 @@ mod tests {
 
     #[test]
     fn postcard_step_is_compact() {
-        // 3 reals in, 3 out: the per-step request stays well under a TCP segment.
-        assert!(encode(&step(), Encoding::Postcard).len() < 100);
+        // 3 reals in, 3 out, the id and the token (64 hex digits): the per-step
+        // request stays well under a TCP segment.
+        assert!(encode(&step(), Encoding::Postcard).len() < 200);
     }
 
     #[test]
@@ -301,7 +453,7 @@ mod tests {
             decode::<Request>(&f).unwrap_err().kind,
             ErrorKind::Malformed
         );
-        let e = decode::<Request>(b"ARMBJ{\"version\":1,\"guid\":3}").unwrap_err();
+        let e = decode::<Request>(b"ARMBJ{\"version\":2,\"guid\":3}").unwrap_err();
         assert_eq!(e.kind, ErrorKind::Malformed);
     }
 
@@ -320,10 +472,53 @@ mod tests {
     fn json_is_what_the_readme_says() {
         let f = encode(&step(), Encoding::Json);
         let v: serde_json::Value = serde_json::from_slice(&f[5..]).unwrap();
-        assert_eq!(v["version"], 1);
+        assert_eq!(v["version"], 2);
+        assert_eq!(v["token"], "fedcba9876543210fedcba9876543210");
         assert_eq!(v["seq"], 42);
         assert_eq!(v["body"]["Step"]["h"], 0.0005);
         assert_eq!(v["body"]["Step"]["sets"]["real"][1][0], 3);
         assert_eq!(v["body"]["Step"]["get"]["real"][2], 12);
+    }
+
+    #[test]
+    fn json_carries_what_is_not_finite_as_names() {
+        let mut s = step();
+        if let Request::Step { sets, t, .. } = &mut s.body {
+            sets.real = vec![(0, f64::NAN), (1, f64::INFINITY), (2, f64::NEG_INFINITY)];
+            *t = f64::NAN;
+        }
+        let f = encode(&s, Encoding::Json);
+        let v: serde_json::Value = serde_json::from_slice(&f[5..]).unwrap();
+        assert_eq!(v["body"]["Step"]["sets"]["real"][0][1], "NaN");
+        assert_eq!(v["body"]["Step"]["sets"]["real"][1][1], "Infinity");
+        assert_eq!(v["body"]["Step"]["sets"]["real"][2][1], "-Infinity");
+        assert_eq!(v["body"]["Step"]["t"], "NaN");
+        let (_, back) = decode::<Request>(&f).unwrap();
+        let Request::Step { sets, t, .. } = back.body else {
+            panic!()
+        };
+        assert!(t.is_nan() && sets.real[0].1.is_nan());
+        assert_eq!(sets.real[1].1, f64::INFINITY);
+        assert_eq!(sets.real[2].1, f64::NEG_INFINITY);
+        // Postcard keeps the bits; a word that is not a number is refused.
+        let (_, p) = decode::<Request>(&encode(&s, Encoding::Postcard)).unwrap();
+        assert!(matches!(p.body, Request::Step { t, .. } if t.is_nan()));
+        let bad = br#"ARMBJ{"version":2,"guid":"g","instance":"","seq":1,"body":{"Step":{"sets":{"real":[[0,"nan"]],"integer":[],"boolean":[],"string":[]},"t":0,"h":1,"get":{"real":[],"integer":[],"boolean":[],"string":[]}}}}"#;
+        let e = decode::<Request>(bad).unwrap_err();
+        assert_eq!(e.kind, ErrorKind::Malformed);
+        assert!(e.message.contains("not a number"), "{e}");
+        let values = Envelope {
+            version: VERSION,
+            guid: "g".into(),
+            instance: "i".into(),
+            token: String::new(),
+            seq: 1,
+            body: Reply::Stepped(Values {
+                real: vec![1.5, f64::NAN],
+                ..Values::default()
+            }),
+        };
+        let f = encode(&values, Encoding::Json);
+        assert!(std::str::from_utf8(&f[5..]).unwrap().contains(r#""real":[1.5,"NaN"]"#));
     }
 }

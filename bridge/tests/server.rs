@@ -1,9 +1,11 @@
 //! The server on a real Zenoh session on 127.0.0.1, hosting the bundled plant FMU:
 //! a client's open and steps, and every rejection path of the wire format answered
-//! with an error reply (never a panic, never a value). Needs `armc bundle` first.
+//! with an error reply (never a panic, never a value); ownership, leases, limits,
+//! step semantics and per-instance workers. Needs `armc bundle` first.
 
 use bridge::client::{Client, ClientOptions};
-use bridge::server::{self, ServerOptions};
+use bridge::catalog::Limits;
+use bridge::server::{self, RunningServer, ServerOptions};
 use bridge::session::{open_session, Mode, SessionOptions};
 use bridge::wire::{self, Encoding, Envelope, ErrorKind, Gets, Reply, Request, Sets};
 use std::path::PathBuf;
@@ -32,6 +34,34 @@ fn plant_vrs(base: &str) -> Vec<u32> {
                 .value_reference
         })
         .collect()
+}
+
+fn controller_fmu() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/fmu/armc_controller.fmu")
+}
+
+/// A server for `fmu` on a free port, with `tune` applied to the defaults.
+fn serve(fmu: PathBuf, name: &str, tune: impl FnOnce(&mut ServerOptions)) -> (RunningServer, String) {
+    let endpoint = free_endpoint();
+    let mut o = ServerOptions::new(
+        fmu,
+        name,
+        SessionOptions {
+            listen: vec![endpoint.clone()],
+            ..SessionOptions::default()
+        },
+    );
+    tune(&mut o);
+    (server::start(o).unwrap(), endpoint)
+}
+
+fn raw_session(endpoint: &str) -> zenoh::Session {
+    open_session(&SessionOptions {
+        mode: Mode::Client,
+        connect: vec![endpoint.to_string()],
+        ..SessionOptions::default()
+    })
+    .unwrap()
 }
 
 fn free_endpoint() -> String {
@@ -76,17 +106,7 @@ fn kind(r: &Envelope<Reply>) -> Option<ErrorKind> {
 
 #[test]
 fn serves_steps_and_refuses_what_is_wrong() {
-    let endpoint = free_endpoint();
-    let srv = server::start(ServerOptions {
-        fmu: plant_fmu(),
-        name: "test-plant".into(),
-        session: SessionOptions {
-            listen: vec![endpoint.clone()],
-            ..SessionOptions::default()
-        },
-        stall: std::time::Duration::ZERO,
-    })
-    .unwrap();
+    let (srv, endpoint) = serve(plant_fmu(), "test-plant", |_| {});
     let guid = srv.guid.clone();
     assert_eq!(srv.model_identifier, "phantom_plant");
 
@@ -115,7 +135,8 @@ fn serves_steps_and_refuses_what_is_wrong() {
     }
     // With no torque the arm sags under gravity: the tip moved.
     assert!(last != v0.real, "{last:?} {:?}", v0.real);
-    let instance = c.instance();
+    let instance = c.instance().to_string();
+    let token = c.token().to_string();
 
     // The same client to a server name nobody serves: no reply, a clear error.
     let e = Client::connect(&client_options(&endpoint, "nobody"), &guid)
@@ -128,18 +149,14 @@ fn serves_steps_and_refuses_what_is_wrong() {
         .expect("GUID mismatch");
     assert!(format!("{e:#}").contains("GUID"), "{e:#}");
 
-    // Raw frames on a session of our own.
-    let s = open_session(&SessionOptions {
-        mode: Mode::Client,
-        connect: vec![endpoint.clone()],
-        ..SessionOptions::default()
-    })
-    .unwrap();
+    // Raw frames on a session of our own, with the owner's token.
+    let s = raw_session(&endpoint);
     let key = format!("armc/test-plant/{instance}");
-    let env = |guid: &str, instance: u64, seq: u64| Envelope {
+    let env = |guid: &str, instance: &str, seq: u64| Envelope {
         version: wire::VERSION,
         guid: guid.to_string(),
-        instance,
+        instance: instance.to_string(),
+        token: token.clone(),
         seq,
         body: Request::Step {
             sets: Sets::default(),
@@ -150,46 +167,382 @@ fn serves_steps_and_refuses_what_is_wrong() {
     };
     let garbage = raw(&s, &key, b"GET / HTTP/1.1".to_vec());
     assert_eq!(kind(&garbage), Some(ErrorKind::Malformed));
-    let mut truncated = wire::encode(&env(&guid, instance, 10_000), Encoding::Postcard);
+    let mut truncated = wire::encode(&env(&guid, &instance, 10_000), Encoding::Postcard);
     truncated.truncate(12);
     assert_eq!(kind(&raw(&s, &key, truncated)), Some(ErrorKind::Malformed));
-    let mut v9 = env(&guid, instance, 10_001);
+    let mut v9 = env(&guid, &instance, 10_001);
     v9.version = 9;
     assert_eq!(
         kind(&raw(&s, &key, wire::encode(&v9, Encoding::Postcard))),
         Some(ErrorKind::Version)
     );
-    let foreign = wire::encode(&env("{other}", instance, 10_002), Encoding::Postcard);
+    let foreign = wire::encode(&env("{other}", &instance, 10_002), Encoding::Postcard);
     assert_eq!(kind(&raw(&s, &key, foreign)), Some(ErrorKind::Guid));
-    // The client used sequences 1 (ping) .. 202; 5 is stale.
-    let stale = wire::encode(&env(&guid, instance, 5), Encoding::Postcard);
+    // The client's steps were sequences 2 .. 201; 5 is stale.
+    let stale = wire::encode(&env(&guid, &instance, 5), Encoding::Postcard);
     assert_eq!(kind(&raw(&s, &key, stale)), Some(ErrorKind::Stale));
-    let ghost = wire::encode(&env(&guid, 999, 1), Encoding::Json);
-    let r = raw(&s, "armc/test-plant/999", ghost);
+    let nobody = "0123456789abcdef0123456789abcdef";
+    let ghost = wire::encode(&env(&guid, nobody, 1), Encoding::Json);
+    let r = raw(&s, &format!("armc/test-plant/{nobody}"), ghost);
     assert_eq!(kind(&r), Some(ErrorKind::NoInstance));
+    // Every key under the server is answered: wrong ones with Malformed.
+    for k in ["armc/test-plant/1/2", "armc/test-plant/12345", "armc/test-plant/lease/x"] {
+        let r = raw(&s, k, wire::encode(&env(&guid, &instance, 1), Encoding::Json));
+        assert_eq!(kind(&r), Some(ErrorKind::Malformed), "{k}");
+    }
     // A refused request changed nothing: the instance steps on from where it was.
     let next = c.step(tau.clone(), 0.1, 5e-4, get.clone()).unwrap().real;
     assert!(next.iter().all(|x| x.is_finite()));
     // JSON speaks the same protocol: a valid step in JSON is answered in JSON.
-    let mut json_step = env(&guid, instance, 20_000);
+    let mut json_step = env(&guid, &instance, 20_000);
     if let Request::Step { t, .. } = &mut json_step.body {
         *t = 0.1005; // where the instance is now
     }
     let ok = raw(&s, &key, wire::encode(&json_step, Encoding::Json));
     assert!(matches!(ok.body, Reply::Stepped(_)), "{ok:?}");
-    // The client's own next request is now stale: sequences belong to one client.
-    let e = c.close().expect_err("stale");
-    assert!(format!("{e:#}").contains("Stale"), "{e:#}");
-    let mut close = env(&guid, instance, 20_001);
-    close.body = Request::Close;
-    let r = raw(&s, &key, wire::encode(&close, Encoding::Postcard));
-    assert!(matches!(r.body, Reply::Closed), "{r:?}");
+    // The owner's Close is accepted whatever its sequence.
+    c.close().unwrap();
     // Closed: the instance is gone.
-    let gone = wire::encode(&env(&guid, instance, 20_002), Encoding::Postcard);
+    let gone = wire::encode(&env(&guid, &instance, 20_002), Encoding::Postcard);
     assert_eq!(kind(&raw(&s, &key, gone)), Some(ErrorKind::NoInstance));
     c.shutdown().unwrap();
     s.close().wait().unwrap();
     srv.stop().unwrap();
+}
+
+/// Finding 1 of issue 11: ids are unguessable, and another client's step, close or
+/// sequence jump is refused (Forbidden) and changes nothing.
+#[test]
+fn another_clients_instance_is_out_of_reach() {
+    let (srv, endpoint) = serve(plant_fmu(), "own", |_| {});
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let tau = Sets {
+        real: plant_vrs("tau").into_iter().map(|vr| (vr, 0.0)).collect(),
+        ..Sets::default()
+    };
+    let mut a = Client::connect(&client_options(&endpoint, "own"), &srv.guid).unwrap();
+    let mut b = Client::connect(&client_options(&endpoint, "own"), &srv.guid).unwrap();
+    a.open("a", 0.0, None, Sets::default(), get.clone()).unwrap();
+    b.open("b", 0.0, None, Sets::default(), get.clone()).unwrap();
+    let (ia, ib) = (a.instance().to_string(), b.instance().to_string());
+    assert_eq!(ia.len(), 32);
+    assert!(ia.bytes().all(|c| c.is_ascii_hexdigit()));
+    assert_ne!(ia, ib);
+    // Not a counter: the ids share no long common prefix.
+    let common = ia.bytes().zip(ib.bytes()).take_while(|(x, y)| x == y).count();
+    assert!(common < 8, "{ia} {ib}");
+    assert_ne!(a.token(), b.token());
+    assert_ne!(a.token(), ia);
+
+    // B, knowing A's id, tries with its own token and with none.
+    let s = raw_session(&endpoint);
+    let key = format!("armc/own/{ia}");
+    let forged = |token: &str, seq: u64, body: Request| {
+        wire::encode(
+            &Envelope {
+                version: wire::VERSION,
+                guid: srv.guid.clone(),
+                instance: ia.clone(),
+                token: token.to_string(),
+                seq,
+                body,
+            },
+            Encoding::Postcard,
+        )
+    };
+    let step = Request::Step {
+        sets: tau.clone(),
+        t: 0.0,
+        h: 5e-4,
+        get: get.clone(),
+    };
+    for token in [b.token(), "", "00000000000000000000000000000000"] {
+        for (seq, body) in [(2, step.clone()), (u64::MAX, step.clone()), (3, Request::Close)] {
+            let r = raw(&s, &key, forged(token, seq, body));
+            assert_eq!(kind(&r), Some(ErrorKind::Forbidden), "{r:?}");
+        }
+    }
+    // A is untouched: its first step is at t = 0, and it closes.
+    for k in 0..5 {
+        a.step(tau.clone(), k as f64 * 5e-4, 5e-4, get.clone()).unwrap();
+    }
+    a.close().unwrap();
+    b.close().unwrap();
+    assert!(srv.stats.forbidden.load(std::sync::atomic::Ordering::Relaxed) >= 9);
+    s.close().wait().unwrap();
+    srv.stop().unwrap();
+}
+
+/// Finding 5: every value reference is checked before the FMU is touched; a repeated
+/// sequence number is answered from the last reply without a second execution; Reset
+/// brings back an instance whose doStep was refused.
+#[test]
+fn a_step_happens_at_most_once_and_a_refusal_changes_nothing() {
+    let (srv, endpoint) = serve(plant_fmu(), "once", |_| {});
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let tau = Sets {
+        real: plant_vrs("tau").into_iter().map(|vr| (vr, 0.1)).collect(),
+        ..Sets::default()
+    };
+    let mut c = Client::connect(&client_options(&endpoint, "once"), &srv.guid).unwrap();
+    c.open("c", 0.0, None, Sets::default(), get.clone()).unwrap();
+    // An unknown variable to read, an output to set, a NaN torque: refused, and the
+    // instance is still at t = 0.
+    let unknown = Gets {
+        real: vec![get.real[0], 987_654],
+        ..Gets::default()
+    };
+    let e = c.step(tau.clone(), 0.0, 5e-4, unknown).unwrap_err();
+    assert!(format!("{e:#}").contains("Invalid"), "{e:#}");
+    let output = Sets {
+        real: vec![(get.real[0], 1.0)],
+        ..Sets::default()
+    };
+    let e = c.step(output, 0.0, 5e-4, get.clone()).unwrap_err();
+    assert!(format!("{e:#}").contains("Invalid"), "{e:#}");
+    let nan = Sets {
+        real: vec![(plant_vrs("tau")[0], f64::NAN)],
+        ..Sets::default()
+    };
+    assert!(c.step(nan, 0.0, 5e-4, get.clone()).is_err());
+    let first = c.step(tau.clone(), 0.0, 5e-4, get.clone()).unwrap();
+
+    // The same request again with the same seq (a retry after a lost reply): the same
+    // reply, bit for bit, and the FMU did not advance (the next step is at 1 h).
+    let s = raw_session(&endpoint);
+    let key = format!("armc/once/{}", c.instance());
+    let frame = |seq: u64, t: f64| {
+        wire::encode(
+            &Envelope {
+                version: wire::VERSION,
+                guid: srv.guid.clone(),
+                instance: c.instance().to_string(),
+                token: c.token().to_string(),
+                seq,
+                body: Request::Step {
+                    sets: tau.clone(),
+                    t,
+                    h: 5e-4,
+                    get: get.clone(),
+                },
+            },
+            Encoding::Postcard,
+        )
+    };
+    let second = raw(&s, &key, frame(100, 5e-4));
+    let Reply::Stepped(v2) = &second.body else {
+        panic!("{second:?}")
+    };
+    for _ in 0..3 {
+        let again = raw(&s, &key, frame(100, 5e-4));
+        assert_eq!(again, second);
+    }
+    // The same seq with another request: refused.
+    assert_eq!(kind(&raw(&s, &key, frame(100, 1e-3 + 1e-9))), Some(ErrorKind::Stale));
+    let third = raw(&s, &key, frame(101, 1e-3));
+    assert!(matches!(third.body, Reply::Stepped(_)), "{third:?}");
+    assert_ne!(v2.real, first.real);
+
+    // A doStep at the wrong time is refused by the FMU, which is then in its error
+    // state; Reset on the wire brings it back to t = 0.
+    let wrong = raw(&s, &key, frame(102, 7.0));
+    assert_eq!(kind(&wrong), Some(ErrorKind::Fmu));
+    assert!(raw(&s, &key, frame(103, 1.5e-3)).body != third.body);
+    let reset = wire::encode(
+        &Envelope {
+            version: wire::VERSION,
+            guid: srv.guid.clone(),
+            instance: c.instance().to_string(),
+            token: c.token().to_string(),
+            seq: 104,
+            body: Request::Reset {
+                start_time: 0.0,
+                stop_time: None,
+                sets: Sets::default(),
+                get: get.clone(),
+            },
+        },
+        Encoding::Postcard,
+    );
+    let r = raw(&s, &key, reset);
+    assert!(matches!(r.body, Reply::Reset(_)), "{r:?}");
+    let replay = raw(&s, &key, frame(105, 0.0));
+    let Reply::Stepped(v) = &replay.body else {
+        panic!("{replay:?}")
+    };
+    assert_eq!(v.real, first.real, "after Reset the first step is the first step again");
+    c.shutdown().unwrap();
+    s.close().wait().unwrap();
+    srv.stop().unwrap();
+}
+
+/// Findings 3, 4 and 6: instances are reclaimed (a client's session that ends, a lease
+/// that runs out), counts and sizes are bounded, a NUL is refused, and the server
+/// serves on.
+#[test]
+fn instances_are_reclaimed_and_requests_bounded() {
+    let (srv, endpoint) = serve(plant_fmu(), "lim", |o| {
+        o.lease = Duration::from_millis(3000);
+        o.limits = Limits {
+            max_instances: 3,
+            max_frame: 64 * 1024,
+            max_values: 100,
+            max_string: 64,
+        };
+    });
+    let guid = srv.guid.clone();
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let open = |name: &str| {
+        let mut c = Client::connect(&client_options(&endpoint, "lim"), &guid).unwrap();
+        let r = c.open(name, 0.0, None, Sets::default(), get.clone());
+        (c, r)
+    };
+    let (mut a, r) = open("a");
+    r.unwrap();
+    let (b, r) = open("b");
+    r.unwrap();
+    let (_c, r) = open("c");
+    r.unwrap();
+    let (_d, r) = open("d");
+    assert!(format!("{:#}", r.unwrap_err()).contains("Limit"));
+    // B's session ends without a Close: its liveliness token goes, its instance too.
+    b.shutdown().unwrap();
+    let mut freed = false;
+    for _ in 0..50 {
+        std::thread::sleep(Duration::from_millis(20));
+        let (e, r) = open("e");
+        if r.is_ok() {
+            freed = true;
+            drop(e);
+            break;
+        }
+    }
+    assert!(freed, "the dead client's instance was not reclaimed");
+    // Names and strings: too long, or with a NUL, refused; the server serves on.
+    let (_f, r) = open(&"n".repeat(65));
+    assert!(format!("{:#}", r.unwrap_err()).contains("Limit"));
+    let (_g, r) = open("nul\0name");
+    assert!(format!("{:#}", r.unwrap_err()).contains("Invalid"));
+    // Lists longer than max_values, frames larger than max_frame: Limit.
+    let many = Gets {
+        real: vec![get.real[0]; 101],
+        ..Gets::default()
+    };
+    let e = a.step(Sets::default(), 0.0, 5e-4, many).unwrap_err();
+    assert!(format!("{e:#}").contains("Limit"), "{e:#}");
+    let s = raw_session(&endpoint);
+    let mut big = b"ARMBJ".to_vec();
+    big.resize(65 * 1024, b' ');
+    let r = raw(&s, &format!("armc/lim/{}", a.instance()), big);
+    assert_eq!(kind(&r), Some(ErrorKind::Limit));
+    a.step(Sets::default(), 0.0, 5e-4, get.clone()).unwrap();
+    // The lease: an instance without a request for 3 s is freed.
+    std::thread::sleep(Duration::from_millis(4500));
+    let e = a.step(Sets::default(), 5e-4, 5e-4, get.clone()).unwrap_err();
+    assert!(format!("{e:#}").contains("NoInstance"), "{e:#}");
+    assert!(srv.stats.expired.load(std::sync::atomic::Ordering::Relaxed) >= 2);
+    s.close().wait().unwrap();
+    srv.stop().unwrap();
+}
+
+/// Finding 4: each instance has its own worker; a hung FMU step delays only its own
+/// instance (the bystander's 40 steps all finish while the stalled one is pending).
+#[test]
+fn a_hung_instance_stalls_no_one_else() {
+    let (srv, endpoint) = serve(plant_fmu(), "busy", |o| {
+        o.stall = Duration::from_millis(2000);
+        o.stall_name = Some("slow".into());
+    });
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let mut opts = client_options(&endpoint, "busy");
+    opts.timeout = 5.0;
+    let mut slow = Client::connect(&opts, &srv.guid).unwrap();
+    let mut quick = Client::connect(&opts, &srv.guid).unwrap();
+    slow.open("slow", 0.0, None, Sets::default(), get.clone()).unwrap();
+    quick.open("quick", 0.0, None, Sets::default(), get.clone()).unwrap();
+    let pending = slow
+        .send_step(Sets::default(), 0.0, 5e-4, get.clone())
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    for k in 0..40 {
+        quick
+            .step(Sets::default(), k as f64 * 5e-4, 5e-4, get.clone())
+            .unwrap();
+    }
+    assert!(
+        matches!(slow.poll(&pending), bridge::client::Poll::Waiting),
+        "the stalled step answered before the bystander's 40"
+    );
+    let mut done = false;
+    for _ in 0..300 {
+        std::thread::sleep(Duration::from_millis(20));
+        match slow.poll(&pending) {
+            bridge::client::Poll::Ready(r) => {
+                r.unwrap();
+                done = true;
+                break;
+            }
+            bridge::client::Poll::Waiting => {}
+            bridge::client::Poll::Gone => panic!("the stalled step's reply was lost"),
+        }
+    }
+    assert!(done);
+    srv.stop().unwrap();
+}
+
+/// Finding 7: a client names a file only inside the server's data directory.
+#[test]
+fn files_only_where_the_server_allows() {
+    let ctrl = controller_fmu();
+    let data = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let vr_of = |name: &str| {
+        use fmi::traits::FmiImport;
+        let import: fmi::fmi2::import::Fmi2Import = fmi::import::from_path(&ctrl).unwrap();
+        import
+            .model_description()
+            .model_variables
+            .variables
+            .iter()
+            .find(|v| v.name == name)
+            .unwrap()
+            .value_reference
+    };
+    let (reference, data_file) = (vr_of("reference"), vr_of("data_file"));
+    let exact = |file: &str| Sets {
+        string: vec![(reference, "exact".into()), (data_file, file.into())],
+        ..Sets::default()
+    };
+    let (closed, ep) = serve(ctrl.clone(), "nofiles", |_| {});
+    let mut c = Client::connect(&client_options(&ep, "nofiles"), &closed.guid).unwrap();
+    let e = c
+        .open("x", 0.0, None, exact("/dev/zero"), Gets::default())
+        .unwrap_err();
+    assert!(format!("{e:#}").contains("Forbidden"), "{e:#}");
+    closed.stop().unwrap();
+    let (open_dir, ep) = serve(ctrl.clone(), "files", |o| o.data_dir = Some(data.clone()));
+    let mut c = Client::connect(&client_options(&ep, "files"), &open_dir.guid).unwrap();
+    for bad in ["/dev/zero", "/etc/passwd", "../Cargo.toml"] {
+        let e = c
+            .open("x", 0.0, None, exact(bad), Gets::default())
+            .unwrap_err();
+        assert!(format!("{e:#}").contains("Forbidden"), "{bad}: {e:#}");
+    }
+    c.open("x", 0.0, None, exact("heart_default.csv"), Gets::default())
+        .unwrap();
+    c.close().unwrap();
+    open_dir.stop().unwrap();
 }
 
 #[test]
