@@ -173,9 +173,14 @@ pub fn proxy_archive(
     );
     Ok(FmuArchive {
         model_identifier: id,
-        model_description: xml,
+        model_description: xml.clone(),
         library,
-        resources: vec![("bridge.json".into(), json)],
+        // The proxy reads its own description from resources/ only: an importer may
+        // unpack nothing else (FMPy unpacks binaries/ and resources/).
+        resources: vec![
+            ("bridge.json".into(), json),
+            ("modelDescription.xml".into(), xml.clone().into_bytes()),
+        ],
         documentation,
     })
 }

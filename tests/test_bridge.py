@@ -45,7 +45,8 @@ def server():
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = subprocess.Popen(
-        [str(ARMC), "serve", "--name", "pytest", "--listen", endpoint, "--seconds", "600"],
+        [str(ARMC), "serve", "--name", "pytest", "--listen", endpoint, "--seconds", "600",
+         "--data-dir", str(ROOT / "models"), "--lease", "30"],
         stderr=subprocess.PIPE, text=True,
     )
     try:
@@ -126,8 +127,9 @@ def test_refused_values_are_fmi2error_with_a_message(server, tmp_path):
     fmu.freeInstance()
 
 
-def frame(body, seq, guid, instance=0):
-    env = {"version": 1, "guid": guid, "instance": instance, "seq": seq, "body": body}
+def frame(body, seq, guid, instance="", token=""):
+    env = {"version": 2, "guid": guid, "instance": instance, "token": token, "seq": seq,
+           "body": body}
     return b"ARMBJ" + json.dumps(env).encode()
 
 
@@ -139,52 +141,170 @@ def ask(session, key, payload):
     return json.loads(raw[5:])
 
 
-def test_a_python_client_speaks_the_wire_format(server):
-    guid = read_model_description(str(fmu_file("armc_controller"))).guid
-    md = read_model_description(str(fmu_file("armc_controller")))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
+def client_config(endpoint):
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([server["endpoint"]]))
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    with zenoh.open(conf) as s:
+    return conf
+
+
+def controller_vrs():
+    md = read_model_description(str(fmu_file("armc_controller")))
+    return md.guid, {v.name: v.valueReference for v in md.modelVariables}
+
+
+def open_none(s, base, guid, vr, seq=2, name="py"):
+    tau = [vr[f"tau[{i}]"] for i in (1, 2, 3)]
+    return ask(s, f"{base}/open", frame({"Open": {
+        "name": name, "start_time": 0.0, "stop_time": None,
+        "sets": {"real": [[vr["step"], H]], "integer": [], "boolean": [],
+                 "string": [[vr["reference"], "none"]]},
+        "get": {"real": tau, "integer": [], "boolean": [], "string": []}}}, seq, guid))
+
+
+def test_a_python_client_speaks_the_wire_format(server):
+    guid, vr = controller_vrs()
+    with zenoh.open(client_config(server["endpoint"])) as s:
         base = f"armc/{server['name']}"
         pong = ask(s, f"{base}/ping", frame("Ping", 1, guid))
         assert pong["body"]["Pong"]["model_identifier"] == "armc_controller"
         tau = [vr[f"tau[{i}]"] for i in (1, 2, 3)]
-        opened = ask(s, f"{base}/open", frame({"Open": {
-            "name": "py", "start_time": 0.0, "stop_time": None,
-            "sets": {"real": [[vr["step"], H]], "integer": [], "boolean": [],
-                     "string": [[vr["reference"], "none"]]},
-            "get": {"real": tau, "integer": [], "boolean": [], "string": []}}}, 2, guid))
-        inst = opened["instance"]
-        assert inst != 0 and len(opened["body"]["Opened"]["real"]) == 3
+        opened = open_none(s, base, guid, vr)
+        inst, token = opened["instance"], opened["body"]["Opened"]["token"]
+        assert len(inst) == 32 and len(token) == 32 and inst != token
+        assert len(opened["body"]["Opened"]["values"]["real"]) == 3
         key = f"{base}/{inst}"
         sets = {"real": [[vr["poi[1]"], 1.0], [vr["poi[2]"], 0.0], [vr["poi[3]"], 0.0]],
                 "integer": [], "boolean": [], "string": []}
         get = {"real": tau, "integer": [vr["mpc_status"]], "boolean": [], "string": []}
         seq, torques = 3, []
         for k in range(20):
-            r = ask(s, key, frame({"Step": {"sets": sets, "t": k * H, "h": H, "get": get}}, seq, guid, inst))
+            r = ask(s, key, frame({"Step": {"sets": sets, "t": k * H, "h": H, "get": get}}, seq,
+                                  guid, inst, token))
             assert r["seq"] == seq and r["instance"] == inst
             torques.append(r["body"]["Stepped"]["real"])
             seq += 1
         # A POI 1 mm away along x: the controller pushes the arm towards it.
         assert any(abs(t[0]) > 0 for t in torques)
         # Every rejection path answers with an error, by name.
+        step = {"Step": {"sets": sets, "t": 0.0, "h": H, "get": get}}
         kinds = {
-            "stale": ask(s, key, frame({"Step": {"sets": sets, "t": 0.0, "h": H, "get": get}}, 1, guid, inst)),
-            "guid": ask(s, key, frame("Close", seq + 1, "{someone-else}", inst)),
+            "stale": ask(s, key, frame(step, 1, guid, inst, token)),
+            "guid": ask(s, key, frame("Close", seq + 1, "{someone-else}", inst, token)),
             "version": ask(s, key, b"ARMBJ" + json.dumps({"version": 7, "guid": guid, "instance": inst,
                                                            "seq": seq + 2, "body": "Close"}).encode()),
             "garbage": ask(s, key, b"ARMBJ{not json"),
-            "instance": ask(s, f"{base}/12345", frame("Close", seq + 3, guid, 12345)),
+            "instance": ask(s, f"{base}/{'0' * 32}", frame("Close", seq + 3, guid, "0" * 32, token)),
+            "token": ask(s, key, frame("Close", seq + 3, guid, inst, "f" * 32)),
+            "key": ask(s, f"{base}/1/2", frame("Close", seq + 3, guid, inst, token)),
         }
         want = {"stale": "Stale", "guid": "Guid", "version": "Version", "garbage": "Malformed",
-                "instance": "NoInstance"}
+                "instance": "NoInstance", "token": "Forbidden", "key": "Malformed"}
         for k, r in kinds.items():
             assert r["body"]["Error"]["kind"] == want[k], (k, r)
-        assert ask(s, key, frame("Close", seq + 4, guid, inst))["body"] == "Closed"
+        assert ask(s, key, frame("Close", seq + 4, guid, inst, token))["body"] == "Closed"
+
+
+def test_json_reals_that_are_not_finite_travel_as_names(server):
+    """Finding 8: a dropout (NaN) crosses the bridge in JSON, an infinity is refused
+    before the FMU sees it, and no reply carries null."""
+    guid, vr = controller_vrs()
+    with zenoh.open(client_config(server["endpoint"])) as s:
+        base = f"armc/{server['name']}"
+        opened = open_none(s, base, guid, vr, name="nan")
+        inst, token = opened["instance"], opened["body"]["Opened"]["token"]
+        outs = [v for n, v in vr.items() if n.startswith(("tau", "poi_pred", "tip", "track_error"))]
+        get = {"real": outs, "integer": [], "boolean": [], "string": []}
+        def step(k, poi, seq):
+            sets = {"real": [[vr[f"poi[{i}]"], p] for i, p in zip((1, 2, 3), poi)],
+                    "integer": [], "boolean": [], "string": []}
+            return ask(s, f"{base}/{inst}", frame({"Step": {"sets": sets, "t": k * H, "h": H,
+                                                            "get": get}}, seq, guid, inst, token))
+        r = step(0, [1.0, 0.0, 0.0], 3)
+        assert "Stepped" in r["body"], r
+        r = step(1, ["NaN", "NaN", "NaN"], 4)  # a dropout
+        vals = r["body"]["Stepped"]["real"]
+        assert None not in vals and all(isinstance(v, (float, int, str)) for v in vals)
+        assert all(v in ("NaN", "Infinity", "-Infinity") for v in vals if isinstance(v, str))
+        bad = step(2, ["Infinity", 0.0, 0.0], 5)
+        assert bad["body"]["Error"]["kind"] == "Invalid", bad
+        assert "poi[1]" in bad["body"]["Error"]["message"]
+        far = step(2, [1e308, 0.0, 0.0], 6)  # outside the declared range
+        assert far["body"]["Error"]["kind"] == "Invalid", far
+        # Nothing happened: the step at t = 2 h is still the next one.
+        assert "Stepped" in step(2, [1.0, 0.0, 0.0], 7)["body"]
+        ask(s, f"{base}/{inst}", frame("Close", 8, guid, inst, token))
+
+
+HOLDER = """
+import json, sys, time, zenoh
+endpoint, base, frame = sys.argv[1], sys.argv[2], sys.argv[3].encode()
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+conf.insert_json5("scouting/multicast/enabled", "false")
+s = zenoh.open(conf)
+r = list(s.get(base + "/open", payload=frame, timeout=5.0))[0]
+env = json.loads(bytes(r.ok.payload.to_bytes())[5:])
+token = s.liveliness().declare_token(base + "/lease/" + env["instance"])
+print(env["instance"], env["body"]["Opened"]["token"], flush=True)
+time.sleep(120)
+"""
+
+
+def test_an_instance_of_a_killed_client_is_freed_at_once(server, tmp_path):
+    """Finding 3: the client declares a liveliness token for its instance; killed with
+    SIGKILL, its session ends and the server frees the instance (within seconds, not
+    the 30 s lease this server runs with)."""
+    guid, vr = controller_vrs()
+    base = f"armc/{server['name']}"
+    tau = [vr[f"tau[{i}]"] for i in (1, 2, 3)]
+    open_frame = frame({"Open": {
+        "name": "doomed", "start_time": 0.0, "stop_time": None,
+        "sets": {"real": [[vr["step"], H]], "integer": [], "boolean": [],
+                 "string": [[vr["reference"], "none"]]},
+        "get": {"real": tau, "integer": [], "boolean": [], "string": []}}}, 1, guid)
+    script = tmp_path / "holder.py"
+    script.write_text(HOLDER)
+    import sys
+    proc = subprocess.Popen([sys.executable, str(script), server["endpoint"], base,
+                             open_frame.decode()], stdout=subprocess.PIPE, text=True)
+    try:
+        inst, token = proc.stdout.readline().split()
+        with zenoh.open(client_config(server["endpoint"])) as s:
+            close = frame("Ping", 2, guid, inst, token)
+            assert "Pong" in ask(s, f"{base}/{inst}", close)["body"]  # alive, ours
+            proc.kill()
+            proc.wait(timeout=10)
+            t0 = time.monotonic()
+            gone = None
+            for k in range(100):  # at most 100 x 0.1 s
+                r = ask(s, f"{base}/{inst}", frame("Ping", 3 + k, guid, inst, token))
+                if "Error" in r["body"]:
+                    gone = r["body"]["Error"]["kind"]
+                    break
+                time.sleep(0.1)
+            assert gone == "NoInstance", gone
+            assert time.monotonic() - t0 < 10
+    finally:
+        proc.kill()
+
+
+def test_the_readmes_fmpy_recipe_for_the_proxy(server, tmp_path):
+    """Finding 9: `fmpy simulate` on the proxy FMU exactly as the README writes it (FMPy
+    unpacks binaries/ and resources/ only)."""
+    env = dict(os.environ, ARMC_BRIDGE_CONNECT=server["endpoint"], ARMC_BRIDGE_SERVER=server["name"])
+    out = tmp_path / "proxy.csv"
+    fmpy = ROOT / ".venv" / "bin" / "fmpy"
+    r = subprocess.run([str(fmpy), "simulate", str(fmu_file("armc_controller_proxy")),
+                        "--stop-time", "0.05", "--output-interval", "0.0005",
+                        "--output-file", str(out)],
+                       env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = out.read_text().splitlines()
+    assert rows[0].startswith('"time"') or rows[0].startswith("time")
+    assert len(rows) >= 100
 
 
 def test_the_latency_study_command(server, tmp_path):

@@ -106,7 +106,9 @@ impl Endpoint {
     }
 }
 
-/// The proxy's model description, read from the unzipped FMU (resources/../).
+/// The proxy's model description, read from its own resources/modelDescription.xml
+/// (a copy of the archive's: an importer need unpack nothing but binaries/ and
+/// resources/).
 pub struct Description {
     pub guid: String,
     pub vars: HashMap<(Ty, u32), Var>,
@@ -171,7 +173,7 @@ fn find_plan(md: &Fmi2ModelDescription) -> Option<Plan> {
 
 impl Description {
     pub fn read(resources: &Path) -> CallResult<Description> {
-        let p = resources.join("..").join("modelDescription.xml");
+        let p = resources.join("modelDescription.xml");
         let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
         let md =
             Fmi2ModelDescription::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
