@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from conftest import ARMC
+from conftest import ARMC, ROOT
 
 SUFFIX = f"{os.getpid() % 100000}"
 NS_SRV, NS_CLI = f"armc_srv_{SUFFIX}", f"armc_cli_{SUFFIX}"
@@ -56,7 +56,7 @@ def test_the_controller_runs_across_namespaces_as_it_runs_locally(namespaces, tm
     endpoint = f"tcp/{SRV_IP}:7447"
     srv = subprocess.Popen(
         ["ip", "netns", "exec", NS_SRV, str(ARMC), "serve", "--name", "deploy",
-         "--listen", endpoint, "--seconds", "120"],
+         "--listen", endpoint, "--seconds", "120", "--data-dir", str(ROOT / "models")],
         stderr=subprocess.PIPE, text=True,
     )
     try:
