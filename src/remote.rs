@@ -130,7 +130,9 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
         max_values: a.max_values,
         max_string: a.max_string,
     };
-    opts.limits.check().map_err(|e| anyhow!("armc serve: {e}"))?;
+    opts.limits
+        .check()
+        .map_err(|e| anyhow!("armc serve: {e}"))?;
     opts.data_dir = a.data_dir.clone();
     let mut s = server::start(opts)?;
     eprintln!(

@@ -179,7 +179,8 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
 
     // 5. A hung remote FMU (the server stalls 1.5 s in each step) does not hang the
     // master: with bridge.timeout 0.3 s the step is an error well before the stall ends.
-    let hung = LocalServer::start_with(&ctrl, "armc", Some(&models), Duration::from_millis(1500)).unwrap();
+    let hung =
+        LocalServer::start_with(&ctrl, "armc", Some(&models), Duration::from_millis(1500)).unwrap();
     hung.export_env();
     let mut inst = import.instantiate_cs("hung", false, false).unwrap();
     Common::setup_experiment(&mut inst, None, 0.0, None).unwrap();

@@ -89,7 +89,10 @@ impl Limits {
             ));
         }
         if !(1..=10_000_000).contains(&self.max_values) {
-            return Err(format!("max_values {} must be in [1, 1e7]", self.max_values));
+            return Err(format!(
+                "max_values {} must be in [1, 1e7]",
+                self.max_values
+            ));
         }
         if !(16..=1 << 20).contains(&self.max_string) {
             return Err(format!(
@@ -304,8 +307,8 @@ pub fn confine(what: &str, name: &str, data_dir: Option<&Path>) -> Result<String
             "{what} {name:?}: outside the server's data directory"
         )));
     }
-    let meta = std::fs::metadata(&real)
-        .map_err(|e| Refusal::Invalid(format!("{what} {name:?}: {e}")))?;
+    let meta =
+        std::fs::metadata(&real).map_err(|e| Refusal::Invalid(format!("{what} {name:?}: {e}")))?;
     if !meta.is_file() {
         return Err(Refusal::Invalid(format!(
             "{what} {name:?}: not a regular file"
@@ -349,13 +352,38 @@ mod tests {
         let c = Catalog::from_xml(XML).unwrap();
         let l = Limits::default();
         let ok = |s: &Sets, g: &Gets, p| c.check(s, g, p, &l, None);
-        assert!(ok(&reals(&[(0, f64::NAN), (3, 1.0), (102, 2.0)]), &Gets::default(), Phase::Step).is_ok());
+        assert!(ok(
+            &reals(&[(0, f64::NAN), (3, 1.0), (102, 2.0)]),
+            &Gets::default(),
+            Phase::Step
+        )
+        .is_ok());
         let invalid = |r: Result<Sets, Refusal>| matches!(r, Err(Refusal::Invalid(_)));
-        assert!(invalid(ok(&reals(&[(3, f64::NAN)]), &Gets::default(), Phase::Step)));
-        assert!(invalid(ok(&reals(&[(0, f64::INFINITY)]), &Gets::default(), Phase::Step)));
-        assert!(invalid(ok(&reals(&[(0, 1e4)]), &Gets::default(), Phase::Step)));
-        assert!(invalid(ok(&reals(&[(10, 0.0)]), &Gets::default(), Phase::Step)));
-        assert!(invalid(ok(&reals(&[(99, 0.0)]), &Gets::default(), Phase::Step)));
+        assert!(invalid(ok(
+            &reals(&[(3, f64::NAN)]),
+            &Gets::default(),
+            Phase::Step
+        )));
+        assert!(invalid(ok(
+            &reals(&[(0, f64::INFINITY)]),
+            &Gets::default(),
+            Phase::Step
+        )));
+        assert!(invalid(ok(
+            &reals(&[(0, 1e4)]),
+            &Gets::default(),
+            Phase::Step
+        )));
+        assert!(invalid(ok(
+            &reals(&[(10, 0.0)]),
+            &Gets::default(),
+            Phase::Step
+        )));
+        assert!(invalid(ok(
+            &reals(&[(99, 0.0)]),
+            &Gets::default(),
+            Phase::Step
+        )));
         let factor = Sets {
             integer: vec![(101, 20)],
             ..Sets::default()
@@ -376,7 +404,10 @@ mod tests {
             real: vec![10; 5000],
             ..Gets::default()
         };
-        assert!(matches!(ok(&Sets::default(), &many, Phase::Step), Err(Refusal::Limit(_))));
+        assert!(matches!(
+            ok(&Sets::default(), &many, Phase::Step),
+            Err(Refusal::Limit(_))
+        ));
     }
 
     #[test]
@@ -390,12 +421,20 @@ mod tests {
             string: vec![(0, name.to_string())],
             ..Sets::default()
         };
-        let run = |name: &str, d: Option<&Path>| c.check(&file(name), &Gets::default(), Phase::Init, &l, d);
+        let run = |name: &str, d: Option<&Path>| {
+            c.check(&file(name), &Gets::default(), Phase::Init, &l, d)
+        };
         assert!(matches!(run("rec.csv", None), Err(Refusal::Forbidden(_))));
         let got = run("rec.csv", Some(&dir)).unwrap();
         assert!(got.string[0].1.ends_with("rec.csv") && Path::new(&got.string[0].1).is_absolute());
-        assert!(matches!(run("../../etc/passwd", Some(&dir)), Err(Refusal::Forbidden(_)) | Err(Refusal::Invalid(_))));
-        assert!(matches!(run("/etc/passwd", Some(&dir)), Err(Refusal::Forbidden(_))));
+        assert!(matches!(
+            run("../../etc/passwd", Some(&dir)),
+            Err(Refusal::Forbidden(_)) | Err(Refusal::Invalid(_))
+        ));
+        assert!(matches!(
+            run("/etc/passwd", Some(&dir)),
+            Err(Refusal::Forbidden(_))
+        ));
         assert!(matches!(run("sub", Some(&dir)), Err(Refusal::Invalid(_))));
         assert!(matches!(run("a\0b", Some(&dir)), Err(Refusal::Invalid(_))));
         assert_eq!(run("", None).unwrap().string[0].1, "");

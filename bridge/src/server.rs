@@ -134,16 +134,26 @@ impl Shared {
                 q.key_expr().as_str()
             );
         }
-        if let Err(e) = q.reply(q.key_expr().clone(), wire::encode(reply, enc)).wait() {
+        if let Err(e) = q
+            .reply(q.key_expr().clone(), wire::encode(reply, enc))
+            .wait()
+        {
             eprintln!("bridge server {}: reply failed: {e}", self.opts.name);
         }
     }
 
     fn free(&self, id: &str, why: &str) {
-        let slot = self.table.lock().unwrap_or_else(|p| p.into_inner()).remove(id);
+        let slot = self
+            .table
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(id);
         if let Some(s) = slot {
             self.stats.expired.fetch_add(1, Ordering::Relaxed);
-            eprintln!("bridge server {}: freed instance {id}: {why}", self.opts.name);
+            eprintln!(
+                "bridge server {}: freed instance {id}: {why}",
+                self.opts.name
+            );
             let _ = s.tx.try_send(Job::Expire);
         }
     }
@@ -181,7 +191,9 @@ fn same_secret(a: &str, b: &str) -> bool {
 }
 
 fn is_instance_key(s: &str) -> bool {
-    s.len() == 32 && s.bytes().all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase())
+    s.len() == 32
+        && s.bytes()
+            .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase())
 }
 
 fn cstrings(v: &[(u32, String)]) -> Result<(Vec<u32>, Vec<CString>), String> {
@@ -360,14 +372,16 @@ impl Worker {
             Ok(t) => t,
             Err(e) => return fail(seq, ErrorKind::Fmu, format!("{e:#}")),
         };
-        let made = catch_unwind(AssertUnwindSafe(|| -> Result<(InstanceCS, Values), String> {
-            let mut inst = shared
-                .import
-                .instantiate_cs(&name, false, false)
-                .map_err(|e| format!("fmi2Instantiate: {e}"))?;
-            let v = initialize(&mut inst, start_time, stop_time, &sets, &get)?;
-            Ok((inst, v))
-        }))
+        let made = catch_unwind(AssertUnwindSafe(
+            || -> Result<(InstanceCS, Values), String> {
+                let mut inst = shared
+                    .import
+                    .instantiate_cs(&name, false, false)
+                    .map_err(|e| format!("fmi2Instantiate: {e}"))?;
+                let v = initialize(&mut inst, start_time, stop_time, &sets, &get)?;
+                Ok((inst, v))
+            },
+        ))
         .unwrap_or_else(|_| Err("the FMU panicked while opening".into()));
         let (inst, values) = match made {
             Ok(x) => x,
@@ -419,12 +433,13 @@ impl Worker {
                     let enc = wire::encoding_of(&bytes);
                     let r = catch_unwind(AssertUnwindSafe(|| self.handle(&bytes)));
                     match r {
-                        Ok((reply, close)) => {
+                        Ok((reply, true)) => {
+                            // Gone before the owner hears "Closed".
+                            self.release("closed by its owner");
                             self.shared.answer(&q, &reply, enc);
-                            if close {
-                                break "closed by its owner";
-                            }
+                            return;
                         }
+                        Ok((reply, false)) => self.shared.answer(&q, &reply, enc),
                         Err(_) => {
                             let reply = self.shared.refusal(
                                 &self.id,
@@ -442,6 +457,12 @@ impl Worker {
                 Err(_) => break "",
             }
         };
+        self.release(why);
+    }
+
+    /// Out of the table, terminated, uncounted (the instance is freed when the worker
+    /// is dropped).
+    fn release(&mut self, why: &str) {
         self.shared
             .table
             .lock()
@@ -474,13 +495,19 @@ impl Worker {
         if env.instance != self.id {
             return no(
                 ErrorKind::Malformed,
-                format!("key names instance {}, envelope {:?}", self.id, env.instance),
+                format!(
+                    "key names instance {}, envelope {:?}",
+                    self.id, env.instance
+                ),
             );
         }
         if !same_secret(&env.token, &self.token) {
             return no(
                 ErrorKind::Forbidden,
-                format!("instance {} belongs to another client (wrong token)", self.id),
+                format!(
+                    "instance {} belongs to another client (wrong token)",
+                    self.id
+                ),
             );
         }
         match env.body {
@@ -540,7 +567,9 @@ impl Worker {
                     )
                     .map_err(refused)
                     .and_then(|s| match &body {
-                        Request::Step { t, h, .. } if !(t.is_finite() && *h > 0.0 && h.is_finite()) => {
+                        Request::Step { t, h, .. }
+                            if !(t.is_finite() && *h > 0.0 && h.is_finite()) =>
+                        {
                             Err((
                                 ErrorKind::Invalid,
                                 format!("doStep(t = {t}, h = {h}): t finite, h finite and > 0"),
@@ -762,8 +791,23 @@ pub fn serve(
             .map_err(|e| anyhow!("opening a zenoh session: {e}"))?;
         let base = format!("{}/{}", opts.session.prefix, opts.name);
         let key = format!("{base}/**");
+        // Routing runs in zenoh's own callback (no hop through a thread of ours): it
+        // only looks at the key and size, answers a ping and hands the frame to the
+        // instance's worker.
+        let (sh, b) = (shared.clone(), base.clone());
+        let workers = Arc::new(Mutex::new(Vec::<JoinHandle<()>>::new()));
+        let w2 = workers.clone();
         let queryable = session
             .declare_queryable(&key)
+            .callback(move |query| {
+                let r = catch_unwind(AssertUnwindSafe(|| route(&sh, &b, query, &w2)));
+                if r.is_err() {
+                    eprintln!(
+                        "bridge server {}: a request panicked while routed",
+                        sh.opts.name
+                    );
+                }
+            })
             .wait()
             .map_err(|e| anyhow!("declaring queryable {key}: {e}"))?;
         let leases = session
@@ -771,9 +815,9 @@ pub fn serve(
             .declare_subscriber(format!("{base}/lease/*"))
             .wait()
             .map_err(|e| anyhow!("subscribing to the clients' liveliness: {e}"))?;
-        Ok((shared, session, queryable, leases, base))
+        Ok((shared, session, queryable, leases, workers))
     })();
-    let (shared, session, queryable, leases, base) = match started {
+    let (shared, session, queryable, leases, workers) = match started {
         Ok(s) => s,
         Err(e) => {
             if let Some(r) = &ready {
@@ -785,10 +829,9 @@ pub fn serve(
     if let Some(r) = ready {
         let _ = r.send(Ok((shared.model_identifier.clone(), shared.guid.clone())));
     }
-    let mut workers: Vec<JoinHandle<()>> = Vec::new();
     let lease_ms = opts.lease.as_millis() as u64;
     let mut last_sweep = Instant::now();
-    let result = loop {
+    let result: Result<()> = loop {
         if stop.load(Ordering::SeqCst) {
             break Ok(());
         }
@@ -825,23 +868,24 @@ pub fn serve(
                 .map(|(id, _)| id.clone())
                 .collect();
             for id in idle {
-                shared.free(&id, &format!("no request for the lease of {:?}", opts.lease));
+                shared.free(
+                    &id,
+                    &format!("no request for the lease of {:?}", opts.lease),
+                );
             }
-            workers.retain(|w| !w.is_finished());
+            workers
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .retain(|w| !w.is_finished());
         }
-        let query = match queryable.recv_timeout(Duration::from_millis(20)) {
-            Ok(Some(q)) => q,
-            Ok(None) => continue,
-            Err(e) => break Err(anyhow!("queryable closed: {e}")),
-        };
-        let r = catch_unwind(AssertUnwindSafe(|| {
-            route(&shared, &base, query, &mut workers)
-        }));
-        if r.is_err() {
-            eprintln!("bridge server {}: a request panicked while routed", opts.name);
-        }
+        std::thread::sleep(Duration::from_millis(10));
     };
-    drop(queryable);
+    if let Err(e) = queryable.undeclare().wait() {
+        eprintln!(
+            "bridge server {}: undeclaring the queryable: {e}",
+            opts.name
+        );
+    }
     // Instances still open are terminated and freed by their workers.
     let slots: Vec<Slot> = shared
         .table
@@ -853,7 +897,12 @@ pub fn serve(
     for s in slots {
         let _ = s.tx.send(Job::Expire);
     }
-    for w in workers {
+    let handles: Vec<_> = workers
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .drain(..)
+        .collect();
+    for w in handles {
         let _ = w.join();
     }
     session
@@ -869,7 +918,7 @@ fn route(
     shared: &Arc<Shared>,
     base: &str,
     query: zenoh::query::Query,
-    workers: &mut Vec<JoinHandle<()>>,
+    workers: &Mutex<Vec<JoinHandle<()>>>,
 ) {
     shared.stats.requests.fetch_add(1, Ordering::Relaxed);
     let key = query.key_expr().as_str().to_string();
@@ -889,7 +938,10 @@ fn route(
             ),
         );
     }
-    let rest = key.strip_prefix(base).and_then(|r| r.strip_prefix('/')).unwrap_or("");
+    let rest = key
+        .strip_prefix(base)
+        .and_then(|r| r.strip_prefix('/'))
+        .unwrap_or("");
     match rest {
         "ping" => {
             let reply = match wire::decode::<Request>(&bytes) {
@@ -932,7 +984,7 @@ fn route(
                 .name(format!("bridge-{}", &id[..8]))
                 .spawn(move || Worker::open(sh, id, query, bytes))
             {
-                Ok(h) => workers.push(h),
+                Ok(h) => workers.lock().unwrap_or_else(|p| p.into_inner()).push(h),
                 Err(e) => {
                     shared.count.fetch_sub(1, Ordering::SeqCst);
                     eprintln!("bridge server: no thread for an instance: {e}");

@@ -166,7 +166,10 @@ pub enum Reply {
     },
     /// The instance is open (its id in the envelope) and initialized; `token` is the
     /// secret every later request for it must carry.
-    Opened { token: String, values: Values },
+    Opened {
+        token: String,
+        values: Values,
+    },
     Stepped(Values),
     /// Reset and initialized again.
     Reset(Values),
@@ -269,7 +272,6 @@ pub fn decode<B: for<'de> Deserialize<'de>>(
     }
     Ok((enc, env))
 }
-
 
 /// Reals in a human-readable encoding (JSON): a finite number as a number, NaN and the
 /// infinities as the strings "NaN", "Infinity", "-Infinity" (read back either way);
@@ -519,6 +521,8 @@ mod tests {
             }),
         };
         let f = encode(&values, Encoding::Json);
-        assert!(std::str::from_utf8(&f[5..]).unwrap().contains(r#""real":[1.5,"NaN"]"#));
+        assert!(std::str::from_utf8(&f[5..])
+            .unwrap()
+            .contains(r#""real":[1.5,"NaN"]"#));
     }
 }

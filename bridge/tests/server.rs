@@ -3,8 +3,8 @@
 //! with an error reply (never a panic, never a value); ownership, leases, limits,
 //! step semantics and per-instance workers. Needs `armc bundle` first.
 
-use bridge::client::{Client, ClientOptions};
 use bridge::catalog::Limits;
+use bridge::client::{Client, ClientOptions};
 use bridge::server::{self, RunningServer, ServerOptions};
 use bridge::session::{open_session, Mode, SessionOptions};
 use bridge::wire::{self, Encoding, Envelope, ErrorKind, Gets, Reply, Request, Sets};
@@ -41,7 +41,11 @@ fn controller_fmu() -> PathBuf {
 }
 
 /// A server for `fmu` on a free port, with `tune` applied to the defaults.
-fn serve(fmu: PathBuf, name: &str, tune: impl FnOnce(&mut ServerOptions)) -> (RunningServer, String) {
+fn serve(
+    fmu: PathBuf,
+    name: &str,
+    tune: impl FnOnce(&mut ServerOptions),
+) -> (RunningServer, String) {
     let endpoint = free_endpoint();
     let mut o = ServerOptions::new(
         fmu,
@@ -186,8 +190,16 @@ fn serves_steps_and_refuses_what_is_wrong() {
     let r = raw(&s, &format!("armc/test-plant/{nobody}"), ghost);
     assert_eq!(kind(&r), Some(ErrorKind::NoInstance));
     // Every key under the server is answered: wrong ones with Malformed.
-    for k in ["armc/test-plant/1/2", "armc/test-plant/12345", "armc/test-plant/lease/x"] {
-        let r = raw(&s, k, wire::encode(&env(&guid, &instance, 1), Encoding::Json));
+    for k in [
+        "armc/test-plant/1/2",
+        "armc/test-plant/12345",
+        "armc/test-plant/lease/x",
+    ] {
+        let r = raw(
+            &s,
+            k,
+            wire::encode(&env(&guid, &instance, 1), Encoding::Json),
+        );
         assert_eq!(kind(&r), Some(ErrorKind::Malformed), "{k}");
     }
     // A refused request changed nothing: the instance steps on from where it was.
@@ -225,14 +237,20 @@ fn another_clients_instance_is_out_of_reach() {
     };
     let mut a = Client::connect(&client_options(&endpoint, "own"), &srv.guid).unwrap();
     let mut b = Client::connect(&client_options(&endpoint, "own"), &srv.guid).unwrap();
-    a.open("a", 0.0, None, Sets::default(), get.clone()).unwrap();
-    b.open("b", 0.0, None, Sets::default(), get.clone()).unwrap();
+    a.open("a", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    b.open("b", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
     let (ia, ib) = (a.instance().to_string(), b.instance().to_string());
     assert_eq!(ia.len(), 32);
     assert!(ia.bytes().all(|c| c.is_ascii_hexdigit()));
     assert_ne!(ia, ib);
     // Not a counter: the ids share no long common prefix.
-    let common = ia.bytes().zip(ib.bytes()).take_while(|(x, y)| x == y).count();
+    let common = ia
+        .bytes()
+        .zip(ib.bytes())
+        .take_while(|(x, y)| x == y)
+        .count();
     assert!(common < 8, "{ia} {ib}");
     assert_ne!(a.token(), b.token());
     assert_ne!(a.token(), ia);
@@ -260,18 +278,28 @@ fn another_clients_instance_is_out_of_reach() {
         get: get.clone(),
     };
     for token in [b.token(), "", "00000000000000000000000000000000"] {
-        for (seq, body) in [(2, step.clone()), (u64::MAX, step.clone()), (3, Request::Close)] {
+        for (seq, body) in [
+            (2, step.clone()),
+            (u64::MAX, step.clone()),
+            (3, Request::Close),
+        ] {
             let r = raw(&s, &key, forged(token, seq, body));
             assert_eq!(kind(&r), Some(ErrorKind::Forbidden), "{r:?}");
         }
     }
     // A is untouched: its first step is at t = 0, and it closes.
     for k in 0..5 {
-        a.step(tau.clone(), k as f64 * 5e-4, 5e-4, get.clone()).unwrap();
+        a.step(tau.clone(), k as f64 * 5e-4, 5e-4, get.clone())
+            .unwrap();
     }
     a.close().unwrap();
     b.close().unwrap();
-    assert!(srv.stats.forbidden.load(std::sync::atomic::Ordering::Relaxed) >= 9);
+    assert!(
+        srv.stats
+            .forbidden
+            .load(std::sync::atomic::Ordering::Relaxed)
+            >= 9
+    );
     s.close().wait().unwrap();
     srv.stop().unwrap();
 }
@@ -291,7 +319,8 @@ fn a_step_happens_at_most_once_and_a_refusal_changes_nothing() {
         ..Sets::default()
     };
     let mut c = Client::connect(&client_options(&endpoint, "once"), &srv.guid).unwrap();
-    c.open("c", 0.0, None, Sets::default(), get.clone()).unwrap();
+    c.open("c", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
     // An unknown variable to read, an output to set, a NaN torque: refused, and the
     // instance is still at t = 0.
     let unknown = Gets {
@@ -344,7 +373,10 @@ fn a_step_happens_at_most_once_and_a_refusal_changes_nothing() {
         assert_eq!(again, second);
     }
     // The same seq with another request: refused.
-    assert_eq!(kind(&raw(&s, &key, frame(100, 1e-3 + 1e-9))), Some(ErrorKind::Stale));
+    assert_eq!(
+        kind(&raw(&s, &key, frame(100, 1e-3 + 1e-9))),
+        Some(ErrorKind::Stale)
+    );
     let third = raw(&s, &key, frame(101, 1e-3));
     assert!(matches!(third.body, Reply::Stepped(_)), "{third:?}");
     assert_ne!(v2.real, first.real);
@@ -376,7 +408,10 @@ fn a_step_happens_at_most_once_and_a_refusal_changes_nothing() {
     let Reply::Stepped(v) = &replay.body else {
         panic!("{replay:?}")
     };
-    assert_eq!(v.real, first.real, "after Reset the first step is the first step again");
+    assert_eq!(
+        v.real, first.real,
+        "after Reset the first step is the first step again"
+    );
     c.shutdown().unwrap();
     s.close().wait().unwrap();
     srv.stop().unwrap();
@@ -419,10 +454,10 @@ fn instances_are_reclaimed_and_requests_bounded() {
     let mut freed = false;
     for _ in 0..50 {
         std::thread::sleep(Duration::from_millis(20));
-        let (e, r) = open("e");
+        let (mut e, r) = open("e");
         if r.is_ok() {
             freed = true;
-            drop(e);
+            e.close().unwrap();
             break;
         }
     }
@@ -447,7 +482,9 @@ fn instances_are_reclaimed_and_requests_bounded() {
     a.step(Sets::default(), 0.0, 5e-4, get.clone()).unwrap();
     // The lease: an instance without a request for 3 s is freed.
     std::thread::sleep(Duration::from_millis(4500));
-    let e = a.step(Sets::default(), 5e-4, 5e-4, get.clone()).unwrap_err();
+    let e = a
+        .step(Sets::default(), 5e-4, 5e-4, get.clone())
+        .unwrap_err();
     assert!(format!("{e:#}").contains("NoInstance"), "{e:#}");
     assert!(srv.stats.expired.load(std::sync::atomic::Ordering::Relaxed) >= 2);
     s.close().wait().unwrap();
@@ -470,8 +507,11 @@ fn a_hung_instance_stalls_no_one_else() {
     opts.timeout = 5.0;
     let mut slow = Client::connect(&opts, &srv.guid).unwrap();
     let mut quick = Client::connect(&opts, &srv.guid).unwrap();
-    slow.open("slow", 0.0, None, Sets::default(), get.clone()).unwrap();
-    quick.open("quick", 0.0, None, Sets::default(), get.clone()).unwrap();
+    slow.open("slow", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    quick
+        .open("quick", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
     let pending = slow
         .send_step(Sets::default(), 0.0, 5e-4, get.clone())
         .unwrap();
