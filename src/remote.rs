@@ -39,6 +39,11 @@ pub struct ServeArgs {
     /// A zenoh JSON5 configuration file to start from (the options above override it)
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Secure setup: admit only the users of DIR/users.txt (user:password lines,
+    /// zenoh's user-password authentication) under access control that lets no one
+    /// else declare this server's keys
+    #[arg(long)]
+    pub secure: Option<PathBuf>,
     /// Stop after this many seconds (default: run until killed)
     #[arg(long)]
     pub seconds: Option<f64>,
@@ -95,6 +100,7 @@ pub fn session_options(
         connect: connect.to_vec(),
         multicast,
         config,
+        secure: None,
     }
 }
 
@@ -119,6 +125,18 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     }
     if !(0.05..=86400.0).contains(&a.lease) {
         bail!("--lease {} s must be in [0.05, 86400]", a.lease);
+    }
+    let mut session = session;
+    if let Some(d) = &a.secure {
+        let users = bridge::secure::Secure::new(d).users()?;
+        eprintln!(
+            "armc serve: secure: {} user(s) of {} admitted, access control on {}/{}/**",
+            users.len(),
+            d.join("users.txt").display(),
+            a.prefix,
+            a.name
+        );
+        session.secure = Some(d.clone());
     }
     let mut opts = ServerOptions::new(fmu.clone(), &a.name, session.clone());
     opts.stall = std::time::Duration::from_secs_f64(a.stall_ms / 1000.0);
@@ -263,6 +281,10 @@ pub struct LatencyArgs {
     /// Its name
     #[arg(long, default_value = "armc")]
     pub server: String,
+    /// A secure server's setup directory: present the credentials of DIR/client.txt
+    /// (user:password); with --connect only
+    #[arg(long, requires = "connect")]
+    pub secure: Option<PathBuf>,
     /// Also run in real time (the master paces the wall clock, replies are not
     /// awaited) over the real loopback link, with and without compensation
     #[arg(long)]
@@ -318,6 +340,10 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
         Some(c) => {
             std::env::set_var("ARMC_BRIDGE_CONNECT", c);
             std::env::set_var("ARMC_BRIDGE_SERVER", &a.server);
+            if let Some(d) = &a.secure {
+                bridge::secure::Secure::new(d).credentials()?;
+                std::env::set_var("ARMC_BRIDGE_SECURE", d);
+            }
             None
         }
         None => {

@@ -82,3 +82,46 @@ def test_the_controller_runs_across_namespaces_as_it_runs_locally(namespaces, tm
     finally:
         srv.terminate()
         srv.wait(timeout=10)
+
+
+def test_a_secure_server_across_namespaces(namespaces, tmp_path):
+    """`armc serve --secure DIR` in one namespace: the plant side with the right
+    credentials (`armc latency --secure DIR`) runs lock-step bit for bit; with wrong
+    credentials, or none, it gets nothing and fails."""
+    endpoint = f"tcp/{SRV_IP}:7448"
+    lab, stranger = tmp_path / "lab", tmp_path / "stranger"
+    lab.mkdir()
+    stranger.mkdir()
+    (lab / "users.txt").write_text("plant-side:correct-horse\n")
+    (lab / "client.txt").write_text("plant-side:correct-horse\n")
+    (stranger / "client.txt").write_text("plant-side:wrong\n")
+    srv = subprocess.Popen(
+        ["ip", "netns", "exec", NS_SRV, str(ARMC), "serve", "--name", "secure",
+         "--listen", endpoint, "--seconds", "120", "--data-dir", str(ROOT / "models"),
+         "--secure", str(lab)],
+        stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            line = srv.stderr.readline()
+            if "hosting" in line or srv.poll() is not None:
+                break
+        assert srv.poll() is None, srv.stderr.read()
+
+        def latency(*extra):
+            return subprocess.run(
+                ["ip", "netns", "exec", NS_CLI, str(ARMC), "latency", "--json", "--connect",
+                 endpoint, "--server", "secure", "--duration", "2", "--warmup", "1",
+                 "--delays", "0", "--out", str(tmp_path), *extra],
+                capture_output=True, text=True, timeout=300)
+        ok = latency("--secure", str(lab))
+        assert ok.returncode == 0, ok.stderr
+        rows = {(r["run"], r["compensation"]): r for r in json.loads(ok.stdout)["rows"]}
+        assert rows[("remote-lockstep", "none")]["rms_mm"] == rows[("local", "none")]["rms_mm"]
+        for extra in (("--secure", str(stranger)), ()):
+            bad = latency(*extra)
+            assert bad.returncode != 0, extra
+    finally:
+        srv.terminate()
+        srv.wait(timeout=10)

@@ -8,6 +8,7 @@ pub mod catalog;
 pub mod client;
 pub mod link;
 pub mod proxy_spec;
+pub mod secure;
 pub mod server;
 pub mod session;
 pub mod wire;

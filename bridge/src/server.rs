@@ -733,6 +733,9 @@ type Ready = mpsc::Sender<Result<(String, String), String>>;
 /// limit just above the frame limit, so a larger message never reaches the server.
 fn server_config(o: &ServerOptions) -> Result<zenoh::Config> {
     let mut c = config(&o.session)?;
+    if let Some(d) = &o.session.secure {
+        crate::secure::Secure::new(d).apply_server(&mut c, &o.session.prefix, &o.name)?;
+    }
     let max = o.limits.max_frame + 64 * 1024;
     c.insert_json5("transport/link/rx/max_message_size", &max.to_string())
         .map_err(|e| anyhow!("zenoh config max_message_size: {e}"))?;

@@ -25,6 +25,10 @@ pub struct SessionOptions {
     pub multicast: bool,
     /// A zenoh JSON5 configuration file to start from; the settings above override it.
     pub config: Option<PathBuf>,
+    /// A secure setup's directory ([`crate::secure`]): a session presents the
+    /// credentials of its `client.txt` if there is one (a server also admits the users
+    /// of `users.txt`, under access control). Default none.
+    pub secure: Option<PathBuf>,
 }
 
 impl Default for SessionOptions {
@@ -36,6 +40,7 @@ impl Default for SessionOptions {
             connect: Vec::new(),
             multicast: false,
             config: None,
+            secure: None,
         }
     }
 }
@@ -72,6 +77,14 @@ pub fn config(o: &SessionOptions) -> Result<zenoh::Config> {
         "scouting/multicast/enabled",
         if o.multicast { "true" } else { "false" },
     )?;
+    if let Some(d) = &o.secure {
+        if !d.is_dir() {
+            anyhow::bail!("secure setup {}: not a directory", d.display());
+        }
+        if d.join("client.txt").exists() {
+            crate::secure::Secure::new(d).apply_client(&mut c)?;
+        }
+    }
     Ok(c)
 }
 

@@ -596,3 +596,144 @@ fn an_absent_server_is_an_error_at_once() {
     assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", t0.elapsed());
     assert!(format!("{e:#}").contains("zenoh"), "{e:#}");
 }
+
+/// Finding 2 and the secure setup: only the users of users.txt get a session; under
+/// the server's access control an authenticated third session cannot declare the
+/// server's keys, so a client's ping reaches the real server alone; an authorised
+/// client's steps are those of an open server, bit for bit.
+#[test]
+fn a_secure_server_admits_its_users_and_no_impostor() {
+    let dir = std::env::temp_dir().join(format!("armc-secure-test-{}", std::process::id()));
+    let (lab, mallory, stranger) = (dir.join("lab"), dir.join("mallory"), dir.join("stranger"));
+    for d in [&lab, &mallory, &stranger] {
+        std::fs::create_dir_all(d).unwrap();
+    }
+    std::fs::write(lab.join("users.txt"), "lab-client:pw-one\nmallory:pw-two\n").unwrap();
+    std::fs::write(lab.join("client.txt"), "lab-client:pw-one\n").unwrap();
+    std::fs::write(mallory.join("client.txt"), "mallory:pw-two\n").unwrap();
+    std::fs::write(stranger.join("client.txt"), "stranger:guess\n").unwrap();
+    let (srv, endpoint) = serve(plant_fmu(), "sec", |o| o.session.secure = Some(lab.clone()));
+    let (plain, plain_ep) = serve(plant_fmu(), "plain", |_| {});
+    let opts = |ep: &str, name: &str, secure: Option<&PathBuf>| {
+        let mut o = client_options(ep, name);
+        o.session.secure = secure.cloned();
+        o.timeout = 1.0;
+        o
+    };
+    // No credentials, or wrong ones: no session at all.
+    assert!(Client::connect(&opts(&endpoint, "sec", None), &srv.guid).is_err());
+    assert!(Client::connect(&opts(&endpoint, "sec", Some(&stranger)), &srv.guid).is_err());
+    // An authenticated user declares the server's ping key with a fake answer.
+    let m = open_session(&SessionOptions {
+        mode: Mode::Client,
+        connect: vec![endpoint.clone()],
+        secure: Some(mallory.clone()),
+        ..SessionOptions::default()
+    })
+    .unwrap();
+    let fake = wire::encode(
+        &Envelope {
+            version: wire::VERSION,
+            guid: srv.guid.clone(),
+            instance: String::new(),
+            token: String::new(),
+            seq: 1,
+            body: Reply::Pong {
+                model_identifier: "impostor".into(),
+                model_name: "impostor".into(),
+            },
+        },
+        Encoding::Json,
+    );
+    let _q = m
+        .declare_queryable("armc/sec/ping")
+        .callback(move |q| {
+            let _ = q.reply(q.key_expr().clone(), fake.clone()).wait();
+        })
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let mut c = Client::connect(&opts(&endpoint, "sec", Some(&lab)), &srv.guid).unwrap();
+    assert_eq!(c.model_identifier, "phantom_plant");
+    let s = open_session(&SessionOptions {
+        mode: Mode::Client,
+        connect: vec![endpoint.clone()],
+        secure: Some(lab.clone()),
+        ..SessionOptions::default()
+    })
+    .unwrap();
+    let ping = wire::encode(
+        &Envelope {
+            version: wire::VERSION,
+            guid: srv.guid.clone(),
+            instance: String::new(),
+            token: String::new(),
+            seq: 1,
+            body: Request::Ping,
+        },
+        Encoding::Postcard,
+    );
+    let replies: Vec<_> = s
+        .get("armc/sec/ping")
+        .payload(ping)
+        .timeout(Duration::from_secs(1))
+        .wait()
+        .unwrap()
+        .iter()
+        .collect();
+    assert_eq!(replies.len(), 1, "only the server answers");
+    let r = wire::decode::<Reply>(&replies[0].result().unwrap().payload().to_bytes())
+        .unwrap()
+        .1;
+    assert!(
+        matches!(&r.body, Reply::Pong { model_identifier, .. } if model_identifier == "phantom_plant"),
+        "{r:?}"
+    );
+    // The authorised client's run is the open server's, bit for bit.
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let tau = Sets {
+        real: plant_vrs("tau").into_iter().map(|vr| (vr, 0.05)).collect(),
+        ..Sets::default()
+    };
+    let mut o = Client::connect(&opts(&plain_ep, "plain", None), &plain.guid).unwrap();
+    c.open("s", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    o.open("o", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    for k in 0..100 {
+        let t = k as f64 * 5e-4;
+        let a = c.step(tau.clone(), t, 5e-4, get.clone()).unwrap();
+        let b = o.step(tau.clone(), t, 5e-4, get.clone()).unwrap();
+        assert_eq!(
+            a.real.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            b.real.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+        );
+    }
+    c.close().unwrap();
+    o.close().unwrap();
+    // Leases work under access control: a client's session that ends frees its
+    // instance through its liveliness token.
+    let mut d = Client::connect(&opts(&endpoint, "sec", Some(&lab)), &srv.guid).unwrap();
+    d.open("d", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    let before = srv.stats.expired.load(std::sync::atomic::Ordering::Relaxed);
+    d.shutdown().unwrap();
+    let mut freed = false;
+    for _ in 0..100 {
+        std::thread::sleep(Duration::from_millis(20));
+        if srv.stats.expired.load(std::sync::atomic::Ordering::Relaxed) > before {
+            freed = true;
+            break;
+        }
+    }
+    assert!(freed, "the secure server did not see the client's token go");
+    drop(_q);
+    m.close().wait().unwrap();
+    s.close().wait().unwrap();
+    srv.stop().unwrap();
+    plain.stop().unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+}

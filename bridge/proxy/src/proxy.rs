@@ -42,7 +42,8 @@ pub enum Value {
 }
 
 /// Where to connect, from resources/bridge.json, overridable by ARMC_BRIDGE_CONNECT,
-/// ARMC_BRIDGE_SERVER, ARMC_BRIDGE_PREFIX.
+/// ARMC_BRIDGE_SERVER, ARMC_BRIDGE_PREFIX; ARMC_BRIDGE_SECURE names a secure setup's
+/// directory (its client.txt holds the credentials).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Endpoint {
     pub connect: String,
@@ -98,6 +99,9 @@ impl Endpoint {
                     .split(',')
                     .map(|s| s.trim().to_string())
                     .collect(),
+                secure: std::env::var_os("ARMC_BRIDGE_SECURE")
+                    .filter(|v| !v.is_empty())
+                    .map(std::path::PathBuf::from),
                 ..SessionOptions::default()
             },
             server: self.server.clone(),
