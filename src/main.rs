@@ -58,6 +58,8 @@ enum Cmd {
     },
     /// Host an FMU (default: the controller) for remote instances over Eclipse Zenoh (the bridge server)
     Serve(remote::ServeArgs),
+    /// A zenoh router in this process (zenohd's job): servers and proxies as its clients (--mode client --connect)
+    Router(remote::RouterArgs),
     /// The closed loop with the controller FMU behind the Zenoh bridge, swept over an emulated link's round-trip delay: table and plot
     Latency(remote::LatencyArgs),
     /// Print an FMU's modelDescription.xml: one the project builds (phantom_plant,
@@ -159,6 +161,7 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
         Cmd::Adapt(a) => adapt::run(&a)?,
         Cmd::Simulate(a) => simulate::run(&a)?,
         Cmd::Serve(a) => remote::serve(&a)?,
+        Cmd::Router(a) => remote::router(&a)?,
         Cmd::Proxy {
             fmu,
             out,

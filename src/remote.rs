@@ -190,6 +190,50 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     s.stop()
 }
 
+#[derive(clap::Args, Debug)]
+pub struct RouterArgs {
+    /// Endpoint to listen on (repeatable) [default: tcp/127.0.0.1:7447]
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// A zenoh JSON5 configuration file to start from (the options above override it)
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Stop after this many seconds (default: run until killed)
+    #[arg(long)]
+    pub seconds: Option<f64>,
+}
+
+/// A zenoh router in this process (what zenohd does): servers and proxies as its
+/// clients reach each other through it.
+pub fn router(a: &RouterArgs) -> Result<()> {
+    let listen = if a.listen.is_empty() && a.config.is_none() {
+        vec!["tcp/127.0.0.1:7447".to_string()]
+    } else {
+        a.listen.clone()
+    };
+    if let Some(s) = a.seconds {
+        if !(s > 0.0 && s <= 1e7) {
+            bail!("--seconds {s} must be in (0, 1e7]");
+        }
+    }
+    let o = SessionOptions {
+        mode: Mode::Router,
+        listen: listen.clone(),
+        config: a.config.clone(),
+        ..SessionOptions::default()
+    };
+    let session = bridge::session::open_session(&o)?;
+    eprintln!(
+        "armc router: routing on {listen:?} (zenoh id {})",
+        session.zid()
+    );
+    let t0 = std::time::Instant::now();
+    while a.seconds.is_none_or(|s| t0.elapsed().as_secs_f64() < s) {
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    bridge::session::close_session(session)
+}
+
 /// A free TCP port on 127.0.0.1 (bound and released; the server binds it next).
 pub fn free_port() -> Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0")?;

@@ -327,6 +327,37 @@ def test_the_latency_study_command(server, tmp_path):
     assert header.startswith("run,delay_ms,compensation")
 
 
+def test_the_router_path_on_loopback(tmp_path):
+    """`armc router` with the server and `armc latency` both as its clients: the
+    lock-step run through the router is the local one."""
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    procs = []
+    try:
+        def start(*cmd, ready):
+            p = subprocess.Popen([str(ARMC), *cmd], stderr=subprocess.PIPE, text=True)
+            procs.append(p)
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                line = p.stderr.readline()
+                if ready in line or p.poll() is not None:
+                    break
+            assert p.poll() is None, p.stderr.read()
+        start("router", "--listen", router_ep, "--seconds", "120", ready="routing")
+        start("serve", "--name", "routed", "--mode", "client", "--connect", router_ep,
+              "--seconds", "120", "--data-dir", str(ROOT / "models"), ready="hosting")
+        out = subprocess.run(
+            [str(ARMC), "latency", "--json", "--connect", router_ep, "--server", "routed",
+             "--duration", "2", "--warmup", "1", "--delays", "0", "--out", str(tmp_path)],
+            capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        rows = {(r["run"], r["compensation"]): r for r in json.loads(out.stdout)["rows"]}
+        assert rows[("remote-lockstep", "none")]["rms_mm"] == rows[("local", "none")]["rms_mm"]
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=10)
+
+
 def test_any_fmu_gets_a_proxy(tmp_path):
     """`armc proxy` on the plant FMU: a valid FMU with the plant's variables and GUID
     plus the bridge's, state saving off, and no plan to compensate with."""

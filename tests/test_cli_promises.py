@@ -12,7 +12,7 @@ import pytest
 from conftest import ARMC, FMU_DIR, ROOT
 
 COMMANDS = ["bundle", "generate", "predict", "adapt", "figure", "describe", "simulate",
-            "serve", "proxy", "latency", "plant-sim"]
+            "serve", "router", "proxy", "latency", "plant-sim"]
 
 
 def armc(*args, check=True, cwd=None):

@@ -125,3 +125,37 @@ def test_a_secure_server_across_namespaces(namespaces, tmp_path):
     finally:
         srv.terminate()
         srv.wait(timeout=10)
+
+
+def test_the_router_path_across_namespaces(namespaces, tmp_path):
+    """`armc router` (zenoh's router mode, in-process) in the server's namespace; the
+    server and the plant side are both its clients; lock-step bit for bit."""
+    router_ep = f"tcp/{SRV_IP}:7449"
+    procs = []
+    try:
+        def start(*cmd, ready):
+            p = subprocess.Popen(["ip", "netns", "exec", NS_SRV, str(ARMC), *cmd],
+                                 stderr=subprocess.PIPE, text=True)
+            procs.append(p)
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                line = p.stderr.readline()
+                if ready in line or p.poll() is not None:
+                    break
+            assert p.poll() is None, p.stderr.read()
+        start("router", "--listen", router_ep, "--seconds", "120", ready="routing")
+        start("serve", "--name", "routed", "--mode", "client", "--connect", router_ep,
+              "--seconds", "120", "--data-dir", str(ROOT / "models"), ready="hosting")
+        out = subprocess.run(
+            ["ip", "netns", "exec", NS_CLI, str(ARMC), "latency", "--json", "--connect",
+             router_ep, "--server", "routed", "--duration", "2", "--warmup", "1",
+             "--delays", "0", "--out", str(tmp_path)],
+            capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        rows = {(r["run"], r["compensation"]): r for r in json.loads(out.stdout)["rows"]}
+        assert rows[("remote-lockstep", "none")]["rms_mm"] == rows[("local", "none")]["rms_mm"]
+        assert rows[("remote-lockstep", "none")]["lost"] == 0
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=10)

@@ -4,11 +4,13 @@ use anyhow::{anyhow, Result};
 use std::path::PathBuf;
 use zenoh::Wait;
 
-/// Peer or client (the zenoh modes the bridge uses; a router is zenohd's job).
+/// The zenoh modes: peer, client (of a router or a listening peer), and router
+/// (`armc router`: what zenohd does, in-process).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
     Peer,
     Client,
+    Router,
 }
 
 /// How to open a session. Defaults: peer, no endpoints, multicast scouting off.
@@ -64,6 +66,7 @@ pub fn config(o: &SessionOptions) -> Result<zenoh::Config> {
     let mode = match o.mode {
         Mode::Peer => "\"peer\"",
         Mode::Client => "\"client\"",
+        Mode::Router => "\"router\"",
     };
     set(&mut c, "mode", mode)?;
     if !o.listen.is_empty() {
@@ -98,4 +101,11 @@ pub fn open_session(o: &SessionOptions) -> Result<zenoh::Session> {
             o.connect
         )
     })
+}
+
+/// Close a session (blocking).
+pub fn close_session(s: zenoh::Session) -> Result<()> {
+    s.close()
+        .wait()
+        .map_err(|e| anyhow!("closing the zenoh session: {e}"))
 }
