@@ -303,6 +303,10 @@ pub struct LatencyArgs {
     /// Reply loss fraction [0, 1)
     #[arg(long, default_value_t = 0.0)]
     pub loss: f64,
+    /// Request (uplink) loss fraction [0, 1): the remote controller misses that
+    /// sample and steps on its previous inputs
+    #[arg(long, default_value_t = 0.0)]
+    pub uplink_loss: f64,
     /// Mean loss burst length (1: Bernoulli)
     #[arg(long, default_value_t = 1.0)]
     pub burst: f64,
@@ -354,9 +358,10 @@ pub struct LatencyRow {
 }
 
 /// The proxy's counters read after a remote run, in this order.
-const COUNTERS: [&str; 6] = [
+const COUNTERS: [&str; 7] = [
     "bridge.held",
     "bridge.lost",
+    "bridge.uplink_lost",
     "bridge.late",
     "bridge.fallback",
     "bridge.age",
@@ -488,6 +493,7 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
                 p("delay", format!("{}", d / 1000.0)),
                 p("jitter", format!("{}", a.jitter / 1000.0)),
                 p("loss", format!("{}", a.loss)),
+                p("uplink_loss", format!("{}", a.uplink_loss)),
                 p("burst", format!("{}", a.burst)),
                 p("seed", format!("{}", a.seed)),
             ];
@@ -526,17 +532,17 @@ fn write_outputs(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
     use crate::report::{line_plot, Series};
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mut csv = String::from(
-        "run,delay_ms,compensation,jitter_ms,loss,rms_mm,max_mm,held,lost,late,fallback\n",
+        "run,delay_ms,compensation,jitter_ms,loss,uplink_loss,rms_mm,max_mm,held,lost,uplink_lost,late,fallback\n",
     );
     for r in rows {
-        let (j, l) = if r.run == "remote-emulated" {
-            (a.jitter, a.loss)
+        let (j, l, u) = if r.run == "remote-emulated" {
+            (a.jitter, a.loss, a.uplink_loss)
         } else {
-            (0.0, 0.0)
+            (0.0, 0.0, 0.0)
         };
         let c = |n| counter(r, n).map_or(String::new(), |v| format!("{v}"));
         csv += &format!(
-            "{},{},{},{j},{l},{},{},{},{},{},{}\n",
+            "{},{},{},{j},{l},{u},{},{},{},{},{},{},{}\n",
             r.run,
             if r.delay_ms.is_nan() {
                 String::new()
@@ -548,6 +554,7 @@ fn write_outputs(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
             r.result.max_mm,
             c("bridge.held"),
             c("bridge.lost"),
+            c("bridge.uplink_lost"),
             c("bridge.late"),
             c("bridge.fallback")
         );
@@ -624,22 +631,32 @@ pub fn print(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({"reference": a.reference,
-                "jitter_ms": a.jitter, "loss": a.loss, "burst": a.burst, "seed": a.seed, "rows": v}))?
+                "jitter_ms": a.jitter, "loss": a.loss, "uplink_loss": a.uplink_loss, "burst": a.burst, "seed": a.seed, "rows": v}))?
         );
         return Ok(());
     }
     println!(
-        "Controller FMU behind the Zenoh bridge ({}; jitter {} ms, loss {}, burst {}): end-effector error, mm",
-        a.reference, a.jitter, a.loss, a.burst
+        "Controller FMU behind the Zenoh bridge ({}; jitter {} ms, loss {}, uplink loss {}, burst {}): end-effector error, mm",
+        a.reference, a.jitter, a.loss, a.uplink_loss, a.burst
     );
     println!(
-        "{:<16} {:>8} {:>8} {:>9} {:>9} {:>7} {:>6} {:>6} {:>8} {:>8}",
-        "run", "delay ms", "comp.", "RMS", "max", "held", "lost", "late", "fallback", "sim/wall"
+        "{:<16} {:>8} {:>8} {:>9} {:>9} {:>7} {:>6} {:>7} {:>6} {:>8} {:>8}",
+        "run",
+        "delay ms",
+        "comp.",
+        "RMS",
+        "max",
+        "held",
+        "lost",
+        "up lost",
+        "late",
+        "fallback",
+        "sim/wall"
     );
     for r in rows {
         let c = |n| counter(r, n).map_or("-".to_string(), |v| format!("{v}"));
         println!(
-            "{:<16} {:>8} {:>8} {:>9.4} {:>9.4} {:>7} {:>6} {:>6} {:>8} {:>8.1}",
+            "{:<16} {:>8} {:>8} {:>9.4} {:>9.4} {:>7} {:>6} {:>7} {:>6} {:>8} {:>8.1}",
             r.run,
             if r.delay_ms.is_nan() {
                 "real".to_string()
@@ -651,6 +668,7 @@ pub fn print(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
             r.result.max_mm,
             c("bridge.held"),
             c("bridge.lost"),
+            c("bridge.uplink_lost"),
             c("bridge.late"),
             c("bridge.fallback"),
             r.result.steps as f64 * 0.0005 / r.result.wall_s

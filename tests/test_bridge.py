@@ -327,6 +327,25 @@ def test_the_latency_study_command(server, tmp_path):
     assert header.startswith("run,delay_ms,compensation")
 
 
+def test_uplink_loss_makes_the_remote_controller_miss_samples(tmp_path):
+    """The emulated link loses requests too: the remote controller steps on its
+    previous inputs; the count is the asked fraction and the run is no longer the
+    local one, while no reply is lost."""
+    out = subprocess.run(
+        [str(ARMC), "latency", "--json", "--duration", "3", "--warmup", "1", "--delays", "0",
+         "--uplink-loss", "0.2", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300, check=True).stdout
+    doc = json.loads(out)
+    assert doc["uplink_loss"] == 0.2
+    by = {(r["run"], r["compensation"]): r for r in doc["rows"]}
+    em, local = by[("remote-emulated", "none")], by[("local", "none")]
+    assert em["lost"] == 0 and abs(em["uplink_lost"] / em["steps"] - 0.2) < 0.03, em
+    assert em["rms_mm"] != local["rms_mm"]
+    assert by[("remote-lockstep", "none")]["rms_mm"] == local["rms_mm"]
+    header = (tmp_path / "latency.csv").read_text().splitlines()[0]
+    assert "uplink_loss" in header and "uplink_lost" in header
+
+
 def test_the_router_path_on_loopback(tmp_path):
     """`armc router` with the server and `armc latency` both as its clients: the
     lock-step run through the router is the local one."""

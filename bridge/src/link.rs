@@ -1,5 +1,6 @@
 //! Link emulation in simulation time: a round-trip delay (constant, or with seeded
-//! Gaussian jitter) and reply loss (Bernoulli, or bursty after Gilbert), so a latency
+//! Gaussian jitter), reply loss and request (uplink) loss (each Bernoulli, or bursty
+//! after Gilbert, from its own seeded stream), so a latency
 //! sweep is reproducible and runs faster than real time. (This machine kind's kernel
 //! has no `tc netem`; see the README for the real-time mode.)
 
@@ -15,6 +16,10 @@ pub struct LinkSettings {
     pub jitter: f64,
     /// Long-run fraction of replies lost. Default 0. Range [0, 1).
     pub loss: f64,
+    /// Long-run fraction of requests lost on the way to the server (the remote FMU
+    /// then steps on its previous inputs: it misses that sample). Default 0. Range
+    /// [0, 1).
+    pub uplink_loss: f64,
     /// Mean length of a loss burst, in messages: 1 is independent (Bernoulli) loss,
     /// more is bursty (a two-state Gilbert chain with the same long-run loss).
     /// Default 1. Range [1, 1000].
@@ -29,6 +34,7 @@ impl Default for LinkSettings {
             delay: 0.0,
             jitter: 0.0,
             loss: 0.0,
+            uplink_loss: 0.0,
             burst: 1.0,
             seed: 1,
         }
@@ -46,6 +52,12 @@ impl LinkSettings {
         if !(0.0..1.0).contains(&self.loss) {
             return Err(format!("loss {} must be in [0, 1)", self.loss));
         }
+        if !(0.0..1.0).contains(&self.uplink_loss) {
+            return Err(format!(
+                "uplink loss {} must be in [0, 1)",
+                self.uplink_loss
+            ));
+        }
         if !(1.0..=1000.0).contains(&self.burst) {
             return Err(format!("burst {} must be in [1, 1000]", self.burst));
         }
@@ -54,7 +66,7 @@ impl LinkSettings {
 
     /// True when the link changes nothing (lock-step results then equal local ones).
     pub fn is_perfect(&self) -> bool {
-        self.delay == 0.0 && self.jitter == 0.0 && self.loss == 0.0
+        self.delay == 0.0 && self.jitter == 0.0 && self.loss == 0.0 && self.uplink_loss == 0.0
     }
 }
 
@@ -65,6 +77,28 @@ pub struct Link {
     rng: ChaCha8Rng,
     /// Gilbert chain: in the loss state.
     bad: bool,
+    /// The uplink's own stream and chain, so adding uplink loss leaves the reply
+    /// draws of a seed unchanged.
+    up_rng: ChaCha8Rng,
+    up_bad: bool,
+}
+
+/// One step of a loss process: Bernoulli for burst 1, else a Gilbert chain with the
+/// same long-run fraction.
+fn lose(rng: &mut ChaCha8Rng, bad: &mut bool, loss: f64, burst: f64) -> bool {
+    if loss == 0.0 {
+        false
+    } else if burst <= 1.0 {
+        rng.random::<f64>() < loss
+    } else {
+        // Leave the burst with probability 1/burst; enter one so that the stationary
+        // loss fraction is `loss`.
+        let p_exit = 1.0 / burst;
+        let p_enter = loss * p_exit / (1.0 - loss);
+        let u = rng.random::<f64>();
+        *bad = if *bad { u >= p_exit } else { u < p_enter };
+        *bad
+    }
 }
 
 impl Link {
@@ -74,6 +108,8 @@ impl Link {
             s,
             rng: ChaCha8Rng::seed_from_u64(s.seed),
             bad: false,
+            up_rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x5eed_0f_0b11_0ad),
+            up_bad: false,
         })
     }
 
@@ -81,21 +117,19 @@ impl Link {
         self.s
     }
 
+    /// Is the next request lost on its way to the server?
+    pub fn draw_uplink(&mut self) -> bool {
+        lose(
+            &mut self.up_rng,
+            &mut self.up_bad,
+            self.s.uplink_loss,
+            self.s.burst,
+        )
+    }
+
     /// The next message's round-trip delay in s, or None if it is lost.
     pub fn draw(&mut self) -> Option<f64> {
-        let lost = if self.s.loss == 0.0 {
-            false
-        } else if self.s.burst <= 1.0 {
-            self.rng.random::<f64>() < self.s.loss
-        } else {
-            // Leave the burst with probability 1/burst; enter one so that the
-            // stationary loss fraction is `loss`.
-            let p_exit = 1.0 / self.s.burst;
-            let p_enter = self.s.loss * p_exit / (1.0 - self.s.loss);
-            let u = self.rng.random::<f64>();
-            self.bad = if self.bad { u >= p_exit } else { u < p_enter };
-            self.bad
-        };
+        let lost = lose(&mut self.rng, &mut self.bad, self.s.loss, self.s.burst);
         let d = if self.s.jitter > 0.0 {
             // Box-Muller: one Gaussian from two uniforms.
             let (u1, u2): (f64, f64) = (
@@ -175,6 +209,29 @@ mod tests {
             let want = if burst == 1.0 { 1.0 / 0.9 } else { burst };
             assert!((b - want).abs() < 0.1 * want, "burst {burst}: runs {b}");
         }
+    }
+
+    #[test]
+    fn uplink_loss_has_its_fraction_and_leaves_the_reply_draws_alone() {
+        let base = LinkSettings {
+            jitter: 0.01,
+            loss: 0.2,
+            ..Default::default()
+        };
+        let with = LinkSettings {
+            uplink_loss: 0.3,
+            burst: 1.0,
+            ..base
+        };
+        let (mut a, mut b) = (Link::new(base).unwrap(), Link::new(with).unwrap());
+        let mut up = 0;
+        for _ in 0..100_000 {
+            up += b.draw_uplink() as usize;
+            assert!(!a.draw_uplink());
+            assert_eq!(a.draw(), b.draw());
+        }
+        let f = up as f64 / 1e5;
+        assert!((f - 0.3).abs() < 0.01, "{f}");
     }
 
     #[test]

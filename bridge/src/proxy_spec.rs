@@ -41,12 +41,14 @@ pub const ENDPOINT: u32 = VR_BASE + 7;
 pub const SERVER: u32 = VR_BASE + 8;
 pub const PREFIX: u32 = VR_BASE + 9;
 pub const COMPENSATE: u32 = VR_BASE + 10;
+pub const UPLINK_LOSS: u32 = VR_BASE + 11;
 pub const AGE: u32 = VR_BASE + 20;
 pub const LOST: u32 = VR_BASE + 21;
 pub const HELD: u32 = VR_BASE + 22;
 pub const LATE: u32 = VR_BASE + 23;
 pub const FALLBACK: u32 = VR_BASE + 24;
 pub const RTT: u32 = VR_BASE + 25;
+pub const UPLINK_LOST: u32 = VR_BASE + 26;
 
 #[allow(clippy::too_many_arguments)]
 const fn p(
@@ -112,6 +114,8 @@ pub const VARIABLES: &[ProxyVar] = &[
       "Standard deviation of the emulated delay (Gaussian, clipped at 0; mode 1)"),
     p("bridge.loss", LOSS, Kind::Real, "fixed", "0", Some((0.0, 0.999)), None,
       "Long-run fraction of replies lost (mode 1)"),
+    p("bridge.uplink_loss", UPLINK_LOSS, Kind::Real, "fixed", "0", Some((0.0, 0.999)), None,
+      "Long-run fraction of requests lost on the way to the server (mode 1): the remote FMU steps on its previous inputs, missing that sample; same burst model as bridge.loss, its own seeded stream"),
     p("bridge.burst", BURST, Kind::Real, "fixed", "1", Some((1.0, 1000.0)), None,
       "Mean loss burst length in messages: 1 independent (Bernoulli), more bursty (Gilbert)"),
     p("bridge.seed", SEED, Kind::Integer, "fixed", "1", Some((0.0, 2147483647.0)), None,
@@ -127,6 +131,8 @@ pub const VARIABLES: &[ProxyVar] = &[
     o("bridge.age", AGE, Kind::Real, Some("s"),
       "Age of the remote result in use: the time since the step that sent its inputs ended (0 in lock-step)"),
     o("bridge.lost", LOST, Kind::Integer, None, "Replies lost so far (emulated link)"),
+    o("bridge.uplink_lost", UPLINK_LOST, Kind::Integer, None,
+      "Requests lost so far on the way to the server (emulated link): steps the remote FMU took on its previous inputs"),
     o("bridge.held", HELD, Kind::Integer, None,
       "Steps that ended with no newer result, so the outputs were held"),
     o("bridge.late", LATE, Kind::Integer, None,

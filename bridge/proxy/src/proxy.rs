@@ -273,6 +273,7 @@ pub struct Proxy {
     applied_t_end: f64,
     age: f64,
     lost: i32,
+    uplink_lost: i32,
     held: i32,
     late: i32,
     fallback: i32,
@@ -338,6 +339,7 @@ impl Proxy {
             applied_t_end: 0.0,
             age: 0.0,
             lost: 0,
+            uplink_lost: 0,
             held: 0,
             late: 0,
             fallback: 0,
@@ -443,6 +445,20 @@ impl Proxy {
         if self.settings.mode == 2 {
             return self.real_time_step(sets, t, h, get);
         }
+        // A request lost on the uplink (mode 1): the remote FMU steps on the inputs it
+        // had, as a remote controller that misses a sample does.
+        let sets = if self.settings.mode == 1
+            && self
+                .link
+                .as_mut()
+                .expect("set at exit initialization")
+                .draw_uplink()
+        {
+            self.uplink_lost += 1;
+            Sets::default()
+        } else {
+            sets
+        };
         let client = self.client.as_mut().ok_or("not connected")?;
         let sent = std::time::Instant::now();
         let v = match client.step(sets, t, h, get) {
@@ -612,6 +628,7 @@ impl Proxy {
         self.flight.clear();
         self.waiting.clear();
         (self.age, self.lost, self.held, self.late, self.fallback) = (0.0, 0, 0, 0, 0);
+        self.uplink_lost = 0;
         self.state = State::Instantiated;
         Ok(())
     }
@@ -702,6 +719,7 @@ impl Proxy {
                 spec::DELAY => self.settings.link.delay = x,
                 spec::JITTER => self.settings.link.jitter = x,
                 spec::LOSS => self.settings.link.loss = x,
+                spec::UPLINK_LOSS => self.settings.link.uplink_loss = x,
                 spec::BURST => self.settings.link.burst = x,
                 spec::TIMEOUT => {
                     self.settings.timeout = x;
@@ -794,6 +812,7 @@ impl Proxy {
                 spec::DELAY => Value::Real(s.link.delay),
                 spec::JITTER => Value::Real(s.link.jitter),
                 spec::LOSS => Value::Real(s.link.loss),
+                spec::UPLINK_LOSS => Value::Real(s.link.uplink_loss),
                 spec::BURST => Value::Real(s.link.burst),
                 spec::SEED => Value::Integer(s.link.seed as i32),
                 spec::TIMEOUT => Value::Real(s.timeout),
@@ -802,6 +821,7 @@ impl Proxy {
                 spec::PREFIX => Value::String(s.endpoint.prefix.clone()),
                 spec::AGE => Value::Real(self.age),
                 spec::LOST => Value::Integer(self.lost),
+                spec::UPLINK_LOST => Value::Integer(self.uplink_lost),
                 spec::HELD => Value::Integer(self.held),
                 spec::LATE => Value::Integer(self.late),
                 _ => return Err(format!("no variable with value reference {vr}")),
