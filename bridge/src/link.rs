@@ -108,7 +108,7 @@ impl Link {
             s,
             rng: ChaCha8Rng::seed_from_u64(s.seed),
             bad: false,
-            up_rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x5eed_0f_0b11_0ad),
+            up_rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x0005_eed0_f0b1_10ad),
             up_bad: false,
         })
     }
