@@ -30,14 +30,14 @@ def aggressor(endpoint, key, frame, stop, sent):
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     s = zenoh.open(conf)
-    seq = 2
+    # One encoding, sent again and again: the server decodes all of it every time
+    # before it refuses it (protocol 2: Invalid, the seq not used up; protocol 1:
+    # Fmu, then Stale), and this process spends no CPU re-encoding.
+    payload = b"ARMBJ" + json.dumps(frame).encode()
     while not stop.is_set():
-        frame["seq"] = seq
-        payload = b"ARMBJ" + json.dumps(frame).encode()
         list(s.get(key, payload=payload, timeout=30.0))
         with sent.get_lock():
             sent.value += 1
-        seq += 1
     s.close()
 
 

@@ -27,8 +27,12 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// Requests queued for one instance before further ones are refused with `Limit`.
-pub const QUEUE: usize = 16;
+/// Requests queued for one instance before further ones are refused with `Limit`
+/// (a real-time client sends without waiting: a hiccup of the server must not cost it
+/// steps).
+pub const QUEUE: usize = 4096;
+/// Bytes queued for one instance before further requests are refused with `Limit`.
+pub const QUEUE_BYTES: usize = 16 << 20;
 /// Largest forward jump of an instance's sequence number (strictly increasing, never
 /// near a wrap).
 pub const MAX_SEQ_GAP: u64 = 1 << 32;
@@ -164,6 +168,8 @@ struct Slot {
     tx: mpsc::SyncSender<Job>,
     /// When its last request arrived (ms since the server started).
     active: Arc<AtomicU64>,
+    /// Bytes of the frames waiting for the worker.
+    queued: Arc<AtomicU64>,
 }
 
 enum Job {
@@ -312,6 +318,7 @@ struct Worker {
     /// The last executed request's digest and reply, for a repeat of its seq.
     last: Option<(u64, Envelope<Reply>)>,
     active: Arc<AtomicU64>,
+    queued: Arc<AtomicU64>,
 }
 
 fn digest(body: &Request) -> u64 {
@@ -389,6 +396,7 @@ impl Worker {
         };
         let (tx, rx) = mpsc::sync_channel(QUEUE);
         let active = Arc::new(AtomicU64::new(shared.now_ms()));
+        let queued = Arc::new(AtomicU64::new(0));
         shared
             .table
             .lock()
@@ -398,6 +406,7 @@ impl Worker {
                 Slot {
                     tx,
                     active: active.clone(),
+                    queued: queued.clone(),
                 },
             );
         shared.stats.opened.fetch_add(1, Ordering::Relaxed);
@@ -422,6 +431,7 @@ impl Worker {
             last_seq: seq,
             last: None,
             active,
+            queued,
         };
         w.run(rx);
     }
@@ -430,6 +440,7 @@ impl Worker {
         let why = loop {
             match rx.recv() {
                 Ok(Job::Request(q, bytes)) => {
+                    self.queued.fetch_sub(bytes.len() as u64, Ordering::Relaxed);
                     let enc = wire::encoding_of(&bytes);
                     let r = catch_unwind(AssertUnwindSafe(|| self.handle(&bytes)));
                     match r {
@@ -995,21 +1006,31 @@ fn route(
             }
         }
         id if is_instance_key(id) => {
-            let tx = shared
+            let slot = shared
                 .table
                 .lock()
                 .unwrap_or_else(|p| p.into_inner())
                 .get(id)
-                .map(|s| s.tx.clone());
-            let Some(tx) = tx else {
+                .map(|s| (s.tx.clone(), s.queued.clone()));
+            let Some((tx, queued)) = slot else {
                 return no(
                     ErrorKind::NoInstance,
                     format!("no instance {id} on this server (closed, expired, or the server restarted)"),
                 );
             };
+            let n = bytes.len() as u64;
+            if queued.fetch_add(n, Ordering::Relaxed) + n > QUEUE_BYTES as u64 {
+                queued.fetch_sub(n, Ordering::Relaxed);
+                return no(
+                    ErrorKind::Limit,
+                    format!("{QUEUE_BYTES} bytes already queued for instance {id}"),
+                );
+            }
             match tx.try_send(Job::Request(query, bytes)) {
                 Ok(()) => {}
-                Err(mpsc::TrySendError::Full(Job::Request(q, _))) => shared.answer(
+                Err(mpsc::TrySendError::Full(Job::Request(q, b))) => {
+                    queued.fetch_sub(b.len() as u64, Ordering::Relaxed);
+                    shared.answer(
                     &q,
                     &shared.refusal(
                         id,
@@ -1018,7 +1039,8 @@ fn route(
                         format!("{QUEUE} requests already queued for instance {id}"),
                     ),
                     enc,
-                ),
+                    )
+                }
                 Err(mpsc::TrySendError::Disconnected(Job::Request(q, _))) => shared.answer(
                     &q,
                     &shared.refusal(
