@@ -12,5 +12,6 @@ pub mod predict;
 pub mod proxy_fmu;
 pub mod remote;
 pub mod report;
+pub mod scratch;
 pub mod simulate;
 pub mod ssp;

@@ -94,12 +94,23 @@ fn main() {
     use clap::{CommandFactory, FromArgMatches};
     let matches = Cli::command().get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    // Before any thread is started: every FMU unpacked from here on goes into a
+    // directory of this process's own, removed at exit and on Ctrl-C / SIGTERM.
+    let scratch = match armc::scratch::install() {
+        Ok(s) => Some(s),
+        Err(e) => {
+            eprintln!("armc: warning: {e:#}; FMUs unpack into the temp directory as is");
+            None
+        }
+    };
     let sub = matches
         .subcommand()
         .map(|(_, m)| m.clone())
         .unwrap_or_default();
     // Errors are for people: the message chain, no backtrace, a non-zero exit.
-    if let Err(e) = run(cli, &sub) {
+    let r = run(cli, &sub);
+    drop(scratch);
+    if let Err(e) = r {
         eprintln!("armc: error: {e:#}");
         std::process::exit(1);
     }

@@ -5,6 +5,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+# The whole run uses a temp directory of its own, so that what it leaves there can be
+# counted: no FMU unpacked by the fmi crate (fmi-rs*) may remain (issue 12).
+scratch=$(mktemp -d "${TMPDIR:-/tmp}/armc-tests.XXXXXX")
+export TMPDIR="$scratch"
+
 echo "== build and bundle (release)"
 cargo build --release --locked
 target/release/armc bundle
@@ -14,9 +19,28 @@ cargo test --release --locked --workspace
 
 echo "== Python venv (tests/requirements.txt)"
 if [ ! -x .venv/bin/python ]; then
+    if ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
+        if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+            echo "installing the Debian package python3-venv: the FMPy suites run in a venv (.venv) and this python3 cannot make one"
+            DEBIAN_FRONTEND=noninteractive apt-get update -qq
+            DEBIAN_FRONTEND=noninteractive apt-get install -y -qq python3-venv >/dev/null
+        else
+            echo "python3 cannot make a venv: install python3-venv (Debian, as root) and run again" >&2
+            exit 1
+        fi
+    fi
     python3 -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/requirements.txt
 
 echo "== FMPy suites"
 .venv/bin/python -m pytest -q tests
+
+left=$(find "$scratch" -name 'fmi-rs*' -prune | wc -l)
+if [ "$left" -ne 0 ]; then
+    echo "the test run left $left extracted FMU directories (fmi-rs*) in $scratch:" >&2
+    find "$scratch" -name 'fmi-rs*' -prune >&2
+    exit 1
+fi
+rm -rf "$scratch"
+echo "== nothing left in the temp directory"
