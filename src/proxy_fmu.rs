@@ -7,7 +7,6 @@
 use anyhow::{anyhow, bail, Context as _, Result};
 use bridge::proxy_spec::{Kind, VARIABLES};
 use fmi2_export::bundle::FmuArchive;
-use std::io::Read;
 use std::path::Path;
 
 /// Where the proxy connects by default (its resources/bridge.json).
@@ -135,14 +134,7 @@ pub fn proxy_description(target: &str, endpoint: &ProxyEndpoint) -> Result<(Stri
 
 /// The model description inside an .fmu.
 pub fn read_description(fmu: &Path) -> Result<String> {
-    let f = std::fs::File::open(fmu).with_context(|| format!("opening {}", fmu.display()))?;
-    let mut z = zip::ZipArchive::new(f).with_context(|| format!("{}: not a zip", fmu.display()))?;
-    let mut e = z
-        .by_name("modelDescription.xml")
-        .with_context(|| format!("{}: no modelDescription.xml", fmu.display()))?;
-    let mut s = String::new();
-    e.read_to_string(&mut s)?;
-    Ok(s)
+    fmi2_export::docs::read_description(fmu).map_err(anyhow::Error::msg)
 }
 
 /// The proxy archive of `target` (an .fmu), with the proxy library's bytes.

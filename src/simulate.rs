@@ -302,11 +302,13 @@ pub fn run_loop_with(
             .map_err(e("controller factor"))?;
     }
     // The record's further channels go to the controller's aux inputs (the heart FMU's
-    // aux outputs in an FMI tool), at most 16; a --param aux_channels= overrides.
-    let n_aux = data.channel_count().min(16);
-    if data.channel_count() > 16 {
+    // aux outputs in an FMI tool), at most MAX_AUX_CHANNELS; a --param aux_channels=
+    // overrides.
+    use predictor::controller::MAX_AUX_CHANNELS;
+    let n_aux = data.channel_count().min(MAX_AUX_CHANNELS);
+    if data.channel_count() > MAX_AUX_CHANNELS {
         eprintln!(
-            "{}: {} further channels, the controller takes the first 16",
+            "{}: {} further channels, the controller takes the first {MAX_AUX_CHANNELS}",
             data_path.display(),
             data.channel_count()
         );

@@ -3,6 +3,7 @@ a logger that records what an FMU says, and a helper to make low-level instances
 
 import os
 import shutil
+import time
 import zipfile
 from ctypes import byref
 from pathlib import Path
@@ -23,6 +24,19 @@ ROOT = Path(__file__).resolve().parents[1]
 FMU_DIR = Path(os.environ.get("ARMC_FMU_DIR", ROOT / "target" / "fmu"))
 ARMC = Path(os.environ.get("ARMC_BIN", ROOT / "target" / "release" / "armc"))
 ALL_FMUS = ["phantom_plant", "armc_controller", "armc_heart"]
+
+
+def wait_ready(proc, word="hosting", seconds=30):
+    """Read a started armc process's stderr until a line has `word` ("hosting" for
+    `armc serve`, "routing" for `armc router`), bounded in time; the line."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if word in line:
+            return line
+        if proc.poll() is not None:
+            raise RuntimeError(f"{proc.args} exited: {proc.stderr.read()}")
+    raise RuntimeError(f"{proc.args} did not say {word!r} within {seconds} s")
 
 
 def fmu_file(name):

@@ -16,7 +16,7 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from conftest import ARMC, ROOT, InstanceLog, fmu_file
+from conftest import ARMC, ROOT, InstanceLog, fmu_file, wait_ready
 from test_closed_loop import DATA, loop
 
 H = 0.0005
@@ -26,18 +26,6 @@ def free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def wait_ready(proc, seconds=30):
-    """Read the server's stderr until it says it is hosting (bounded in time)."""
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        if "hosting" in line:
-            return line
-        if proc.poll() is not None:
-            raise RuntimeError(f"armc serve exited: {proc.stderr.read()}")
-    raise RuntimeError("armc serve did not become ready")
 
 
 @pytest.fixture(scope="module")
@@ -355,12 +343,7 @@ def test_the_router_path_on_loopback(tmp_path):
         def start(*cmd, ready):
             p = subprocess.Popen([str(ARMC), *cmd], stderr=subprocess.PIPE, text=True)
             procs.append(p)
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:
-                line = p.stderr.readline()
-                if ready in line or p.poll() is not None:
-                    break
-            assert p.poll() is None, p.stderr.read()
+            wait_ready(p, ready)
         start("router", "--listen", router_ep, "--seconds", "120", ready="routing")
         start("serve", "--name", "routed", "--mode", "client", "--connect", router_ep,
               "--seconds", "120", "--data-dir", str(ROOT / "models"), ready="hosting")

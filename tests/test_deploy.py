@@ -6,11 +6,10 @@ import json
 import os
 import shutil
 import subprocess
-import time
 
 import pytest
 
-from conftest import ARMC, ROOT
+from conftest import ARMC, ROOT, wait_ready
 
 SUFFIX = f"{os.getpid() % 100000}"
 NS_SRV, NS_CLI = f"armc_srv_{SUFFIX}", f"armc_cli_{SUFFIX}"
@@ -60,12 +59,7 @@ def test_the_controller_runs_across_namespaces_as_it_runs_locally(namespaces, tm
         stderr=subprocess.PIPE, text=True,
     )
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            line = srv.stderr.readline()
-            if "hosting" in line or srv.poll() is not None:
-                break
-        assert srv.poll() is None, srv.stderr.read()
+        wait_ready(srv)
         # The plant side, in the other namespace, reaches the server only over the veth.
         out = subprocess.run(
             ["ip", "netns", "exec", NS_CLI, str(ARMC), "latency", "--json", "--connect", endpoint,
@@ -102,12 +96,7 @@ def test_a_secure_server_across_namespaces(namespaces, tmp_path):
         stderr=subprocess.PIPE, text=True,
     )
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            line = srv.stderr.readline()
-            if "hosting" in line or srv.poll() is not None:
-                break
-        assert srv.poll() is None, srv.stderr.read()
+        wait_ready(srv)
 
         def latency(*extra):
             return subprocess.run(
@@ -137,12 +126,7 @@ def test_the_router_path_across_namespaces(namespaces, tmp_path):
             p = subprocess.Popen(["ip", "netns", "exec", NS_SRV, str(ARMC), *cmd],
                                  stderr=subprocess.PIPE, text=True)
             procs.append(p)
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline:
-                line = p.stderr.readline()
-                if ready in line or p.poll() is not None:
-                    break
-            assert p.poll() is None, p.stderr.read()
+            wait_ready(p, ready)
         start("router", "--listen", router_ep, "--seconds", "120", ready="routing")
         start("serve", "--name", "routed", "--mode", "client", "--connect", router_ep,
               "--seconds", "120", "--data-dir", str(ROOT / "models"), ready="hosting")

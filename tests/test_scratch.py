@@ -7,11 +7,10 @@ import os
 import signal
 import socket
 import subprocess
-import time
 
 import pytest
 
-from conftest import ARMC, ROOT
+from conftest import ARMC, ROOT, wait_ready
 
 
 def free_port():
@@ -62,11 +61,7 @@ def test_nor_when_a_server_is_stopped_by_a_signal(tmp_path, sig):
                           f"tcp/127.0.0.1:{free_port()}", "--seconds", "60"],
                          env=env, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            if "hosting" in p.stderr.readline() or p.poll() is not None:
-                break
-        assert p.poll() is None
+        wait_ready(p)
         assert any(n.startswith("fmi-rs") for n in left(tmp))  # the FMU is unpacked there
         p.send_signal(sig)
         p.wait(timeout=20)

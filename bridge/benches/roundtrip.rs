@@ -26,16 +26,7 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 fn main() {
     let fmu = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/fmu/armc_controller.fmu");
     assert!(fmu.exists(), "run `cargo run --release -- bundle` first");
-    let md_text = {
-        use std::io::Read;
-        let mut z = zip::ZipArchive::new(std::fs::File::open(&fmu).unwrap()).unwrap();
-        let mut s = String::new();
-        z.by_name("modelDescription.xml")
-            .unwrap()
-            .read_to_string(&mut s)
-            .unwrap();
-        s
-    };
+    let md_text = fmi2_export::docs::read_description(&fmu).unwrap();
     let md = Fmi2ModelDescription::from_str(&md_text).unwrap();
     let vr = |n: &str| {
         md.model_variables

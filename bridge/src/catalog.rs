@@ -3,6 +3,7 @@
 //! FMU is touched, so a refusal changes nothing.
 
 use crate::wire::{Gets, Sets};
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -31,6 +32,19 @@ pub struct Var {
 }
 
 impl Var {
+    /// Refuse a value outside the declared `[min, max]`.
+    fn in_range(&self, x: f64) -> Result<(), Refusal> {
+        if self.min.is_some_and(|m| x < m) || self.max.is_some_and(|m| x > m) {
+            return Err(Refusal::Invalid(format!(
+                "{} = {x}: outside [{}, {}]",
+                self.name,
+                self.min.unwrap_or(f64::NEG_INFINITY),
+                self.max.unwrap_or(f64::INFINITY)
+            )));
+        }
+        Ok(())
+    }
+
     /// A String parameter that names a file (`*file`, `*_path`, `*_dir`): a client may
     /// set it only inside the server's data directory.
     pub fn is_path(&self) -> bool {
@@ -76,29 +90,33 @@ impl Default for Limits {
 impl Limits {
     /// Refuse settings outside the documented ranges.
     pub fn check(&self) -> Result<(), String> {
-        if !(1..=100_000).contains(&self.max_instances) {
-            return Err(format!(
-                "max_instances {} must be in [1, 100000]",
-                self.max_instances
-            ));
-        }
-        if !(4096..=1 << 30).contains(&self.max_frame) {
-            return Err(format!(
-                "max_frame {} bytes must be in [4096, 2^30]",
-                self.max_frame
-            ));
-        }
-        if !(1..=10_000_000).contains(&self.max_values) {
-            return Err(format!(
-                "max_values {} must be in [1, 1e7]",
-                self.max_values
-            ));
-        }
-        if !(16..=1 << 20).contains(&self.max_string) {
-            return Err(format!(
-                "max_string {} bytes must be in [16, 2^20]",
-                self.max_string
-            ));
+        for (name, v, lo, hi, range) in [
+            (
+                "max_instances",
+                self.max_instances,
+                1,
+                100_000,
+                "[1, 100000]",
+            ),
+            (
+                "max_frame",
+                self.max_frame,
+                4096,
+                1 << 30,
+                "[4096, 2^30] bytes",
+            ),
+            ("max_values", self.max_values, 1, 10_000_000, "[1, 1e7]"),
+            (
+                "max_string",
+                self.max_string,
+                16,
+                1 << 20,
+                "[16, 2^20] bytes",
+            ),
+        ] {
+            if !(lo..=hi).contains(&v) {
+                return Err(format!("{name} {v} must be in {range}"));
+            }
         }
         Ok(())
     }
@@ -181,15 +199,16 @@ impl Catalog {
     }
 
     /// Check every entry of `sets` and `gets` (and resolve file names in `sets` under
-    /// `data_dir`); the returned sets are what to apply.
-    pub fn check(
+    /// `data_dir`); the returned sets are what to apply (`sets` itself unless a file
+    /// name was resolved: a step copies nothing).
+    pub fn check<'a>(
         &self,
-        sets: &Sets,
+        sets: &'a Sets,
         gets: &Gets,
         phase: Phase,
         limits: &Limits,
         data_dir: Option<&Path>,
-    ) -> Result<Sets, Refusal> {
+    ) -> Result<Cow<'a, Sets>, Refusal> {
         let n = sets.real.len()
             + sets.integer.len()
             + sets.boolean.len()
@@ -215,36 +234,24 @@ impl Catalog {
             if x.is_infinite() {
                 return Err(Refusal::Invalid(format!("{} = {x}: not finite", v.name)));
             }
-            if v.min.is_some_and(|m| x < m) || v.max.is_some_and(|m| x > m) {
-                return Err(Refusal::Invalid(format!(
-                    "{} = {x}: outside [{}, {}]",
-                    v.name,
-                    v.min.unwrap_or(f64::NEG_INFINITY),
-                    v.max.unwrap_or(f64::INFINITY)
-                )));
-            }
+            v.in_range(x)?;
         }
         for &(vr, x) in &sets.integer {
-            let v = self.settable(Base::Integer, vr, phase)?;
-            let x = x as f64;
-            if v.min.is_some_and(|m| x < m) || v.max.is_some_and(|m| x > m) {
-                return Err(Refusal::Invalid(format!(
-                    "{} = {x}: outside [{}, {}]",
-                    v.name,
-                    v.min.unwrap_or(f64::NEG_INFINITY),
-                    v.max.unwrap_or(f64::INFINITY)
-                )));
-            }
+            self.settable(Base::Integer, vr, phase)?
+                .in_range(x as f64)?;
         }
         for &(vr, _) in &sets.boolean {
             self.settable(Base::Boolean, vr, phase)?;
         }
-        let mut out = sets.clone();
+        let mut out = Cow::Borrowed(sets);
         for (k, (vr, s)) in sets.string.iter().enumerate() {
             let v = self.settable(Base::String, *vr, phase)?;
             check_string(&v.name, s, limits)?;
             if v.is_path() {
-                out.string[k].1 = confine(&v.name, s, data_dir)?;
+                let resolved = confine(&v.name, s, data_dir)?;
+                if resolved != *s {
+                    out.to_mut().string[k].1 = resolved;
+                }
             }
         }
         let known = |base: Base, vrs: &[u32]| -> Result<(), Refusal> {
@@ -351,7 +358,7 @@ mod tests {
     fn checks_value_references_causality_ranges_and_nan() {
         let c = Catalog::from_xml(XML).unwrap();
         let l = Limits::default();
-        let ok = |s: &Sets, g: &Gets, p| c.check(s, g, p, &l, None);
+        let ok = |s: &Sets, g: &Gets, p| c.check(s, g, p, &l, None).map(Cow::into_owned);
         assert!(ok(
             &reals(&[(0, f64::NAN), (3, 1.0), (102, 2.0)]),
             &Gets::default(),
@@ -423,6 +430,7 @@ mod tests {
         };
         let run = |name: &str, d: Option<&Path>| {
             c.check(&file(name), &Gets::default(), Phase::Init, &l, d)
+                .map(Cow::into_owned)
         };
         assert!(matches!(run("rec.csv", None), Err(Refusal::Forbidden(_))));
         let got = run("rec.csv", Some(&dir)).unwrap();

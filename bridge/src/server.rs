@@ -18,7 +18,6 @@ use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
 use fmi::traits::FmiImport;
 use std::collections::HashMap;
 use std::ffi::CString;
-use std::io::Read as _;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -321,10 +320,11 @@ struct Worker {
     queued: Arc<AtomicU64>,
 }
 
-fn digest(body: &Request) -> u64 {
+/// A request's fingerprint: its frame's bytes (a retry resends the same frame).
+fn digest(frame: &[u8]) -> u64 {
     use std::hash::{Hash, Hasher};
     let mut h = std::collections::hash_map::DefaultHasher::new();
-    postcard::to_allocvec(body).unwrap_or_default().hash(&mut h);
+    frame.hash(&mut h);
     h.finish()
 }
 
@@ -539,7 +539,7 @@ impl Worker {
             ),
             Request::Close => (sh.envelope(&self.id, seq, Reply::Closed), true),
             body => {
-                let d = digest(&body);
+                let d = digest(bytes);
                 if seq == self.last_seq {
                     return match &self.last {
                         Some((ld, reply)) if *ld == d => (reply.clone(), false),
@@ -597,8 +597,9 @@ impl Worker {
                     Ok(s) => s,
                     Err((k, m)) => return no(k, m),
                 };
-                let reply = match body {
-                    Request::Step { t, h, get, .. } => {
+                let reply = match &body {
+                    Request::Step { t, h, .. } => {
+                        let (t, h) = (*t, *h);
                         if !sh.opts.stall.is_zero()
                             && sh.opts.stall_name.as_ref().is_none_or(|n| *n == self.name)
                         {
@@ -610,7 +611,7 @@ impl Worker {
                                 inst.do_step(t, h, true)
                                     .map_err(|e| format!("fmi2DoStep(t = {t}, h = {h}): {e}"))
                             })
-                            .and_then(|_| read_gets(inst, &get));
+                            .and_then(|_| read_gets(inst, get));
                         match r {
                             Ok(v) => Reply::Stepped(v),
                             Err(m) => Reply::Error {
@@ -622,13 +623,13 @@ impl Worker {
                     Request::Reset {
                         start_time,
                         stop_time,
-                        get,
                         ..
                     } => {
+                        let (start_time, stop_time) = (*start_time, *stop_time);
                         let inst = &mut self.inst.0;
                         let r = Common::reset(inst)
                             .map_err(|e| format!("fmi2Reset: {e}"))
-                            .and_then(|_| initialize(inst, start_time, stop_time, &sets, &get));
+                            .and_then(|_| initialize(inst, start_time, stop_time, &sets, get));
                         match r {
                             Ok(v) => Reply::Reset(v),
                             Err(m) => Reply::Error {
@@ -653,18 +654,6 @@ fn guid_message(sh: &Shared, theirs: &str) -> String {
         "this server hosts {} (GUID {}), not GUID {theirs}",
         sh.model_identifier, sh.guid
     )
-}
-
-/// The hosted FMU's modelDescription.xml, read from the archive.
-fn description_text(fmu: &std::path::Path) -> Result<String> {
-    let f = std::fs::File::open(fmu).with_context(|| format!("{}", fmu.display()))?;
-    let mut z = zip::ZipArchive::new(f).with_context(|| format!("{}", fmu.display()))?;
-    let mut e = z
-        .by_name("modelDescription.xml")
-        .with_context(|| format!("{}: no modelDescription.xml", fmu.display()))?;
-    let mut s = String::new();
-    e.read_to_string(&mut s)?;
-    Ok(s)
 }
 
 /// A server running on its own thread; stops when dropped or on [`RunningServer::stop`].
@@ -766,8 +755,9 @@ fn load(opts: &ServerOptions, stats: Arc<ServerStats>) -> Result<Shared> {
     }
     let import: Fmi2Import = fmi::import::from_path(&opts.fmu)
         .with_context(|| format!("loading {}", opts.fmu.display()))?;
-    let catalog = Catalog::from_xml(&description_text(&opts.fmu)?)
-        .map_err(|e| anyhow!("{}: {e}", opts.fmu.display()))?;
+    let catalog =
+        Catalog::from_xml(&fmi2_export::docs::read_description(&opts.fmu).map_err(|e| anyhow!(e))?)
+            .map_err(|e| anyhow!("{}: {e}", opts.fmu.display()))?;
     let md = import.model_description();
     let guid = md.guid.clone();
     let model_name = md.model_name.clone();

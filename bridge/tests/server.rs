@@ -60,12 +60,40 @@ fn serve(
 }
 
 fn raw_session(endpoint: &str) -> zenoh::Session {
+    raw_session_as(endpoint, None)
+}
+
+/// A client session of our own, presenting a secure setup's credentials if given.
+fn raw_session_as(endpoint: &str, secure: Option<&PathBuf>) -> zenoh::Session {
     open_session(&SessionOptions {
         mode: Mode::Client,
         connect: vec![endpoint.to_string()],
+        secure: secure.cloned(),
         ..SessionOptions::default()
     })
     .unwrap()
+}
+
+/// A frame of this protocol version.
+fn frame<B: serde::Serialize>(
+    guid: &str,
+    instance: &str,
+    token: &str,
+    seq: u64,
+    body: B,
+    enc: Encoding,
+) -> Vec<u8> {
+    wire::encode(
+        &Envelope {
+            version: wire::VERSION,
+            guid: guid.to_string(),
+            instance: instance.to_string(),
+            token: token.to_string(),
+            seq,
+            body,
+        },
+        enc,
+    )
 }
 
 fn free_endpoint() -> String {
@@ -259,17 +287,7 @@ fn another_clients_instance_is_out_of_reach() {
     let s = raw_session(&endpoint);
     let key = format!("armc/own/{ia}");
     let forged = |token: &str, seq: u64, body: Request| {
-        wire::encode(
-            &Envelope {
-                version: wire::VERSION,
-                guid: srv.guid.clone(),
-                instance: ia.clone(),
-                token: token.to_string(),
-                seq,
-                body,
-            },
-            Encoding::Postcard,
-        )
+        frame(&srv.guid, &ia, token, seq, body, Encoding::Postcard)
     };
     let step = Request::Step {
         sets: tau.clone(),
@@ -346,65 +364,61 @@ fn a_step_happens_at_most_once_and_a_refusal_changes_nothing() {
     // reply, bit for bit, and the FMU did not advance (the next step is at 1 h).
     let s = raw_session(&endpoint);
     let key = format!("armc/once/{}", c.instance());
-    let frame = |seq: u64, t: f64| {
-        wire::encode(
-            &Envelope {
-                version: wire::VERSION,
-                guid: srv.guid.clone(),
-                instance: c.instance().to_string(),
-                token: c.token().to_string(),
-                seq,
-                body: Request::Step {
-                    sets: tau.clone(),
-                    t,
-                    h: 5e-4,
-                    get: get.clone(),
-                },
-            },
+    let step = |seq: u64, t: f64| {
+        let body = Request::Step {
+            sets: tau.clone(),
+            t,
+            h: 5e-4,
+            get: get.clone(),
+        };
+        frame(
+            &srv.guid,
+            c.instance(),
+            c.token(),
+            seq,
+            body,
             Encoding::Postcard,
         )
     };
-    let second = raw(&s, &key, frame(100, 5e-4));
+    let second = raw(&s, &key, step(100, 5e-4));
     let Reply::Stepped(v2) = &second.body else {
         panic!("{second:?}")
     };
     for _ in 0..3 {
-        let again = raw(&s, &key, frame(100, 5e-4));
+        let again = raw(&s, &key, step(100, 5e-4));
         assert_eq!(again, second);
     }
     // The same seq with another request: refused.
     assert_eq!(
-        kind(&raw(&s, &key, frame(100, 1e-3 + 1e-9))),
+        kind(&raw(&s, &key, step(100, 1e-3 + 1e-9))),
         Some(ErrorKind::Stale)
     );
-    let third = raw(&s, &key, frame(101, 1e-3));
+    let third = raw(&s, &key, step(101, 1e-3));
     assert!(matches!(third.body, Reply::Stepped(_)), "{third:?}");
     assert_ne!(v2.real, first.real);
 
     // A doStep at the wrong time is refused by the FMU, which is then in its error
     // state; Reset on the wire brings it back to t = 0.
-    let wrong = raw(&s, &key, frame(102, 7.0));
+    let wrong = raw(&s, &key, step(102, 7.0));
     assert_eq!(kind(&wrong), Some(ErrorKind::Fmu));
-    assert!(raw(&s, &key, frame(103, 1.5e-3)).body != third.body);
-    let reset = wire::encode(
-        &Envelope {
-            version: wire::VERSION,
-            guid: srv.guid.clone(),
-            instance: c.instance().to_string(),
-            token: c.token().to_string(),
-            seq: 104,
-            body: Request::Reset {
-                start_time: 0.0,
-                stop_time: None,
-                sets: Sets::default(),
-                get: get.clone(),
-            },
-        },
+    assert!(raw(&s, &key, step(103, 1.5e-3)).body != third.body);
+    let reset = Request::Reset {
+        start_time: 0.0,
+        stop_time: None,
+        sets: Sets::default(),
+        get: get.clone(),
+    };
+    let reset = frame(
+        &srv.guid,
+        c.instance(),
+        c.token(),
+        104,
+        reset,
         Encoding::Postcard,
     );
     let r = raw(&s, &key, reset);
     assert!(matches!(r.body, Reply::Reset(_)), "{r:?}");
-    let replay = raw(&s, &key, frame(105, 0.0));
+    let replay = raw(&s, &key, step(105, 0.0));
     let Reply::Stepped(v) = &replay.body else {
         panic!("{replay:?}")
     };
@@ -624,27 +638,12 @@ fn a_secure_server_admits_its_users_and_no_impostor() {
     assert!(Client::connect(&opts(&endpoint, "sec", None), &srv.guid).is_err());
     assert!(Client::connect(&opts(&endpoint, "sec", Some(&stranger)), &srv.guid).is_err());
     // An authenticated user declares the server's ping key with a fake answer.
-    let m = open_session(&SessionOptions {
-        mode: Mode::Client,
-        connect: vec![endpoint.clone()],
-        secure: Some(mallory.clone()),
-        ..SessionOptions::default()
-    })
-    .unwrap();
-    let fake = wire::encode(
-        &Envelope {
-            version: wire::VERSION,
-            guid: srv.guid.clone(),
-            instance: String::new(),
-            token: String::new(),
-            seq: 1,
-            body: Reply::Pong {
-                model_identifier: "impostor".into(),
-                model_name: "impostor".into(),
-            },
-        },
-        Encoding::Json,
-    );
+    let m = raw_session_as(&endpoint, Some(&mallory));
+    let pong = Reply::Pong {
+        model_identifier: "impostor".into(),
+        model_name: "impostor".into(),
+    };
+    let fake = frame(&srv.guid, "", "", 1, pong, Encoding::Json);
     let _q = m
         .declare_queryable("armc/sec/ping")
         .callback(move |q| {
@@ -655,24 +654,8 @@ fn a_secure_server_admits_its_users_and_no_impostor() {
     std::thread::sleep(Duration::from_millis(300));
     let mut c = Client::connect(&opts(&endpoint, "sec", Some(&lab)), &srv.guid).unwrap();
     assert_eq!(c.model_identifier, "phantom_plant");
-    let s = open_session(&SessionOptions {
-        mode: Mode::Client,
-        connect: vec![endpoint.clone()],
-        secure: Some(lab.clone()),
-        ..SessionOptions::default()
-    })
-    .unwrap();
-    let ping = wire::encode(
-        &Envelope {
-            version: wire::VERSION,
-            guid: srv.guid.clone(),
-            instance: String::new(),
-            token: String::new(),
-            seq: 1,
-            body: Request::Ping,
-        },
-        Encoding::Postcard,
-    );
+    let s = raw_session_as(&endpoint, Some(&lab));
+    let ping = frame(&srv.guid, "", "", 1, Request::Ping, Encoding::Postcard);
     let replies: Vec<_> = s
         .get("armc/sec/ping")
         .payload(ping)

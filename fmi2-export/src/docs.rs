@@ -88,6 +88,23 @@ pub struct DeclaredVariable {
     pub description: String,
 }
 
+/// The modelDescription.xml inside an `.fmu` (any FMU, ours or not): what the bundler,
+/// the bridge server and `armc describe` read of an archive.
+pub fn read_description(fmu: &std::path::Path) -> Result<String, String> {
+    use std::io::Read as _;
+    let f = std::fs::File::open(fmu).map_err(|e| format!("opening {}: {e}", fmu.display()))?;
+    let mut z =
+        zip::ZipArchive::new(f).map_err(|e| format!("{}: not a zip: {e}", fmu.display()))?;
+    let mut entry = z
+        .by_name("modelDescription.xml")
+        .map_err(|_| format!("{}: no modelDescription.xml", fmu.display()))?;
+    let mut s = String::new();
+    entry
+        .read_to_string(&mut s)
+        .map_err(|e| format!("{}: modelDescription.xml: {e}", fmu.display()))?;
+    Ok(s)
+}
+
 /// The ScalarVariables of a modelDescription.xml, in order: what `armc describe`
 /// shows of any `.fmu`, ours or not.
 pub fn declared_variables(xml: &str) -> Result<Vec<DeclaredVariable>, String> {

@@ -52,6 +52,10 @@ impl Reference {
     }
 }
 
+/// Further channels of a record the controller takes with each sample (the heart
+/// FMU's `aux[1..16]`).
+pub const MAX_AUX_CHANNELS: usize = 16;
+
 /// Everything the controller is configured with.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ControllerSettings {
@@ -237,9 +241,9 @@ impl Controller {
                 settings.memory
             ));
         }
-        if settings.aux_channels > 16 {
+        if settings.aux_channels > MAX_AUX_CHANNELS {
             return Err(format!(
-                "aux_channels = {} must be in [0, 16]",
+                "aux_channels = {} must be in [0, {MAX_AUX_CHANNELS}]",
                 settings.aux_channels
             ));
         }

@@ -60,7 +60,7 @@ pub const PLAN_LEN: usize = 20;
 pub const PLAN_VR: u32 = 300;
 
 /// Further channels the controller takes (`aux[1..16]`, as the heart FMU gives them).
-pub const MAX_AUX: usize = 16;
+pub const MAX_AUX: usize = predictor::controller::MAX_AUX_CHANNELS;
 /// Value reference of `aux[k + 1]`: `AUX_VR + k`.
 pub const AUX_VR: u32 = 400;
 
@@ -527,8 +527,7 @@ impl Model for ControllerFmu {
             ));
         }
         let c = self.ctrl.as_mut().ok_or("not initialized")?;
-        let n = self.s.aux_channels.min(MAX_AUX);
-        c.step_with(t, self.poi, &self.aux[..n], self.q, self.qd)?;
+        c.step_with(t, self.poi, &self.aux, self.q, self.qd)?;
         Ok(StepOutcome::Complete)
     }
 
