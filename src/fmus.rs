@@ -1,7 +1,7 @@
 //! The FMUs of armc and how they are built and bundled (`armc bundle`).
 
 use anyhow::{bail, Context as _, Result};
-use fmi2_export::bundle::FmuArchive;
+use fmi2_export::bundle::{FmuArchive, Platform};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -28,7 +28,7 @@ pub fn targets() -> Vec<FmuTarget> {
     .collect()
 }
 
-/// The built shared library of a model (`target/release/<id>.so`).
+/// The built shared library of a model for the host (`target/release/lib<id>.so`).
 pub fn library_path(model_identifier: &str) -> PathBuf {
     target_dir().join("release").join(format!(
         "{}{}{}",
@@ -36,6 +36,18 @@ pub fn library_path(model_identifier: &str) -> PathBuf {
         model_identifier,
         std::env::consts::DLL_SUFFIX
     ))
+}
+
+/// The built shared library of a model for `platform`: the host's in
+/// `target/release/`, a cross-built one in `target/<triple>/release/`.
+pub fn platform_library_path(model_identifier: &str, platform: Platform) -> PathBuf {
+    if Some(platform) == Platform::host() {
+        return library_path(model_identifier);
+    }
+    target_dir()
+        .join(platform.rust_target())
+        .join("release")
+        .join(platform.cargo_library_name(model_identifier))
 }
 
 /// The files (modelDescription.xml, documentation, resources) a built FMU library makes
@@ -85,44 +97,157 @@ pub fn fmu_path(model_identifier: &str) -> PathBuf {
     default_fmu_dir().join(format!("{model_identifier}.fmu"))
 }
 
-/// `cargo build --release` of the FMU cdylibs.
-pub fn build_libraries(targets: &[FmuTarget]) -> Result<()> {
-    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-    let mut cmd = Command::new(cargo);
-    cmd.current_dir(workspace_root())
-        .args(["build", "--release"]);
-    for t in targets {
-        cmd.args(["-p", t.package]);
+/// Why a cross build for `platform` cannot run here (the linker or the target's
+/// standard library missing), after trying to install the standard library with rustup;
+/// None if it can.
+pub fn cross_toolchain_missing(platform: Platform) -> Option<String> {
+    if Some(platform) == Platform::host() {
+        return None;
     }
-    // The bridge's proxy library, from which `bundle` makes the proxy FMUs.
-    cmd.args(["-p", "armc-proxy"]);
-    let status = cmd
-        .status()
-        .context("running cargo build for the FMU libraries")?;
-    if !status.success() {
-        bail!("cargo build of the FMU libraries failed ({status})");
+    let triple = platform.rust_target();
+    // The linker, as .cargo/config.toml names it (or cargo's environment override).
+    let var = format!(
+        "CARGO_TARGET_{}_LINKER",
+        triple.to_uppercase().replace('-', "_")
+    );
+    let linker = std::env::var(&var).unwrap_or_else(|_| match platform {
+        Platform::Win64 => "x86_64-w64-mingw32-gcc".into(),
+        Platform::Linux64 => "cc".into(),
+    });
+    let runs = |program: &str, args: &[&str]| {
+        Command::new(program)
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !runs(&linker, &["--version"]) {
+        return Some(format!(
+            "no linker {linker} (Debian: apt-get install gcc-mingw-w64-x86-64)"
+        ));
     }
-    Ok(())
+    let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
+    let std_present = || {
+        Command::new(&rustc)
+            .args(["--print", "target-libdir", "--target", triple])
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .and_then(|o| {
+                let dir = PathBuf::from(String::from_utf8_lossy(&o.stdout).trim());
+                std::fs::read_dir(dir).ok()
+            })
+            .is_some_and(|entries| {
+                entries.flatten().any(|e| {
+                    let n = e.file_name();
+                    let n = n.to_string_lossy();
+                    n.starts_with("libstd-") && n.ends_with(".rlib")
+                })
+            })
+    };
+    if std_present() {
+        return None;
+    }
+    eprintln!("{platform}: installing Rust's standard library for {triple} (rustup target add)");
+    if runs("rustup", &["target", "add", triple]) && std_present() {
+        return None;
+    }
+    Some(format!(
+        "Rust's standard library for {triple} is not installed and `rustup target add {triple}` did not install it"
+    ))
 }
 
-/// The generic proxy library (see `proxy_fmu`).
-pub fn proxy_library() -> PathBuf {
-    library_path("armc_proxy")
+/// `cargo build --release` of the FMU cdylibs (and the proxy's) for each platform; a
+/// platform whose cross toolchain is missing is left out with one line on stderr.
+/// Returns the platforms built (the host's always: the bundler reads each FMU's files
+/// from the host's library).
+pub fn build_libraries(targets: &[FmuTarget], platforms: &[Platform]) -> Result<Vec<Platform>> {
+    let host = Platform::host()
+        .ok_or_else(|| anyhow::anyhow!("armc bundles FMUs on x86_64 Linux or Windows only"))?;
+    let mut built = Vec::new();
+    let mut wanted: Vec<Platform> = platforms.to_vec();
+    if !wanted.contains(&host) {
+        wanted.insert(0, host);
+    }
+    for p in wanted {
+        if let Some(why) = cross_toolchain_missing(p) {
+            eprintln!("armc bundle: {p} left out: {why}; the FMUs carry the other platforms");
+            continue;
+        }
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(workspace_root())
+            .args(["build", "--release"]);
+        if p != host {
+            cmd.args(["--target", p.rust_target()]);
+        }
+        for t in targets {
+            cmd.args(["-p", t.package]);
+        }
+        // The bridge's proxy library, from which `bundle` makes the proxy FMUs.
+        cmd.args(["-p", "armc-proxy"]);
+        let status = cmd
+            .status()
+            .with_context(|| format!("running cargo build for the {p} FMU libraries"))?;
+        if !status.success() {
+            bail!("cargo build of the {p} FMU libraries failed ({status})");
+        }
+        built.push(p);
+    }
+    built.sort();
+    Ok(built)
+}
+
+/// The platforms whose libraries of every target (and the proxy) are built, the host's
+/// first: what `--no-build` bundles.
+pub fn built_platforms(targets: &[FmuTarget], platforms: &[Platform]) -> Vec<Platform> {
+    platforms
+        .iter()
+        .copied()
+        .filter(|&p| {
+            targets
+                .iter()
+                .map(|t| t.model_identifier)
+                .chain(["armc_proxy"])
+                .all(|id| platform_library_path(id, p).is_file())
+        })
+        .collect()
+}
+
+/// The libraries of `model_identifier` for `platforms`, read.
+fn read_binaries(
+    model_identifier: &str,
+    platforms: &[Platform],
+) -> Result<Vec<(Platform, Vec<u8>)>> {
+    platforms
+        .iter()
+        .map(|&p| {
+            let lib = platform_library_path(model_identifier, p);
+            let bytes = std::fs::read(&lib).with_context(|| {
+                format!(
+                    "reading {} ({p}; build it with `armc bundle`, not --no-build)",
+                    lib.display()
+                )
+            })?;
+            Ok((p, bytes))
+        })
+        .collect()
 }
 
 /// Targets whose proxy `bundle` also writes (`<id>_proxy.fmu`).
 pub const PROXIED: &[&str] = &["armc_controller"];
 
-/// Write the proxy FMU of `target` (an .fmu) into `out`.
+/// Write the proxy FMU of `target` (an .fmu) into `out`, with the proxy library of
+/// each of `platforms`.
 pub fn bundle_proxy(
     target: &Path,
     out: &Path,
     endpoint: &crate::proxy_fmu::ProxyEndpoint,
+    platforms: &[Platform],
 ) -> Result<(PathBuf, String)> {
-    let lib = proxy_library();
-    let bytes = std::fs::read(&lib)
-        .with_context(|| format!("reading {} (built by `armc bundle`)", lib.display()))?;
-    let a = crate::proxy_fmu::proxy_archive(target, bytes, endpoint)?;
+    let binaries = read_binaries("armc_proxy", platforms)?;
+    let a = crate::proxy_fmu::proxy_archive(target, binaries, endpoint)?;
     let path = out.join(format!("{}.fmu", a.model_identifier));
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::write(&path, a.to_bytes()?).with_context(|| format!("writing {}", path.display()))?;
@@ -135,20 +260,22 @@ pub struct Bundled {
     pub path: PathBuf,
     pub bytes: usize,
     pub guid: String,
+    pub platforms: Vec<Platform>,
 }
 
-/// Zip each FMU from its built library into `out`.
-pub fn bundle(targets: &[FmuTarget], out: &Path) -> Result<Vec<Bundled>> {
+/// Zip each FMU from its built libraries (one per platform; the host's first, whose
+/// files it asks) into `out`.
+pub fn bundle(targets: &[FmuTarget], out: &Path, platforms: &[Platform]) -> Result<Vec<Bundled>> {
+    let host = Platform::host()
+        .ok_or_else(|| anyhow::anyhow!("armc bundles FMUs on x86_64 Linux or Windows only"))?;
+    if !platforms.contains(&host) {
+        bail!("the platforms must include this host's ({host}): the bundler asks its library for the FMU's files");
+    }
     let mut done = Vec::new();
     for t in targets {
         let lib = library_path(t.model_identifier);
-        let bytes = std::fs::read(&lib).with_context(|| {
-            format!(
-                "reading {} (build it with `armc bundle`, not --no-build)",
-                lib.display()
-            )
-        })?;
-        let archive = FmuArchive::from_files(t.model_identifier, model_files(&lib)?, bytes)
+        let binaries = read_binaries(t.model_identifier, platforms)?;
+        let archive = FmuArchive::from_files(t.model_identifier, model_files(&lib)?, binaries)
             .map_err(|e| anyhow::anyhow!("{}: {e}", t.model_identifier))?;
         let guid = archive.guid().to_string();
         let path = out.join(format!("{}.fmu", t.model_identifier));
@@ -160,6 +287,7 @@ pub fn bundle(targets: &[FmuTarget], out: &Path) -> Result<Vec<Bundled>> {
             path,
             bytes: zip.len(),
             guid,
+            platforms: platforms.to_vec(),
         });
     }
     Ok(done)
@@ -181,15 +309,17 @@ pub fn project_fmu(model_identifier: &str) -> Result<PathBuf> {
     }
     let p = fmu_path(model_identifier);
     if !p.exists() {
+        // The host's binaries only: what this run needs (`armc bundle` adds win64).
         let t = targets();
-        build_libraries(&t)?;
+        let host = build_libraries(&t, &[])?;
         let out = default_fmu_dir();
-        bundle(&t, &out)?;
+        bundle(&t, &out, &host)?;
         for id in PROXIED {
             bundle_proxy(
                 &out.join(format!("{id}.fmu")),
                 &out,
                 &crate::proxy_fmu::ProxyEndpoint::default(),
+                &host,
             )?;
         }
     }

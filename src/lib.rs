@@ -12,6 +12,7 @@ pub mod predict;
 pub mod proxy_fmu;
 pub mod remote;
 pub mod report;
+pub mod run_fmu;
 pub mod scratch;
 pub mod simulate;
 pub mod ssp;

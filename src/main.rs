@@ -3,6 +3,7 @@
 use anyhow::{Context as _, Result};
 use armc::{adapt, figures, fmus, generate, plant_sim, predict, remote, simulate};
 use clap::{Parser, Subcommand};
+use fmi2_export::bundle::Platform;
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -26,6 +27,10 @@ enum Cmd {
         /// Use the libraries already built instead of running cargo build
         #[arg(long)]
         no_build: bool,
+        /// Platforms to carry binaries for, comma separated (linux64, win64: cross-built
+        /// with MinGW-w64; a platform whose toolchain is missing is left out with one line)
+        #[arg(long, default_value = "linux64,win64")]
+        platforms: String,
     },
     /// Write a seeded heart-motion record (t,x,y,z CSV, beat marks, settings)
     Generate(generate::GenerateArgs),
@@ -55,6 +60,9 @@ enum Cmd {
         /// Key prefix
         #[arg(long, default_value = "armc")]
         prefix: String,
+        /// Platforms to carry the proxy's binary for, comma separated (linux64, win64)
+        #[arg(long, default_value = "linux64,win64")]
+        platforms: String,
     },
     /// Host an FMU (default: the controller) for remote instances over Eclipse Zenoh (the bridge server)
     Serve(remote::ServeArgs),
@@ -72,6 +80,9 @@ enum Cmd {
         #[arg(long)]
         markdown: bool,
     },
+    /// Step any Co-Simulation FMU at a fixed step with inputs from a CSV; every output
+    /// as CSV (the project's one-FMU master, e.g. for the win64 binaries under wine)
+    RunFmu(armc::run_fmu::RunFmuArgs),
     /// Run the plant FMU for a while at 2 kHz under a joint PD + gravity-compensation
     /// controller (Rust master, fmi crate) beside the library itself; print speed and errors
     PlantSim {
@@ -118,19 +129,33 @@ fn main() {
 
 fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
     match cli.command {
-        Cmd::Bundle { out, no_build } => {
+        Cmd::Bundle {
+            out,
+            no_build,
+            platforms,
+        } => {
             let targets = fmus::targets();
-            if !no_build {
-                fmus::build_libraries(&targets)?;
-            }
+            let wanted = Platform::parse_list(&platforms)
+                .map_err(anyhow::Error::msg)
+                .context("--platforms")?;
+            let platforms = if no_build {
+                fmus::built_platforms(&targets, &wanted)
+            } else {
+                fmus::build_libraries(&targets, &wanted)?
+            };
             let out = out.unwrap_or_else(fmus::default_fmu_dir);
-            println!("{:<16} {:>10}  {:<38}  path", "FMU", "bytes", "GUID");
-            for b in fmus::bundle(&targets, &out)? {
+            let names = |p: &[Platform]| p.iter().map(|p| p.folder()).collect::<Vec<_>>().join(",");
+            println!(
+                "{:<24} {:>10}  {:<38}  {:<13}  path",
+                "FMU", "bytes", "GUID", "platforms"
+            );
+            for b in fmus::bundle(&targets, &out, &platforms)? {
                 println!(
-                    "{:<16} {:>10}  {:<38}  {}",
+                    "{:<24} {:>10}  {:<38}  {:<13}  {}",
                     b.model_identifier,
                     b.bytes,
                     b.guid,
+                    names(&b.platforms),
                     b.path.display()
                 );
             }
@@ -139,22 +164,26 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
                     &out.join(format!("{id}.fmu")),
                     &out,
                     &armc::proxy_fmu::ProxyEndpoint::default(),
+                    &platforms,
                 )?;
+                let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
                 println!(
-                    "{:<16} {:>10}  {:<38}  {}",
+                    "{:<24} {:>10}  {:<38}  {:<13}  {}",
                     pid,
-                    "",
+                    bytes,
                     "(target's GUID)",
+                    names(&platforms),
                     path.display()
                 );
             }
             let ssp = out.join("armc_loop.ssp");
             armc::ssp::write_ssp(&out, &ssp)?;
             println!(
-                "{:<16} {:>10}  {:<38}  {}",
+                "{:<24} {:>10}  {:<38}  {:<13}  {}",
                 "armc_loop (SSP)",
+                std::fs::metadata(&ssp).map(|m| m.len()).unwrap_or(0),
                 "",
-                "",
+                names(&platforms),
                 ssp.display()
             );
         }
@@ -179,17 +208,19 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
             connect,
             server,
             prefix,
+            platforms,
         } => {
-            if !fmus::proxy_library().exists() {
-                fmus::build_libraries(&fmus::targets())?;
-            }
+            let wanted = Platform::parse_list(&platforms)
+                .map_err(anyhow::Error::msg)
+                .context("--platforms")?;
+            let platforms = fmus::build_libraries(&fmus::targets(), &wanted)?;
             let ep = armc::proxy_fmu::ProxyEndpoint {
                 connect,
                 server,
                 prefix,
             };
             let out = out.unwrap_or_else(fmus::default_fmu_dir);
-            let (path, id) = fmus::bundle_proxy(&fmu, &out, &ep)?;
+            let (path, id) = fmus::bundle_proxy(&fmu, &out, &ep, &platforms)?;
             println!("{id}: {}", path.display());
         }
         Cmd::Latency(a) => {
@@ -197,6 +228,12 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
             remote::print(&a, &rows)?;
         }
         Cmd::Describe { model, markdown } => fmus::describe(model.as_deref(), markdown)?,
+        Cmd::RunFmu(a) => {
+            let steps = armc::run_fmu::run(&a)?;
+            if let Some(out) = &a.out {
+                eprintln!("{steps} steps; outputs in {}", out.display());
+            }
+        }
         Cmd::PlantSim {
             fmu,
             duration,

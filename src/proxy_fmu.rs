@@ -137,10 +137,10 @@ pub fn read_description(fmu: &Path) -> Result<String> {
     fmi2_export::docs::read_description(fmu).map_err(anyhow::Error::msg)
 }
 
-/// The proxy archive of `target` (an .fmu), with the proxy library's bytes.
+/// The proxy archive of `target` (an .fmu), with the proxy library's bytes per platform.
 pub fn proxy_archive(
     target: &Path,
-    library: Vec<u8>,
+    binaries: Vec<(fmi2_export::bundle::Platform, Vec<u8>)>,
     endpoint: &ProxyEndpoint,
 ) -> Result<FmuArchive> {
     let (xml, id) = proxy_description(&read_description(target)?, endpoint)
@@ -166,7 +166,7 @@ pub fn proxy_archive(
     Ok(FmuArchive {
         model_identifier: id,
         model_description: xml.clone(),
-        library,
+        binaries,
         // The proxy reads its own description from resources/ only: an importer may
         // unpack nothing else (FMPy unpacks binaries/ and resources/).
         resources: vec![

@@ -131,10 +131,12 @@ fn check_param(
     Ok(())
 }
 
-/// Set a parameter of any base type by name, the value parsed as that type.
-fn set_param(
+/// Set a parameter of any base type by name, the value parsed as that type (`owner`
+/// names the FMU in the messages).
+pub(crate) fn set_param(
     inst: &mut InstanceCS,
     md: &fmi::fmi2::schema::Fmi2ModelDescription,
+    owner: &str,
     name: &str,
     value: &str,
 ) -> Result<()> {
@@ -144,7 +146,7 @@ fn set_param(
         .variables
         .iter()
         .find(|v| v.name == name)
-        .ok_or_else(|| anyhow!("--param {name}: the controller has no such variable"))?;
+        .ok_or_else(|| anyhow!("--param {name}: the {owner} has no such variable"))?;
     let bad = |what: &str| anyhow!("--param {name}={value}: not {what}");
     let vr = [v.value_reference];
     let r = match &v.elem {
@@ -190,12 +192,12 @@ pub struct LoopResult {
     pub reported: Vec<f64>,
 }
 
-struct Loaded {
-    inst: InstanceCS,
-    _import: Box<Fmi2Import>,
+pub(crate) struct Loaded {
+    pub(crate) inst: InstanceCS,
+    pub(crate) _import: Box<Fmi2Import>,
 }
 
-fn load(path: &Path, name: &str) -> Result<Loaded> {
+pub(crate) fn load(path: &Path, name: &str) -> Result<Loaded> {
     let import: Box<Fmi2Import> = Box::new(
         fmi::import::from_path(path).with_context(|| format!("loading {}", path.display()))?,
     );
@@ -328,7 +330,7 @@ pub fn run_loop_with(
                 .map_err(anyhow::Error::msg)?;
         for (name, value) in &opt.params {
             check_param(&declared, name, value)?;
-            set_param(&mut ctrl.inst, cmd, name, value)?;
+            set_param(&mut ctrl.inst, cmd, "controller", name, value)?;
         }
     }
     for (inst, what) in [(&mut plant.inst, "plant"), (&mut ctrl.inst, "controller")] {
@@ -441,7 +443,7 @@ pub fn run_loop_with(
 }
 
 /// Parse `--param NAME=VALUE` items.
-fn parse_params(items: &[String]) -> Result<Vec<(String, String)>> {
+pub(crate) fn parse_params(items: &[String]) -> Result<Vec<(String, String)>> {
     items
         .iter()
         .map(|p| {

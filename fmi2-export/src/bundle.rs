@@ -1,6 +1,7 @@
-//! Writing a `.fmu`: a zip with modelDescription.xml, the shared library under
-//! `binaries/linux64/<modelIdentifier>.so`, `resources/` and `documentation/index.html`.
-//! Entries are sorted and time-stamped 1980-01-01 so the same inputs give the same bytes.
+//! Writing a `.fmu`: a zip with modelDescription.xml, one shared library per platform
+//! (`binaries/linux64/<modelIdentifier>.so`, `binaries/win64/<modelIdentifier>.dll`),
+//! `resources/` and `documentation/index.html`. Entries are sorted and time-stamped
+//! 1980-01-01 so the same inputs give the same bytes.
 
 use crate::model::Model;
 use std::io::{self, Cursor, Write};
@@ -8,13 +9,100 @@ use std::path::Path;
 use zip::write::SimpleFileOptions;
 use zip::{CompressionMethod, DateTime, ZipWriter};
 
+/// A platform an FMU carries a binary for: its FMI 2.0 folder under `binaries/`, the
+/// library's file name there and the Rust target that builds it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Platform {
+    /// x86_64 Linux (`binaries/linux64/<id>.so`).
+    Linux64,
+    /// x86_64 Windows (`binaries/win64/<id>.dll`), built with the GNU toolchain.
+    Win64,
+}
+
+impl Platform {
+    /// Every platform the bundler knows, in the order `binaries/` lists them.
+    pub const ALL: [Platform; 2] = [Platform::Linux64, Platform::Win64];
+
+    /// The FMI 2.0 platform folder name (FMI 2.0.4 section 2.3).
+    pub fn folder(self) -> &'static str {
+        match self {
+            Platform::Linux64 => "linux64",
+            Platform::Win64 => "win64",
+        }
+    }
+
+    /// The Rust target triple that builds this platform's library.
+    pub fn rust_target(self) -> &'static str {
+        match self {
+            Platform::Linux64 => "x86_64-unknown-linux-gnu",
+            Platform::Win64 => "x86_64-pc-windows-gnu",
+        }
+    }
+
+    /// The library's file name in `binaries/<folder>/` (FMI: no `lib` prefix).
+    pub fn library_name(self, model_identifier: &str) -> String {
+        match self {
+            Platform::Linux64 => format!("{model_identifier}.so"),
+            Platform::Win64 => format!("{model_identifier}.dll"),
+        }
+    }
+
+    /// The file name cargo gives a cdylib of crate name `name` for this platform.
+    pub fn cargo_library_name(self, name: &str) -> String {
+        match self {
+            Platform::Linux64 => format!("lib{name}.so"),
+            Platform::Win64 => format!("{name}.dll"),
+        }
+    }
+
+    /// The platform this program runs on, if the bundler knows it.
+    pub fn host() -> Option<Platform> {
+        match (std::env::consts::OS, std::env::consts::ARCH) {
+            ("linux", "x86_64") => Some(Platform::Linux64),
+            ("windows", "x86_64") => Some(Platform::Win64),
+            _ => None,
+        }
+    }
+
+    /// `linux64`, `win64` (the folder names) to platforms, duplicates removed, sorted.
+    pub fn parse_list(list: &str) -> Result<Vec<Platform>, String> {
+        let mut out = Vec::new();
+        for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let p = Platform::ALL
+                .into_iter()
+                .find(|p| p.folder() == name)
+                .ok_or_else(|| {
+                    format!(
+                        "platform {name:?}: not one of {}",
+                        Platform::ALL.map(Platform::folder).join(", ")
+                    )
+                })?;
+            if !out.contains(&p) {
+                out.push(p);
+            }
+        }
+        if out.is_empty() {
+            return Err("no platform given".into());
+        }
+        out.sort();
+        Ok(out)
+    }
+}
+
+impl std::fmt::Display for Platform {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.folder())
+    }
+}
+
 /// The contents of one FMU archive.
 #[derive(Debug, Clone)]
 pub struct FmuArchive {
     pub model_identifier: String,
     pub model_description: String,
-    /// The shared library's bytes (the model's release cdylib).
-    pub library: Vec<u8>,
+    /// The shared library's bytes per platform (the model's release cdylib, built for
+    /// each target), at least one.
+    pub binaries: Vec<(Platform, Vec<u8>)>,
     /// `resources/<name>` files.
     pub resources: Vec<(String, Vec<u8>)>,
     pub documentation: String,
@@ -67,22 +155,22 @@ pub fn decode_model_files(bytes: &[u8]) -> Result<Vec<(String, Vec<u8>)>, String
 }
 
 impl FmuArchive {
-    /// Everything an FMU of model `M` holds, given its compiled library.
-    pub fn of<M: Model>(library: Vec<u8>) -> Self {
+    /// Everything an FMU of model `M` holds, given its compiled libraries.
+    pub fn of<M: Model>(binaries: Vec<(Platform, Vec<u8>)>) -> Self {
         let files = model_files::<M>().unwrap_or_else(|p| panic!("{p:?}"));
-        Self::from_files(M::MODEL_IDENTIFIER, files, library).expect("files of model_files")
+        Self::from_files(M::MODEL_IDENTIFIER, files, binaries).expect("files of model_files")
     }
 
-    /// An archive from the files [`model_files`] lists and the compiled library.
+    /// An archive from the files [`model_files`] lists and the compiled libraries.
     pub fn from_files(
         model_identifier: &str,
         files: Vec<(String, Vec<u8>)>,
-        library: Vec<u8>,
+        binaries: Vec<(Platform, Vec<u8>)>,
     ) -> Result<Self, String> {
         let mut a = FmuArchive {
             model_identifier: model_identifier.to_string(),
             model_description: String::new(),
-            library,
+            binaries,
             resources: Vec::new(),
             documentation: String::new(),
         };
@@ -112,18 +200,20 @@ impl FmuArchive {
             .unwrap_or_default()
     }
 
-    /// The platform folder of the library: this exporter builds for the host.
-    pub fn platform() -> &'static str {
-        match (std::env::consts::OS, std::env::consts::ARCH) {
-            ("linux", "x86") => "linux32",
-            ("windows", "x86_64") => "win64",
-            ("macos", _) => "darwin64",
-            _ => "linux64",
-        }
+    /// The platforms this archive carries a binary for.
+    pub fn platforms(&self) -> Vec<Platform> {
+        self.binaries.iter().map(|(p, _)| *p).collect()
     }
 
     /// The zip bytes, deterministic for the same contents.
     pub fn to_bytes(&self) -> io::Result<Vec<u8>> {
+        let invalid = |m: String| io::Error::new(io::ErrorKind::InvalidInput, m);
+        if self.binaries.is_empty() {
+            return Err(invalid(format!(
+                "{}: an FMU needs a binary for at least one platform",
+                self.model_identifier
+            )));
+        }
         let mut files: Vec<(String, &[u8], u32)> = vec![
             (
                 "modelDescription.xml".into(),
@@ -131,27 +221,27 @@ impl FmuArchive {
                 0o644,
             ),
             (
-                format!(
-                    "binaries/{}/{}{}",
-                    Self::platform(),
-                    self.model_identifier,
-                    std::env::consts::DLL_SUFFIX
-                ),
-                &self.library,
-                0o755,
-            ),
-            (
                 "documentation/index.html".into(),
                 self.documentation.as_bytes(),
                 0o644,
             ),
         ];
+        for (platform, bytes) in &self.binaries {
+            let name = format!(
+                "binaries/{}/{}",
+                platform.folder(),
+                platform.library_name(&self.model_identifier)
+            );
+            if files.iter().any(|f| f.0 == name) {
+                return Err(invalid(format!("two binaries for {platform}")));
+            }
+            files.push((name, bytes, 0o755));
+        }
         for (name, bytes) in &self.resources {
             if name.contains("..") || name.starts_with('/') {
-                return Err(io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    format!("resource name {name:?} must be a relative path inside resources/"),
-                ));
+                return Err(invalid(format!(
+                    "resource name {name:?} must be a relative path inside resources/"
+                )));
             }
             files.push((format!("resources/{name}"), bytes, 0o644));
         }
@@ -185,7 +275,10 @@ mod tests {
         FmuArchive {
             model_identifier: "m".into(),
             model_description: "<fmiModelDescription/>".into(),
-            library: vec![1, 2, 3, 4],
+            binaries: vec![
+                (Platform::Win64, b"MZ".to_vec()),
+                (Platform::Linux64, vec![1, 2, 3, 4]),
+            ],
             resources: vec![
                 ("b.csv".into(), b"t,x\n".to_vec()),
                 ("a.txt".into(), b"a".to_vec()),
@@ -211,9 +304,29 @@ mod tests {
         assert_eq!(names, sorted);
         assert!(names.contains(&"modelDescription.xml".to_string()));
         assert!(names.contains(&"resources/a.txt".to_string()));
-        assert!(names
-            .iter()
-            .any(|n| n.starts_with("binaries/") && n.ends_with("/m.so")));
+        assert!(names.contains(&"binaries/linux64/m.so".to_string()));
+        assert!(names.contains(&"binaries/win64/m.dll".to_string()));
+    }
+
+    #[test]
+    fn needs_one_binary_and_one_per_platform() {
+        let mut a = sample();
+        a.binaries.push((Platform::Win64, vec![]));
+        assert!(a.to_bytes().is_err());
+        a.binaries.clear();
+        assert!(a.to_bytes().is_err());
+    }
+
+    #[test]
+    fn platform_lists() {
+        assert_eq!(
+            Platform::parse_list("win64, linux64,win64").unwrap(),
+            vec![Platform::Linux64, Platform::Win64]
+        );
+        assert!(Platform::parse_list("darwin64").is_err());
+        assert!(Platform::parse_list(" , ").is_err());
+        assert_eq!(Platform::Win64.library_name("m"), "m.dll");
+        assert_eq!(Platform::Linux64.cargo_library_name("m"), "libm.so");
     }
 
     #[test]
