@@ -3,6 +3,7 @@ a logger that records what an FMU says, and a helper to make low-level instances
 
 import os
 import shutil
+import socket
 import time
 import zipfile
 from ctypes import byref
@@ -24,6 +25,13 @@ ROOT = Path(__file__).resolve().parents[1]
 FMU_DIR = Path(os.environ.get("ARMC_FMU_DIR", ROOT / "target" / "fmu"))
 ARMC = Path(os.environ.get("ARMC_BIN", ROOT / "target" / "release" / "armc"))
 ALL_FMUS = ["phantom_plant", "armc_controller", "armc_heart"]
+
+
+def free_port():
+    """A TCP port on 127.0.0.1 that was free a moment ago (for a server to listen on)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def wait_ready(proc, word="hosting", seconds=30):

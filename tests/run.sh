@@ -10,6 +10,21 @@ cd "$(dirname "$0")/.."
 scratch=$(mktemp -d "${TMPDIR:-/tmp}/armc-tests.XXXXXX")
 export TMPDIR="$scratch"
 
+echo "== win64 toolchain"
+# armc bundle cross-builds the win64 FMU binaries with MinGW-w64 (and installs Rust's
+# x86_64-pc-windows-gnu standard library with rustup); tests/test_win64.py runs them
+# under wine.
+if ! command -v x86_64-w64-mingw32-gcc >/dev/null || ! command -v wine >/dev/null; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        echo "installing the Debian packages gcc-mingw-w64-x86-64, wine and wine64: the FMUs' win64 binaries are cross-built with MinGW-w64 and tested under wine"
+        DEBIAN_FRONTEND=noninteractive apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+            gcc-mingw-w64-x86-64 wine wine64 >/dev/null
+    else
+        echo "no MinGW-w64 or wine here (as root: apt-get install gcc-mingw-w64-x86-64 wine wine64): the FMUs carry linux64 only and tests/test_win64.py is skipped"
+    fi
+fi
+
 echo "== build and bundle (release)"
 cargo build --release --locked
 target/release/armc bundle

@@ -4,7 +4,6 @@ format (JSON frames) with the eclipse-zenoh package."""
 
 import json
 import os
-import socket
 import subprocess
 import time
 import zipfile
@@ -16,16 +15,10 @@ from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from conftest import ARMC, ROOT, InstanceLog, fmu_file, wait_ready
+from conftest import ARMC, ROOT, InstanceLog, fmu_file, free_port, wait_ready
 from test_closed_loop import DATA, loop
 
 H = 0.0005
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import pytest
 from conftest import ARMC, FMU_DIR, ROOT
 
 COMMANDS = ["bundle", "generate", "predict", "adapt", "figure", "describe", "simulate",
-            "serve", "router", "proxy", "latency", "plant-sim"]
+            "serve", "router", "proxy", "latency", "run-fmu", "plant-sim"]
 
 
 def armc(*args, check=True, cwd=None):
@@ -100,3 +100,26 @@ def test_plant_sim_json_reports_both_runs_alike():
     out = json.loads(armc("plant-sim", "--duration", 1, "--json").stdout)
     assert set(out["fmu"]) == set(out["library"]) and "max_torque_nm" in out["library"]
     assert out["identical"] is True
+
+
+def test_run_fmu_holds_each_input_for_its_step_and_names_bad_fields(tmp_path):
+    """`armc run-fmu` on the plant: the torque set before step k is the one the motors
+    deliver over it (tau_applied in the row of t_k + h), held between input rows; a
+    bad field is refused with the file, line and field."""
+    inp = tmp_path / "tau.csv"
+    inp.write_text("time,tau[1],tau[2],tau[3]\n0,0.01,0.02,0.03\n0.002,-0.01,0,0.05\n")
+    out = tmp_path / "out.csv"
+    armc("run-fmu", "phantom_plant", "--input", inp, "--stop-time", 0.005, "--out", out)
+    import csv
+    rows = list(csv.DictReader(open(out)))
+    assert len(rows) == 11 and float(rows[-1]["time"]) == pytest.approx(0.005)
+    applied = [tuple(float(r[f"tau_applied[{i}]"]) for i in (1, 2, 3)) for r in rows[1:]]
+    assert applied[:4] == [(0.01, 0.02, 0.03)] * 4 and applied[4:] == [(-0.01, 0.0, 0.05)] * 6
+    inp.write_text("time,tau[1],tau[2],tau[3]\n0,0,0,0\n0.001,0,x,0\n")
+    r = armc("run-fmu", "phantom_plant", "--input", inp, "--stop-time", 0.01, check=False)
+    assert r.returncode != 0 and f"{inp}:3: field 3 (tau[2])" in r.stderr, r.stderr
+    inp.write_text("time,q[1]\n0,0\n")
+    r = armc("run-fmu", "phantom_plant", "--input", inp, "--stop-time", 0.01, check=False)
+    assert r.returncode != 0 and "field 2 (q[1]): not an input" in r.stderr, r.stderr
+    r = armc("run-fmu", "phantom_plant", "--step", 0, check=False)
+    assert r.returncode != 0 and "--step 0: must be in (0, 1] s" in r.stderr, r.stderr

@@ -5,18 +5,11 @@ empty afterwards."""
 
 import os
 import signal
-import socket
 import subprocess
 
 import pytest
 
-from conftest import ARMC, ROOT, wait_ready
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from conftest import ARMC, ROOT, free_port, wait_ready
 
 
 def run(tmp, *args, check=True):
