@@ -5,6 +5,7 @@
 
 pub mod adapt;
 pub mod figures;
+pub mod fmu_log;
 pub mod fmus;
 pub mod generate;
 pub mod plant_sim;

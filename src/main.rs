@@ -114,6 +114,7 @@ fn main() {
             None
         }
     };
+    armc::fmu_log::install();
     let sub = matches
         .subcommand()
         .map(|(_, m)| m.clone())

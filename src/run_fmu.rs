@@ -9,7 +9,7 @@
 //! t_k + h. An input's value at t is the CSV row with the largest time <= t (sample and
 //! hold; before the first row, the variable keeps its start value).
 
-use crate::simulate::{load, parse_params, set_param};
+use crate::simulate::{load_with, parse_params, set_param};
 use anyhow::{anyhow, bail, Context as _, Result};
 use fmi::fmi2::instance::{CoSimulation, Common};
 use fmi::fmi2::schema::{Causality, ScalarVariableElement as E};
@@ -44,6 +44,48 @@ pub struct RunFmuArgs {
 /// At most this many communication steps in one run (a bound on the loop).
 pub const MAX_STEPS: usize = 10_000_000;
 
+/// The largest input CSV read (a bound on memory; a record of 2 kHz for an hour with
+/// 16 columns is about 1.5 GB, so this is generous for any run of <= 3600 s).
+pub const MAX_INPUT_BYTES: u64 = 512 << 20;
+
+/// A field as an error message shows it: at most 40 characters.
+fn shown(text: &str) -> String {
+    let mut t: String = text.chars().take(40).collect();
+    if t.len() < text.len() {
+        t.push_str("...");
+    }
+    format!("{t:?}")
+}
+
+/// Line numbers of a file's byte offsets: every \n, \r\n or lone \r ends a line.
+struct LineIndex(Vec<u64>);
+
+impl LineIndex {
+    fn of(bytes: &[u8]) -> Self {
+        let mut starts = vec![0u64];
+        let mut i = 0;
+        while i < bytes.len() {
+            match bytes[i] {
+                b'\n' => starts.push(i as u64 + 1),
+                b'\r' if bytes.get(i + 1) != Some(&b'\n') => starts.push(i as u64 + 1),
+                _ => {}
+            }
+            i += 1;
+        }
+        LineIndex(starts)
+    }
+
+    /// The 1-based line of the record the csv reader says starts at `byte` (it may
+    /// point at the line ends and blank lines before the record's first field).
+    fn line(&self, bytes: &[u8], byte: u64) -> usize {
+        let mut b = byte as usize;
+        while matches!(bytes.get(b), Some(b'\r' | b'\n')) {
+            b += 1;
+        }
+        self.0.partition_point(|&s| s <= b as u64)
+    }
+}
+
 /// One input variable's column.
 struct Column {
     name: String,
@@ -76,21 +118,36 @@ fn kind_of(elem: &E) -> Option<Kind> {
 }
 
 fn read_inputs(path: &Path, md: &fmi::fmi2::schema::Fmi2ModelDescription) -> Result<Inputs> {
-    let shown = path.display();
+    let shown_path = path.display();
+    // A regular file of bounded size, checked before reading (/dev/zero, a FIFO or a
+    // huge sparse file would read without end).
+    let meta = std::fs::metadata(path).with_context(|| format!("reading {shown_path}"))?;
+    if !meta.is_file() {
+        bail!("{shown_path}: not a regular file");
+    }
+    if meta.len() > MAX_INPUT_BYTES {
+        bail!(
+            "{shown_path}: {} bytes, more than the {MAX_INPUT_BYTES} an input file may have",
+            meta.len()
+        );
+    }
+    let bytes = std::fs::read(path).with_context(|| format!("reading {shown_path}"))?;
+    let lines = LineIndex::of(&bytes);
+    let shown_path = shown_path.to_string();
+    let shown = &shown_path;
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
-        .from_path(path)
-        .with_context(|| format!("reading {shown}"))?;
+        .from_reader(bytes.as_slice());
     let names: Vec<String> = reader
         .headers()
-        .with_context(|| format!("{shown}:1: the header"))?
+        .map_err(|e| anyhow!("{shown}:1: the header: {e}"))?
         .iter()
         .map(str::to_string)
         .collect();
     if names.first().map(String::as_str) != Some("time") {
         bail!(
-            "{shown}:1: the first column must be `time`, found {:?}",
-            names.first().map(String::as_str).unwrap_or("")
+            "{shown}:1: the first column must be `time`, found {}",
+            self::shown(names.first().map(String::as_str).unwrap_or(""))
         );
     }
     let mut columns: Vec<Column> = Vec::new();
@@ -101,7 +158,12 @@ fn read_inputs(path: &Path, md: &fmi::fmi2::schema::Fmi2ModelDescription) -> Res
             .variables
             .iter()
             .find(|v| v.name == *name)
-            .ok_or_else(|| anyhow!("{shown}:1: field {field}: the FMU has no variable {name:?}"))?;
+            .ok_or_else(|| {
+                anyhow!(
+                    "{shown}:1: field {field}: the FMU has no variable {}",
+                    self::shown(name)
+                )
+            })?;
         if v.causality != Causality::Input {
             bail!(
                 "{shown}:1: field {field} ({name}): not an input of the FMU but {:?}",
@@ -122,41 +184,61 @@ fn read_inputs(path: &Path, md: &fmi::fmi2::schema::Fmi2ModelDescription) -> Res
     }
     let (mut times, mut rows) = (Vec::new(), Vec::new());
     for record in reader.records() {
-        let record = record.with_context(|| format!("reading {shown}"))?;
-        let line = record.position().map_or(0, |p| p.line());
+        let record = record.map_err(|e| {
+            let line = e.position().map_or(0, |p| lines.line(&bytes, p.byte()));
+            match e.kind() {
+                csv::ErrorKind::UnequalLengths {
+                    len, expected_len, ..
+                } => anyhow!("{shown}:{line}: {len} fields, the header has {expected_len}"),
+                _ => anyhow!("{shown}:{line}: {e}"),
+            }
+        })?;
+        let line = record
+            .position()
+            .map_or(0, |p| lines.line(&bytes, p.byte()));
         let num = |j: usize| -> Result<f64> {
             let text = record.get(j).unwrap_or("");
-            text.parse::<f64>().map_err(|_| {
-                anyhow!(
-                    "{shown}:{line}: field {} ({}): {text:?} is not a number",
+            match text.parse::<f64>() {
+                Ok(x) if x.is_finite() || text.eq_ignore_ascii_case("nan") => Ok(x),
+                Ok(_) => bail!(
+                    "{shown}:{line}: field {} ({}): {} is not a finite number",
                     j + 1,
-                    names[j]
-                )
-            })
+                    names[j],
+                    self::shown(text)
+                ),
+                Err(_) if j > 0 && matches!(text, "true" | "false") => {
+                    Ok(if text == "true" { 1.0 } else { 0.0 })
+                }
+                Err(_) => bail!(
+                    "{shown}:{line}: field {} ({}): {} is not a number",
+                    j + 1,
+                    names[j],
+                    self::shown(text)
+                ),
+            }
         };
         let t = num(0)?;
-        if !t.is_finite() || times.last().is_some_and(|&last| t <= last) {
+        if t.is_nan() {
+            bail!("{shown}:{line}: field 1 (time): NaN is not a time");
+        }
+        if times.last().is_some_and(|&last| t <= last) {
             bail!("{shown}:{line}: field 1 (time): {t} does not increase");
         }
         let mut row = Vec::with_capacity(columns.len());
         for (j, c) in columns.iter().enumerate() {
             let x = num(j + 1)?;
-            let ok = match c.kind {
-                Kind::Real => true,
-                Kind::Integer => x.fract() == 0.0 && x.abs() <= i32::MAX as f64,
-                Kind::Boolean => x == 0.0 || x == 1.0,
+            let bad = match c.kind {
+                Kind::Real => None,
+                Kind::Integer if x.fract() != 0.0 || x.is_nan() => Some("not an integer"),
+                Kind::Integer if x < i32::MIN as f64 || x > i32::MAX as f64 => {
+                    Some("outside the 32-bit Integer range")
+                }
+                Kind::Integer => None,
+                Kind::Boolean if x == 0.0 || x == 1.0 => None,
+                Kind::Boolean => Some("not 0, 1, true or false"),
             };
-            if !ok {
-                bail!(
-                    "{shown}:{line}: field {} ({}): {x} is not {}",
-                    j + 2,
-                    c.name,
-                    if c.kind == Kind::Boolean {
-                        "0 or 1"
-                    } else {
-                        "an integer"
-                    }
-                );
+            if let Some(why) = bad {
+                bail!("{shown}:{line}: field {} ({}): {x} is {why}", j + 2, c.name);
             }
             row.push(x);
         }
@@ -171,27 +253,103 @@ fn read_inputs(path: &Path, md: &fmi::fmi2::schema::Fmi2ModelDescription) -> Res
 }
 
 impl Inputs {
-    /// The row in force at time t (None before the first).
-    fn at(&self, t: f64) -> Option<&[f64]> {
-        let n = self.times.partition_point(|&ti| ti <= t + 1e-12);
+    /// The row in force at a step starting at t (None before the first); a row within
+    /// `slack` after t counts as at t (t = k h is rounded: 5 x 0.0003 < 0.0015).
+    fn at(&self, t: f64, slack: f64) -> Option<&[f64]> {
+        let n = self.times.partition_point(|&ti| ti <= t + slack);
         n.checked_sub(1).map(|i| self.rows[i].as_slice())
     }
 }
 
-/// Resolve `fmu` to a path: an existing file, else a project FMU.
+/// Resolve `fmu` to a path: a project FMU's identifier, else a path, which must be a
+/// regular file with a modelDescription.xml (said before the importer unpacks it).
 fn fmu_path(fmu: &str) -> Result<PathBuf> {
     let p = Path::new(fmu);
-    if p.is_file() || fmu.ends_with(".fmu") {
-        return Ok(p.to_path_buf());
+    let is_id = !fmu.is_empty() && fmu.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+    if is_id && !p.exists() {
+        return crate::fmus::project_fmu(fmu);
     }
-    crate::fmus::project_fmu(fmu)
+    let meta = std::fs::metadata(p).with_context(|| format!("{}", p.display()))?;
+    if !meta.is_file() {
+        bail!("{}: not a regular file (an .fmu)", p.display());
+    }
+    let xml = fmi2_export::docs::read_description(p).map_err(anyhow::Error::msg)?;
+    if xml.contains("fmiVersion=\"3.") {
+        bail!(
+            "{}: an FMI 3.0 FMU; run-fmu runs FMI 2.0 Co-Simulation FMUs",
+            p.display()
+        );
+    }
+    Ok(p.to_path_buf())
+}
+
+/// Where the outputs go: a file written beside nothing until the run ends (a scratch
+/// file moved into place, so an interrupted or failed run leaves an existing file as it
+/// was), or standard output.
+enum Sink {
+    File {
+        tmp: tempfile::NamedTempFile,
+        dest: PathBuf,
+    },
+    Stdout,
+}
+
+impl Sink {
+    fn open(out: Option<&Path>, input: Option<&Path>) -> Result<Sink> {
+        let Some(dest) = out else {
+            return Ok(Sink::Stdout);
+        };
+        if let (Some(i), Ok(o)) = (input, std::fs::canonicalize(dest)) {
+            if std::fs::canonicalize(i).is_ok_and(|i| i == o) {
+                bail!("--out {}: the --input file; give another", dest.display());
+            }
+        }
+        if dest.is_dir() {
+            bail!("--out {}: a directory", dest.display());
+        }
+        if let Some(dir) = dest.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        // In the command's scratch directory (removed on Ctrl-C), moved at the end.
+        let tmp = tempfile::NamedTempFile::new().context("a scratch file for --out")?;
+        Ok(Sink::File {
+            tmp,
+            dest: dest.to_path_buf(),
+        })
+    }
+
+    fn writer(&self) -> Result<Box<dyn std::io::Write>> {
+        Ok(match self {
+            Sink::File { tmp, .. } => Box::new(tmp.reopen().context("the scratch file")?),
+            Sink::Stdout => Box::new(std::io::stdout().lock()),
+        })
+    }
+
+    /// Put the finished file in place (a rename, or a copy across file systems).
+    fn finish(self) -> Result<()> {
+        let Sink::File { tmp, dest } = self else {
+            return Ok(());
+        };
+        let w = |e: std::io::Error| anyhow!("writing {}: {e}", dest.display());
+        match tmp.persist(&dest) {
+            Ok(_) => Ok(()),
+            Err(e) => {
+                std::fs::copy(e.file.path(), &dest).map_err(w)?;
+                Ok(())
+            }
+        }
+    }
 }
 
 /// Run the FMU as the arguments say; the number of steps taken.
 pub fn run(a: &RunFmuArgs) -> Result<usize> {
     let path = fmu_path(&a.fmu)?;
     let params = parse_params(&a.params)?;
-    let mut fmu = load(&path, "run-fmu")?;
+    let id = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let mut fmu = load_with(&path, &id, true)?;
     let md = fmu._import.model_description();
     let de = md.default_experiment.as_ref();
     let h = a.step.or(de.and_then(|d| d.step_size)).ok_or_else(|| {
@@ -209,16 +367,31 @@ pub fn run(a: &RunFmuArgs) -> Result<usize> {
                 path.display()
             )
         })?;
+    let num = |x: f64| {
+        if x != 0.0 && (x.abs() < 1e-4 || x.abs() >= 1e7) {
+            format!("{x:e}")
+        } else {
+            format!("{x}")
+        }
+    };
     if !(h > 0.0 && h <= 1.0) {
-        bail!("--step {h}: must be in (0, 1] s");
+        bail!("--step {}: must be in (0, 1] s", num(h));
     }
     if !(stop > 0.0 && stop <= 3600.0) {
-        bail!("--stop-time {stop}: must be in (0, 3600] s");
+        bail!("--stop-time {}: must be in (0, 3600] s", num(stop));
     }
-    let steps = (stop / h - 1e-9).ceil() as usize;
-    if steps > MAX_STEPS {
-        bail!("--stop-time {stop} / --step {h}: {steps} steps, at most {MAX_STEPS}");
+    let ratio = stop / h;
+    if ratio > MAX_STEPS as f64 {
+        bail!(
+            "--stop-time {} / --step {}: {} steps, at most {MAX_STEPS}",
+            num(stop),
+            num(h),
+            num(ratio.ceil())
+        );
     }
+    // The last step is short if h does not divide the stop time (and one step always).
+    let steps = ((ratio * (1.0 - 1e-12)).ceil() as usize).max(1);
+    let out = Sink::open(a.out.as_deref(), a.input.as_deref())?;
     let inputs = match &a.input {
         Some(p) => Some(read_inputs(p, md)?),
         None => None,
@@ -239,7 +412,9 @@ pub fn run(a: &RunFmuArgs) -> Result<usize> {
     }
     let set_inputs = |inst: &mut fmi::fmi2::instance::InstanceCS, t: f64| -> Result<()> {
         let Some(inp) = &inputs else { return Ok(()) };
-        let Some(row) = inp.at(t) else { return Ok(()) };
+        let Some(row) = inp.at(t, 1e-9 * h) else {
+            return Ok(());
+        };
         for (c, &x) in inp.columns.iter().zip(row) {
             let r = match c.kind {
                 Kind::Real => inst.set_real(&[c.vr], &[x]).map(|_| ()),
@@ -258,19 +433,10 @@ pub fn run(a: &RunFmuArgs) -> Result<usize> {
     set_inputs(inst, 0.0)?;
     Common::exit_initialization_mode(inst).map_err(e("fmi2ExitInitializationMode"))?;
 
-    let sink: Box<dyn std::io::Write> = match &a.out {
-        Some(p) => {
-            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
-            }
-            Box::new(std::fs::File::create(p).with_context(|| format!("writing {}", p.display()))?)
-        }
-        None => Box::new(std::io::stdout().lock()),
-    };
+    let writer = out.writer()?;
     // Quoted where a name needs it (`tau_plan[1,1]`); reals in Rust's shortest form
     // that reads back to the same bits.
-    let mut sink = csv::Writer::from_writer(std::io::BufWriter::new(sink));
+    let mut sink = csv::Writer::from_writer(std::io::BufWriter::new(writer));
     sink.write_record(std::iter::once("time").chain(outputs.iter().map(|o| o.0.as_str())))?;
     let mut row: Vec<String> = Vec::with_capacity(outputs.len() + 1);
     let mut write_row = |inst: &mut fmi::fmi2::instance::InstanceCS,
@@ -304,15 +470,31 @@ pub fn run(a: &RunFmuArgs) -> Result<usize> {
         Ok(())
     };
     write_row(inst, 0.0, &mut sink)?;
+    let mut taken = 0;
     for k in 0..steps {
         let t = k as f64 * h;
         let step = h.min(stop - t);
         set_inputs(inst, t)?;
-        inst.do_step(t, step, true)
-            .map_err(|err| anyhow!("fmi2DoStep at t = {t} s: {err}"))?;
+        match inst.do_step(t, step, true) {
+            Ok(_) => {}
+            // The FMU ends the run (fmi2Discard with fmi2Terminated): the rows so far
+            // are the result, the run ends cleanly at the last successful time.
+            Err(fmi::fmi2::Fmi2Error::Discard) if inst.terminated().unwrap_or(false) => {
+                let end = inst.last_successful_time().unwrap_or(t);
+                eprintln!(
+                    "{}: the FMU ended the run at t = {end} s (fmi2Terminated)",
+                    path.display()
+                );
+                break;
+            }
+            Err(err) => bail!("fmi2DoStep at t = {t} s: {err} (the FMU's messages above say why)"),
+        }
         write_row(inst, t + step, &mut sink)?;
+        taken += 1;
     }
     sink.flush()?;
+    drop(sink);
     Common::terminate(inst).map_err(e("fmi2Terminate"))?;
-    Ok(steps)
+    out.finish()?;
+    Ok(taken)
 }

@@ -198,11 +198,16 @@ pub(crate) struct Loaded {
 }
 
 pub(crate) fn load(path: &Path, name: &str) -> Result<Loaded> {
+    load_with(path, name, false)
+}
+
+/// As [`load`], with the FMU's logging on (its warnings reach [`crate::fmu_log`]).
+pub(crate) fn load_with(path: &Path, name: &str, logging_on: bool) -> Result<Loaded> {
     let import: Box<Fmi2Import> = Box::new(
         fmi::import::from_path(path).with_context(|| format!("loading {}", path.display()))?,
     );
     let inst = import
-        .instantiate_cs(name, false, false)
+        .instantiate_cs(name, false, logging_on)
         .map_err(|e| anyhow!("fmi2Instantiate of {}: {e}", path.display()))?;
     Ok(Loaded {
         inst,

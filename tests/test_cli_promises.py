@@ -123,3 +123,31 @@ def test_run_fmu_holds_each_input_for_its_step_and_names_bad_fields(tmp_path):
     assert r.returncode != 0 and "field 2 (q[1]): not an input" in r.stderr, r.stderr
     r = armc("run-fmu", "phantom_plant", "--step", 0, check=False)
     assert r.returncode != 0 and "--step 0: must be in (0, 1] s" in r.stderr, r.stderr
+
+
+def test_run_fmu_refuses_hostile_input_and_keeps_what_was_there(tmp_path):
+    """Found by a black-box tester: /dev/zero as --input read without end, CRLF and
+    blank lines shifted the line numbers, a failed run destroyed --out, an FMU's reason
+    was lost, and a row on the step grid (5 x 0.0003 < 0.0015) was taken a step late."""
+    r = armc("run-fmu", "phantom_plant", "--input", "/dev/zero", check=False)
+    assert r.returncode != 0 and "/dev/zero: not a regular file" in r.stderr, r.stderr
+    crlf = tmp_path / "crlf.csv"
+    crlf.write_bytes(b"time,tau[1]\r\n\r\n0,0.1\r\n0.0005,xyz\r\n")
+    r = armc("run-fmu", "phantom_plant", "--input", crlf, check=False)
+    assert f"{crlf}:4: field 2 (tau[1])" in r.stderr, r.stderr
+    out = tmp_path / "keep.csv"
+    out.write_text("keep\n")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,tau[1]\n0,0\n0.001,nan\n")
+    r = armc("run-fmu", "phantom_plant", "--input", bad, "--out", out, check=False)
+    assert r.returncode != 0 and out.read_text() == "keep\n"
+    assert "input tau[1] = NaN at t = 0.001 s: refused" in r.stderr, r.stderr
+    r = armc("run-fmu", "phantom_plant", "--param", "q_start[1]=3", "--stop-time", 0.01,
+             check=False)
+    assert "FMU instance phantom_plant: error:" in r.stderr and "joint limits" in r.stderr, r.stderr
+    grid = tmp_path / "grid.csv"
+    grid.write_text("time,tau[1]\n0,0\n0.0015,0.2\n")
+    import csv
+    r = armc("run-fmu", "phantom_plant", "--input", grid, "--step", 0.0003, "--stop-time", 0.0021)
+    rows = list(csv.DictReader(r.stdout.splitlines()))
+    assert [float(x["tau_applied[1]"]) for x in rows[1:]] == [0, 0, 0, 0, 0, 0.2, 0.2]
