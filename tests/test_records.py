@@ -145,7 +145,7 @@ def test_every_predictor_beats_holding_on_the_phantom_and_the_further_points_hel
     the three auxiliary points beats the POI alone."""
     _, by = predict_phantom()
     hold = by.pop("last-value")["rms_mm"]
-    assert len(by) == 8
+    assert len(by) == 9
     for name, p in by.items():
         assert all(a < b for a, b in zip(p["rms_mm"], hold)), (name, p["rms_mm"], hold)
     assert by["rls-varx"]["rms_mm"][0] < 0.9 * by["rls-correlated"]["rms_mm"][0]

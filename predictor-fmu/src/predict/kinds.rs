@@ -3,6 +3,7 @@
 use super::auto::AutoPredictor;
 use super::baselines::{LastValue, Nlms, PreviousCycle};
 use super::fourier::{FourierEkf, FourierSettings};
+use super::krls::{KrlsPredictor, KrlsSettings};
 use super::shape::Shape;
 use super::var::{Adaptation, RlsPredictor, Structure};
 use super::varx::VarxPredictor;
@@ -43,6 +44,7 @@ pub enum AnyPredictor {
     Fourier(FourierEkf),
     Varx(VarxPredictor),
     Auto(AutoPredictor),
+    Krls(KrlsPredictor),
 }
 
 impl AnyPredictor {
@@ -55,6 +57,7 @@ impl AnyPredictor {
             AnyPredictor::Fourier(p) => p,
             AnyPredictor::Varx(p) => p,
             AnyPredictor::Auto(p) => p,
+            AnyPredictor::Krls(p) => p,
         }
     }
 }
@@ -69,6 +72,7 @@ impl Predictor for AnyPredictor {
             AnyPredictor::Fourier(p) => p.name(),
             AnyPredictor::Varx(p) => p.name(),
             AnyPredictor::Auto(p) => p.name(),
+            AnyPredictor::Krls(p) => p.name(),
         }
     }
     fn observe(&mut self, y: Option<[f64; 3]>) {
@@ -81,6 +85,7 @@ impl Predictor for AnyPredictor {
         match self {
             AnyPredictor::Varx(p) => p.aux_channels(),
             AnyPredictor::Auto(p) => p.aux_channels(),
+            AnyPredictor::Krls(p) => p.aux_channels(),
             _ => 0,
         }
     }
@@ -129,13 +134,16 @@ pub enum Kind {
     RlsVarx,
     /// A bank of RLS predictors blended by their recent error.
     RlsAuto,
+    /// Kernel RLS (nonlinear) over the POI and the record's further channels.
+    Krls,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 9] = [
+    pub const ALL: [Kind; 10] = [
         Kind::RlsAuto,
         Kind::RlsCorrelated,
         Kind::RlsVarx,
+        Kind::Krls,
         Kind::RlsAdaptive,
         Kind::RlsIndependent,
         Kind::FourierEkf,
@@ -155,6 +163,7 @@ impl Kind {
             Kind::FourierEkf => "fourier-ekf",
             Kind::RlsVarx => "rls-varx",
             Kind::RlsAuto => "rls-auto",
+            Kind::Krls => "krls",
         }
     }
 
@@ -251,6 +260,9 @@ impl Kind {
             }
             Kind::RlsAuto => {
                 AnyPredictor::Auto(AutoPredictor::new(shape, settings, form, rate, channels))
+            }
+            Kind::Krls => {
+                AnyPredictor::Krls(KrlsPredictor::new(channels, rate, KrlsSettings::default()))
             }
         }
     }

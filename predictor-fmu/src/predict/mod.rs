@@ -9,6 +9,7 @@
 //! - [`auto`]: `rls-auto`, a bank of RLS predictors blended by their recent error;
 //! - [`baselines`]: last value, NLMS, previous cycle;
 //! - [`fourier`]: the adaptive Fourier series tracked by an EKF;
+//! - [`krls`]: kernel RLS with a bounded dictionary (nonlinear);
 //! - [`concurrent`]: the published protocol's estimate from neighbours measured at
 //!   the same instant (an evaluation, not a predictor);
 //! - [`period`]: the sliding autocorrelation that finds a beat's period;
@@ -21,6 +22,7 @@ pub mod baselines;
 pub mod concurrent;
 pub mod fourier;
 pub mod kinds;
+pub mod krls;
 pub mod period;
 pub mod shape;
 pub mod var;
