@@ -6,21 +6,27 @@
 //! channels) on a Gaussian kernel of the recent window: the newest sample's level and
 //! the other lags' differences from it, each channel scaled by its spread over the
 //! first [`KrlsSettings::scale_s`] seconds (then fixed, so the kernel does not drift).
-//! A window joins the dictionary when the dictionary cannot represent it (ALD test
-//! above `nu`), until `max_dictionary`; after that the weights keep adapting by the
-//! reduced RLS step. Every buffer is allocated at construction: an update costs
-//! O(D^2) for a dictionary of D, bounded by `max_dictionary`. The horizon is iterated,
-//! each predicted sample of every channel fed back.
+//! A window joins the dictionary when the dictionary cannot represent it (ALD test:
+//! the kernel residual without the ridge above `nu`), until `max_dictionary`; after
+//! that the weights keep adapting by the reduced RLS step. Every buffer of the update
+//! is allocated at construction (the horizon's work space at its first use and when a
+//! longer horizon is asked): an update costs O(D^2) for a dictionary of D, bounded by
+//! `max_dictionary`. The horizon is iterated, each predicted sample of every channel
+//! fed back.
 
 use super::Predictor;
 use crate::horizon::Lags;
 
+/// Weight of the newest sample's level in the feature beside the lags' differences
+/// (which carry the shape of the motion): 0.3, from the numpy prototype on the phantom.
+pub const LEVEL_WEIGHT: f64 = 0.3;
+
 /// The settings of [`KrlsPredictor`], in physical units where they have one.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct KrlsSettings {
-    /// The window's span, s (default 0.4, about one systole; range (0, 2]).
+    /// The window's span, s (default 0.8; range (0, 2]).
     pub history_s: f64,
-    /// Lags in the window (spread over the span as the RLS kinds do; default 10,
+    /// Lags in the window (spread over the span as the RLS kinds do; default 12,
     /// range 2..=32).
     pub taps: usize,
     /// Kernel width per square root of the feature dimension, in units of each
@@ -31,7 +37,7 @@ pub struct KrlsSettings {
     pub nu: f64,
     /// Largest dictionary (default 300; range 1..=2000): the cost bound.
     pub max_dictionary: usize,
-    /// Ridge added to the kernel's diagonal (default 1e-3; range [0, 1]).
+    /// Ridge added to the kernel's diagonal (default 1e-2; range [0, 1]).
     pub regularization: f64,
     /// Seconds of samples that fix each channel's scale before learning starts
     /// (default 2; range (0, 60]).
@@ -181,7 +187,7 @@ impl KrlsPredictor {
         let lags = self.lags.as_slice();
         let l0 = lags[0] - 1;
         for ch in 0..c {
-            f[ch] = 0.3 * (w[l0 * c + ch] - self.mean[ch]) * self.inv_scale[ch];
+            f[ch] = LEVEL_WEIGHT * (w[l0 * c + ch] - self.mean[ch]) * self.inv_scale[ch];
         }
         for (i, &l) in lags.iter().enumerate().skip(1) {
             for ch in 0..c {
@@ -241,7 +247,9 @@ impl KrlsPredictor {
             .map(|(x, y)| x * y)
             .sum();
         let delta = 1.0 + reg - ka;
-        if delta > self.settings.nu && n < d {
+        // The ALD test on the residual without the ridge: with it, delta >= reg always,
+        // and a ridge >= nu would admit every window.
+        if delta - reg > self.settings.nu && n < d {
             // Grow: K^-1 <- [[delta K^-1 + a a^T, -a], [-a^T, 1]] / delta.
             for i in 0..n {
                 for j in 0..n {
@@ -277,9 +285,13 @@ impl KrlsPredictor {
                 .map(|(x, y)| x * y)
                 .sum();
             let s = 1.0 / (1.0 + apa);
+            // P stays exactly symmetric: the upper triangle updated, then mirrored.
             for i in 0..n {
-                for j in 0..n {
-                    self.p[i * d + j] -= s * self.pa[i] * self.pa[j];
+                let t = s * self.pa[i];
+                for j in i..n {
+                    let v = self.p[i * d + j] - t * self.pa[j];
+                    self.p[i * d + j] = v;
+                    self.p[j * d + i] = v;
                 }
             }
             // q = s P_old a = s pa; K^-1 q into `a` (a is no longer needed).
@@ -332,7 +344,7 @@ impl Predictor for KrlsPredictor {
         }
         let mut guessed = false;
         let fallback = |s: &Self, ch: usize| {
-            if ready {
+            if ready && s.pred[ch].is_finite() {
                 s.pred[ch]
             } else if s.filled > 0 {
                 newest(s, ch)
@@ -464,9 +476,13 @@ mod tests {
     #[test]
     fn it_learns_a_nonlinear_map_a_linear_predictor_cannot() {
         let s = logistic(3000);
+        // A smooth map of one variable: a finer dictionary than the default's (the
+        // phantom's windows span many more dimensions).
         let settings = KrlsSettings {
             history_s: 0.02,
             taps: 2,
+            nu: 1e-4,
+            regularization: 1e-5,
             ..KrlsSettings::default()
         };
         let mut k = KrlsPredictor::new(0, 100.0, settings);
