@@ -60,7 +60,9 @@ def wine(tmp_path_factory):
          str(ROOT / "tests" / "win64" / "bcryptprimitives.c"), "-ladvapi32"],
         check=True,
     )
-    env = dict(os.environ, WINEPREFIX=str(base / "prefix"), WINEDEBUG="-all", WINEDLLOVERRIDES="mscoree,mshtml=")
+    # winedbg disabled: a crash fails the run at once instead of waiting in a debugger.
+    env = dict(os.environ, WINEPREFIX=str(base / "prefix"), WINEDEBUG="-all",
+               WINEDLLOVERRIDES="mscoree,mshtml=;winedbg.exe=d")
 
     def run(*args, extra_env=None, timeout=300):
         return subprocess.run(
@@ -120,6 +122,9 @@ def linux_run(fmu, out, *args, env=None):
 def wine_run(wine, fmu, out, *args, extra_env=None):
     r = wine("run-fmu", winpath(fmu), "--out", winpath(out), *map(str, args), extra_env=extra_env)
     assert r.returncode == 0, r.stderr
+    # A crash after the last row (a library unloaded under its own threads) is a
+    # failure too, though the outputs were written.
+    assert "Unhandled" not in r.stderr, r.stderr
     return out
 
 
@@ -217,9 +222,12 @@ def test_the_win64_proxy_under_wine_gives_the_linux_controllers_outputs(wine, in
     try:
         wait_ready(proc)
         env = {"ARMC_BRIDGE_CONNECT": endpoint, "ARMC_BRIDGE_SERVER": "win64"}
-        win = wine_run(wine, fmu_file("armc_controller_proxy"), tmp_path / "proxy.csv",
-                       "--input", winpath(inputs["controller"]), "--stop-time", "2",
-                       extra_env=env)
+        # Three runs: before the proxy pinned its DLL, unloading it under zenoh's
+        # threads crashed wine's armc.exe at exit now and then (1 run in 3 by hand).
+        for run in range(3):
+            win = wine_run(wine, fmu_file("armc_controller_proxy"), tmp_path / f"proxy{run}.csv",
+                           "--input", winpath(inputs["controller"]), "--stop-time", "2",
+                           extra_env=env)
     finally:
         proc.terminate()
         proc.wait(timeout=10)

@@ -10,6 +10,48 @@
 
 pub mod proxy;
 
+/// Keeping the library loaded for the rest of the process once an instance exists.
+///
+/// Zenoh's runtime threads outlive every instance (they are process-wide), so an
+/// importer that unloads the library after fmi2FreeInstance would pull their code from
+/// under them: Windows' FreeLibrary does unload it, and the next wake-up of such a
+/// thread crashes the host (seen under wine: a page fault on execute at exit). On
+/// Windows the module is pinned (GetModuleHandleExW with
+/// GET_MODULE_HANDLE_EX_FLAG_PIN); glibc already never unloads a library with live
+/// thread-local destructors, so elsewhere nothing is done.
+mod pin {
+    #[cfg(windows)]
+    pub fn this_library() {
+        use std::sync::Once;
+        static PINNED: Once = Once::new();
+        PINNED.call_once(|| {
+            #[link(name = "kernel32")]
+            unsafe extern "system" {
+                fn GetModuleHandleExW(
+                    flags: u32,
+                    module_name: *const u16,
+                    module: *mut *mut core::ffi::c_void,
+                ) -> i32;
+            }
+            const GET_MODULE_HANDLE_EX_FLAG_PIN: u32 = 0x1;
+            const GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS: u32 = 0x4;
+            let mut module = std::ptr::null_mut();
+            // SAFETY: FROM_ADDRESS takes any address inside this module (this
+            // function's); the handle written is not used further.
+            unsafe {
+                GetModuleHandleExW(
+                    GET_MODULE_HANDLE_EX_FLAG_PIN | GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS,
+                    this_library as *const () as *const u16,
+                    &mut module,
+                );
+            }
+        });
+    }
+
+    #[cfg(not(windows))]
+    pub fn this_library() {}
+}
+
 use fmi2_export::component::{Component, Instantiation};
 use fmi2_export::instance::CallResult;
 use fmi2_export::logger::{to_cstring, Logger};
@@ -30,6 +72,7 @@ impl Component for ProxyComponent {
     const HAS_STATE: bool = false;
 
     fn instantiate(a: Instantiation) -> Result<Self, String> {
+        pin::this_library();
         Ok(ProxyComponent {
             proxy: Proxy::new(&a.instance_name, &a.guid, a.resource_dir, a.log)?,
             strings: Vec::new(),
