@@ -223,7 +223,7 @@ def test_the_win64_proxy_under_wine_gives_the_linux_controllers_outputs(wine, in
         wait_ready(proc)
         env = {"ARMC_BRIDGE_CONNECT": endpoint, "ARMC_BRIDGE_SERVER": "win64"}
         # Three runs: before the proxy pinned its DLL, unloading it under zenoh's
-        # threads crashed wine's armc.exe at exit now and then (1 run in 3 by hand).
+        # threads crashed wine's armc.exe at exit now and then (2 of 14 runs seen).
         for run in range(3):
             win = wine_run(wine, fmu_file("armc_controller_proxy"), tmp_path / f"proxy{run}.csv",
                            "--input", winpath(inputs["controller"]), "--stop-time", "2",
