@@ -48,6 +48,7 @@ def test_predict_json(record):
     assert set(by) == {
         "rls-correlated",
         "rls-auto",
+        "krls",
         "rls-varx",
         "rls-adaptive",
         "rls-independent",
