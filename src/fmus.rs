@@ -187,6 +187,12 @@ pub fn build_libraries(targets: &[FmuTarget], platforms: &[Platform]) -> Result<
         }
         // The bridge's proxy library, from which `bundle` makes the proxy FMUs.
         cmd.args(["-p", "armc-proxy"]);
+        if p != host {
+            // armc itself for that platform (armc.exe: the master that checks the DLLs
+            // under wine, tests/test_win64.py), in the same build so the dependencies
+            // they share are built once, with one feature set.
+            cmd.args(["-p", "armc"]);
+        }
         let status = cmd
             .status()
             .with_context(|| format!("running cargo build for the {p} FMU libraries"))?;

@@ -48,7 +48,6 @@ def test_predict_json(record):
     assert set(by) == {
         "rls-correlated",
         "rls-auto",
-        "krls",
         "rls-varx",
         "rls-adaptive",
         "rls-independent",

@@ -132,6 +132,11 @@ def test_the_fallback_keeps_a_lost_predictor_no_worse_than_no_prediction(tmp_pat
     assert on["nlms"]["fallback_fraction"] > 0.9 and on["none"]["fallback_fraction"] == 0.0
 
 
+#: Every predictor kind (`predict`'s default list and krls).
+ALL_PREDICTORS = ("rls-correlated,rls-auto,rls-varx,krls,rls-adaptive,rls-independent,"
+                  "fourier-ekf,nlms,previous-cycle,last-value")
+
+
 def predict_phantom(*extra):
     out = json.loads(subprocess.run(
         [str(ARMC), "predict", "--data", str(PHANTOM), "--factor", "1", "--horizon", "3",
@@ -143,7 +148,7 @@ def test_every_predictor_beats_holding_on_the_phantom_and_the_further_points_hel
     """Issue 10: on the real record every predictor is below last-value hold at 40, 80
     and 120 ms (the Fourier/EKF and NLMS were worse than holding), and the VARX over
     the three auxiliary points beats the POI alone."""
-    _, by = predict_phantom()
+    _, by = predict_phantom("--predictor", ALL_PREDICTORS)
     hold = by.pop("last-value")["rms_mm"]
     assert len(by) == 9
     for name, p in by.items():

@@ -49,12 +49,12 @@ def wine(tmp_path_factory):
         if os.environ.get("ARMC_REQUIRE_WIN64") == "1":
             pytest.fail(f"ARMC_REQUIRE_WIN64=1 but {why}")
         pytest.skip(why)
-    subprocess.run(
-        ["cargo", "build", "--release", "--locked", "--target", TRIPLE, "--bin", "armc"],
-        cwd=ROOT, check=True,
-    )
+    # `armc bundle` builds armc.exe beside the win64 DLLs (one build, shared deps).
+    exe = ROOT / "target" / TRIPLE / "release" / "armc.exe"
+    if not exe.exists():
+        pytest.fail(f"{exe} is missing: `armc bundle` (win64) builds it")
     base = tmp_path_factory.mktemp("win64")
-    shutil.copy(ROOT / "target" / TRIPLE / "release" / "armc.exe", base / "armc.exe")
+    shutil.copy(exe, base / "armc.exe")
     subprocess.run(
         [MINGW, "-O2", "-shared", "-o", str(base / "bcryptprimitives.dll"),
          str(ROOT / "tests" / "win64" / "bcryptprimitives.c"), "-ladvapi32"],
