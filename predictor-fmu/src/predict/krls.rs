@@ -16,6 +16,7 @@
 
 use super::Predictor;
 use crate::horizon::Lags;
+use crate::rls::dot;
 
 /// Weight of the newest sample's level in the feature beside the lags' differences
 /// (which carry the shape of the motion): 0.3, from the numpy prototype on the phantom.
@@ -239,13 +240,9 @@ impl KrlsPredictor {
         // a = K^-1 k; delta = k(f, f) + reg - k . a (the ALD residual).
         for i in 0..n {
             let row = &self.kinv[i * d..i * d + n];
-            self.a[i] = row.iter().zip(&self.kv[..n]).map(|(x, y)| x * y).sum();
+            self.a[i] = dot(row, &self.kv[..n]);
         }
-        let ka: f64 = self.kv[..n]
-            .iter()
-            .zip(&self.a[..n])
-            .map(|(x, y)| x * y)
-            .sum();
+        let ka = dot(&self.kv[..n], &self.a[..n]);
         let delta = 1.0 + reg - ka;
         // The ALD test on the residual without the ridge: with it, delta >= reg always,
         // and a ridge >= nu would admit every window.
@@ -277,13 +274,9 @@ impl KrlsPredictor {
             // alpha <- alpha + K^-1 q e^T.
             for i in 0..n {
                 let row = &self.p[i * d..i * d + n];
-                self.pa[i] = row.iter().zip(&self.a[..n]).map(|(x, y)| x * y).sum();
+                self.pa[i] = dot(row, &self.a[..n]);
             }
-            let apa: f64 = self.a[..n]
-                .iter()
-                .zip(&self.pa[..n])
-                .map(|(x, y)| x * y)
-                .sum();
+            let apa = dot(&self.a[..n], &self.pa[..n]);
             let s = 1.0 / (1.0 + apa);
             // P stays exactly symmetric: the upper triangle updated, then mirrored.
             for i in 0..n {
@@ -297,11 +290,7 @@ impl KrlsPredictor {
             // q = s P_old a = s pa; K^-1 q into `a` (a is no longer needed).
             for i in 0..n {
                 let row = &self.kinv[i * d..i * d + n];
-                self.a[i] = s * row
-                    .iter()
-                    .zip(&self.pa[..n])
-                    .map(|(x, y)| x * y)
-                    .sum::<f64>();
+                self.a[i] = s * dot(row, &self.pa[..n]);
             }
             for i in 0..n {
                 for ch in 0..c {
