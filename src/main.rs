@@ -119,13 +119,44 @@ fn main() {
         .subcommand()
         .map(|(_, m)| m.clone())
         .unwrap_or_default();
+    quiet_broken_pipe();
     // Errors are for people: the message chain, no backtrace, a non-zero exit.
-    let r = run(cli, &sub);
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(cli, &sub)));
     drop(scratch);
-    if let Err(e) = r {
-        eprintln!("armc: error: {e:#}");
-        std::process::exit(1);
+    match r {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => {
+            eprintln!("armc: error: {e:#}");
+            std::process::exit(1);
+        }
+        // The reader of stdout went away (`armc predict | head`): it wanted no more.
+        Err(p) if is_broken_pipe(p.as_ref()) => std::process::exit(0),
+        Err(p) => std::panic::resume_unwind(p),
     }
+}
+
+/// Whether a panic is `print!`'s on a closed stdout (EPIPE): what `armc ... | head`
+/// does to every table a command prints, and not a fault of armc's.
+fn is_broken_pipe(payload: &(dyn std::any::Any + Send)) -> bool {
+    let msg = payload
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| payload.downcast_ref::<&str>().copied());
+    msg.is_some_and(|m| {
+        m.starts_with("failed printing to stdout")
+            && (m.contains("(os error 32)") || m.contains("(os error 232)"))
+    })
+}
+
+/// Keep the default panic report for everything but a closed stdout, which ends the
+/// command quietly (the scratch directory is still removed as the stack unwinds).
+fn quiet_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !is_broken_pipe(info.payload()) {
+            default(info)
+        }
+    }));
 }
 
 fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {

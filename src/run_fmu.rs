@@ -14,7 +14,9 @@ use anyhow::{anyhow, bail, Context as _, Result};
 use fmi::fmi2::instance::{CoSimulation, Common};
 use fmi::fmi2::schema::{Causality, ScalarVariableElement as E};
 use fmi::traits::FmiImport as _;
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 #[derive(clap::Args, Debug)]
 pub struct RunFmuArgs {
@@ -291,13 +293,49 @@ enum Sink {
         tmp: tempfile::NamedTempFile,
         dest: PathBuf,
     },
-    Stdout,
+    Stdout(Rc<Cell<bool>>),
+}
+
+/// Standard output that notices its reader leaving (`armc run-fmu F | head`): the
+/// rest is dropped and the run ends quietly instead of failing on EPIPE.
+struct Stdout(Rc<Cell<bool>>);
+
+impl Stdout {
+    fn guard(&self, r: std::io::Result<()>) -> std::io::Result<()> {
+        match r {
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {
+                self.0.set(true);
+                Ok(())
+            }
+            r => r,
+        }
+    }
+}
+
+impl std::io::Write for Stdout {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        if !self.0.get() {
+            self.guard(std::io::stdout().lock().write_all(b))?;
+        }
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.0.get() {
+            return Ok(());
+        }
+        self.guard(std::io::stdout().lock().flush())
+    }
 }
 
 impl Sink {
+    /// Whether standard output's reader has gone.
+    fn reader_gone(&self) -> bool {
+        matches!(self, Sink::Stdout(g) if g.get())
+    }
+
     fn open(out: Option<&Path>, input: Option<&Path>) -> Result<Sink> {
         let Some(dest) = out else {
-            return Ok(Sink::Stdout);
+            return Ok(Sink::Stdout(Rc::default()));
         };
         if let (Some(i), Ok(o)) = (input, std::fs::canonicalize(dest)) {
             if std::fs::canonicalize(i).is_ok_and(|i| i == o) {
@@ -321,7 +359,7 @@ impl Sink {
     fn writer(&self) -> Result<Box<dyn std::io::Write>> {
         Ok(match self {
             Sink::File { tmp, .. } => Box::new(tmp.reopen().context("the scratch file")?),
-            Sink::Stdout => Box::new(std::io::stdout().lock()),
+            Sink::Stdout(g) => Box::new(Stdout(g.clone())),
         })
     }
 
@@ -491,6 +529,9 @@ pub fn run(a: &RunFmuArgs) -> Result<usize> {
         }
         write_row(inst, t + step, &mut sink)?;
         taken += 1;
+        if out.reader_gone() {
+            break;
+        }
     }
     sink.flush()?;
     drop(sink);

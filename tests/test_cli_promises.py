@@ -151,3 +151,22 @@ def test_run_fmu_refuses_hostile_input_and_keeps_what_was_there(tmp_path):
     r = armc("run-fmu", "phantom_plant", "--input", grid, "--step", 0.0003, "--stop-time", 0.0021)
     rows = list(csv.DictReader(r.stdout.splitlines()))
     assert [float(x["tau_applied[1]"]) for x in rows[1:]] == [0, 0, 0, 0, 0, 0.2, 0.2]
+
+
+@pytest.mark.parametrize("args", [
+    # Each prints well over a pipe's 64 KiB buffer, so the write after the close fails.
+    ["predict", "--data", ROOT / "models" / "phantom_25hz.csv", "--factor", 1,
+     "--horizon", 500, "--predictor", "last-value,rls-independent,nlms"],
+    ["run-fmu", FMU_DIR / "armc_heart.fmu", "--stop-time", 2],
+])
+def test_a_reader_that_stops_early_ends_the_command_quietly(args):
+    # `armc predict | head -1`: the reader closes the pipe after one line; armc must
+    # not report a panic (it did: "failed printing to stdout: Broken pipe").
+    p = subprocess.Popen([str(ARMC), *map(str, args)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    first = p.stdout.readline()
+    p.stdout.close()
+    _, err = p.communicate(timeout=120)
+    assert first, "the command printed nothing"
+    assert p.returncode == 0, (p.returncode, err.decode())
+    assert b"panicked" not in err and b"Broken pipe" not in err, err.decode()
