@@ -82,6 +82,7 @@ fn a_control_step_allocates_nothing() {
         "fourier-ekf",
         "krls",
         "rls-varx",
+        "rls-gated",
         "rls-auto",
         "nlms",
         "previous-cycle",

@@ -206,7 +206,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(V::string_parameter(
         "reference",
         0,
-        "Reference source: rls-correlated, rls-auto, rls-varx, krls, rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, exact, none",
+        "Reference source: rls-correlated, rls-auto, rls-gated, rls-varx, krls, rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, exact, none",
         "rls-correlated",
         |m| &m.reference,
         |m, v| m.reference = v.to_string(),

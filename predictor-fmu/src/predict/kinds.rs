@@ -15,10 +15,17 @@ use crate::rls::{Form, RlsSettings};
 /// 40 ms 0.59 against 1.19); 0.5 lost to holding on both.
 pub const NLMS_STEP: f64 = 0.05;
 
+/// Sectors of `rls-gated`'s cycle gate: 8, chosen on both records. RMS mm for 1 (=
+/// `rls-varx`) / 4 / 8 / 12 sectors: phantom on line at 40 ms over its four points
+/// 0.211 / 0.196 / 0.193 / 0.191; default record at 52.5 ms 0.340 / 0.271 / 0.274 /
+/// 0.264; default record in the loop 0.344 / 0.322 / 0.319 (12: not run). Each sector
+/// adds a filter's memory and 4 or more cost a second filter update a sample.
+pub const GATED_BINS: usize = 8;
+
 /// The choices only some kinds take.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Extras {
-    /// Further channels of the record (rls-varx, rls-auto). Default 0.
+    /// Further channels of the record (rls-varx, rls-gated, rls-auto, krls). Default 0.
     pub channels: usize,
     /// NLMS's normalized step, (0, 2). Default [`NLMS_STEP`].
     pub nlms_step: f64,
@@ -136,11 +143,14 @@ pub enum Kind {
     RlsAuto,
     /// Kernel RLS (nonlinear) over the POI and the record's further channels.
     Krls,
+    /// The VARX split by where in the cycle a sample is: one filter per sector.
+    RlsGated,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 10] = [
+    pub const ALL: [Kind; 11] = [
         Kind::RlsAuto,
+        Kind::RlsGated,
         Kind::RlsCorrelated,
         Kind::RlsVarx,
         Kind::Krls,
@@ -164,6 +174,7 @@ impl Kind {
             Kind::RlsVarx => "rls-varx",
             Kind::RlsAuto => "rls-auto",
             Kind::Krls => "krls",
+            Kind::RlsGated => "rls-gated",
         }
     }
 
@@ -264,6 +275,25 @@ impl Kind {
             Kind::Krls => {
                 AnyPredictor::Krls(KrlsPredictor::new(channels, rate, KrlsSettings::default()))
             }
+            Kind::RlsGated => {
+                // With further channels the VARX's stronger prior (its 4x as many
+                // weights, now split over the sectors, want it: phantom 0.193 against
+                // 0.234 mm with delta alone); on the POI alone delta as given (default
+                // record in the loop 0.319 against 0.328).
+                let factor = if channels > 0 {
+                    super::auto::VARX_DELTA_FACTOR
+                } else {
+                    1.0
+                };
+                let s = RlsSettings {
+                    delta: settings.delta * factor,
+                    ..settings
+                };
+                AnyPredictor::Varx(
+                    VarxPredictor::with_lags(channels, shape.lags(), s, form)
+                        .gated(GATED_BINS, rate, s, form),
+                )
+            }
         }
     }
 
@@ -277,6 +307,7 @@ impl Kind {
                 | Kind::Nlms
                 | Kind::RlsVarx
                 | Kind::RlsAuto
+                | Kind::RlsGated
         )
     }
 }

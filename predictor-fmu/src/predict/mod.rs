@@ -5,7 +5,8 @@
 //!
 //! - [`var`]: the paper's RLS VAR predictor (correlated or independent), with its
 //!   change detector;
-//! - [`varx`]: the correlated VAR over the POI and a record's further channels;
+//! - [`varx`]: the correlated VAR over the POI and a record's further channels, and
+//!   `rls-gated`, the same split by where in the cycle a sample is ([`gate`]);
 //! - [`auto`]: `rls-auto`, a bank of RLS predictors blended by their recent error;
 //! - [`baselines`]: last value, NLMS, previous cycle;
 //! - [`fourier`]: the adaptive Fourier series tracked by an EKF;
@@ -21,6 +22,7 @@ pub mod auto;
 pub mod baselines;
 pub mod concurrent;
 pub mod fourier;
+pub mod gate;
 pub mod kinds;
 pub mod krls;
 pub mod period;

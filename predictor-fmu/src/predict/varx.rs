@@ -10,6 +10,7 @@
 //! missing POI coasts as in [`super::var`], a missing further channel is imputed by its
 //! own one-step prediction, and the weights adapt only on windows of real samples.
 
+use super::gate::CycleGate;
 use super::Predictor;
 use crate::horizon::Lags;
 use crate::rls::{Filter, Form, RlsSettings};
@@ -29,7 +30,16 @@ pub struct VarxPredictor {
     phi: Vec<f64>,
     head: usize,
     filled: usize,
-    rls: Filter,
+    /// One filter, or with a [`CycleGate`] one per sector of the cycle.
+    rls: Vec<Filter>,
+    #[serde(default)]
+    gate: Option<CycleGate>,
+    /// The regressor and sample scaled by the square root of a sector's weight (a
+    /// weighted least-squares update).
+    #[serde(default)]
+    phi_w: Vec<f64>,
+    #[serde(default)]
+    sample_w: Vec<f64>,
     sample: Vec<f64>,
     err: Vec<f64>,
     pred: Vec<f64>,
@@ -59,7 +69,10 @@ impl VarxPredictor {
             phi: vec![0.0; taps * c],
             head: 0,
             filled: 0,
-            rls: Filter::new(form, c * taps, c, settings),
+            rls: vec![Filter::new(form, c * taps, c, settings)],
+            gate: None,
+            phi_w: vec![0.0; taps * c],
+            sample_w: vec![0.0; c],
             sample: vec![0.0; c],
             err: vec![0.0; c],
             pred: vec![0.0; c],
@@ -71,6 +84,53 @@ impl VarxPredictor {
 
     pub fn channels(&self) -> usize {
         self.c
+    }
+
+    /// The same model split by where in the cycle the newest sample is (`rls-gated`):
+    /// one filter per sector of a [`CycleGate`] with `bins` sectors at `rate` Hz, each
+    /// sample updating the two sectors around its angle with weights (1 - f, f) and
+    /// predicted by their blend. Each filter forgets per update with lambda^(bins / 2),
+    /// so its memory in seconds stays that of `settings` (a sector sees about 2 /
+    /// bins of the samples).
+    pub fn gated(mut self, bins: usize, rate: f64, settings: RlsSettings, form: Form) -> Self {
+        let bins = bins.max(1);
+        let n = self.c * self.lags.taps();
+        let s = RlsSettings {
+            lambda: settings.lambda.powf(0.5 * bins as f64).min(settings.lambda),
+            ..settings
+        };
+        self.rls = (0..bins).map(|_| Filter::new(form, n, self.c, s)).collect();
+        self.gate = Some(CycleGate::new(bins, rate));
+        self
+    }
+
+    /// The sectors (and weights) of the sample after the window `w` (newest first).
+    fn sectors(gate: &Option<CycleGate>, w: &[f64], c: usize) -> [(usize, f64); 2] {
+        match gate {
+            Some(g) if w.len() >= 2 * c => {
+                g.sectors([w[0], w[1], w[2]], [w[c], w[c + 1], w[c + 2]])
+            }
+            _ => [(0, 1.0), (0, 0.0)],
+        }
+    }
+
+    /// The blended one-step prediction of every channel from `phi`.
+    fn blended(
+        phi: &[f64],
+        rls: &[Filter],
+        sectors: [(usize, f64); 2],
+        c: usize,
+        tmp: &mut [f64],
+        out: &mut [f64],
+    ) {
+        let [(i, wi), (j, wj)] = sectors;
+        Self::one_step(phi, rls[i].weights(), c, out);
+        if wj > 0.0 && j != i {
+            Self::one_step(phi, rls[j].weights(), c, tmp);
+            for (o, t) in out.iter_mut().zip(tmp.iter()) {
+                *o = wi * *o + wj * t;
+            }
+        }
     }
 
     fn window(&self) -> &[f64] {
@@ -107,10 +167,14 @@ impl VarxPredictor {
 
 impl Predictor for VarxPredictor {
     fn name(&self) -> String {
-        if self.lags.is_dense() {
+        let base = if self.lags.is_dense() {
             format!("rls-varx-{}x{}", self.c, self.m)
         } else {
             format!("rls-varx-{}x{}of{}", self.c, self.lags.taps(), self.m)
+        };
+        match &self.gate {
+            Some(g) => format!("{}-gated-{}", base, g.bins()),
+            None => base,
         }
     }
 
@@ -125,10 +189,19 @@ impl Predictor for VarxPredictor {
     fn observe_aux(&mut self, y: Option<[f64; 3]>, aux: &[f64]) {
         let c = self.c;
         let full = self.filled == self.m;
+        let mut sectors = [(0, 1.0), (0, 0.0)];
         if full {
             let w = &self.ring[self.head * c..(self.head + self.m) * c];
             Self::gather(self.lags.as_slice(), w, c, &mut self.phi);
-            Self::one_step(&self.phi, self.rls.weights(), c, &mut self.pred);
+            sectors = Self::sectors(&self.gate, w, c);
+            Self::blended(
+                &self.phi,
+                &self.rls,
+                sectors,
+                c,
+                &mut self.sample_w,
+                &mut self.pred,
+            );
         }
         let mut guessed = false;
         match y {
@@ -162,13 +235,34 @@ impl Predictor for VarxPredictor {
         }
         if full && !self.frozen && !guessed && self.imputed == 0 {
             // phi holds this window's lags (gathered for the prediction above).
-            self.rls.update(&self.phi, &self.sample, &mut self.err);
+            if self.gate.is_none() {
+                self.rls[0].update(&self.phi, &self.sample, &mut self.err);
+            } else {
+                for (b, wb) in sectors {
+                    if wb <= 1e-9 {
+                        continue;
+                    }
+                    let r = wb.sqrt();
+                    for (pw, p) in self.phi_w.iter_mut().zip(&self.phi) {
+                        *pw = r * p;
+                    }
+                    for (sw, v) in self.sample_w.iter_mut().zip(&self.sample) {
+                        *sw = r * v;
+                    }
+                    self.rls[b].update(&self.phi_w, &self.sample_w, &mut self.err);
+                }
+            }
         }
         if guessed {
             self.imputed = self.m + 1;
         }
         self.imputed = self.imputed.saturating_sub(1);
+        let before = self.window().get(..3).map(|w| [w[0], w[1], w[2]]);
         self.push();
+        if let (Some(g), Some(b), true) = (&mut self.gate, before, self.filled > 1) {
+            let s = &self.sample;
+            g.observe([s[0], s[1], s[2]], b);
+        }
     }
 
     fn predict(&mut self, out: &mut [[f64; 3]]) {
@@ -192,18 +286,35 @@ impl Predictor for VarxPredictor {
             s[i * c..(i + 1) * c]
                 .copy_from_slice(&self.ring[self.head * c + src..self.head * c + src + c]);
         }
-        let weights = self.rls.weights();
         for (step, o) in out.iter_mut().enumerate() {
             let (hist, rest) = s.split_at_mut((step + m) * c);
             let next = &mut rest[..c];
             next.iter_mut().for_each(|v| *v = 0.0);
-            for (i, &l) in self.lags.as_slice().iter().enumerate() {
-                // Lag l of the sample being predicted.
-                let x = &hist[(step + m - l) * c..(step + m - l + 1) * c];
-                for (ch, xv) in x.iter().enumerate() {
-                    let row = &weights[(i * c + ch) * c..(i * c + ch + 1) * c];
-                    for (nv, wj) in next.iter_mut().zip(row) {
-                        *nv += wj * xv;
+            // The gate of the sample being predicted, from the two before it (the
+            // predicted ones once the horizon is past the window).
+            let sectors = match &self.gate {
+                Some(g) if step + m >= 2 => {
+                    let (a, b) = ((step + m - 1) * c, (step + m - 2) * c);
+                    g.sectors(
+                        [hist[a], hist[a + 1], hist[a + 2]],
+                        [hist[b], hist[b + 1], hist[b + 2]],
+                    )
+                }
+                _ => [(0, 1.0), (0, 0.0)],
+            };
+            for (b, wb) in sectors {
+                if wb <= 0.0 {
+                    continue;
+                }
+                let weights = self.rls[b].weights();
+                for (i, &l) in self.lags.as_slice().iter().enumerate() {
+                    // Lag l of the sample being predicted.
+                    let x = &hist[(step + m - l) * c..(step + m - l + 1) * c];
+                    for (ch, xv) in x.iter().enumerate() {
+                        let row = &weights[(i * c + ch) * c..(i * c + ch + 1) * c];
+                        for (nv, wj) in next.iter_mut().zip(row) {
+                            *nv += wb * wj * xv;
+                        }
                     }
                 }
             }
@@ -274,5 +385,96 @@ mod tests {
             without.observe(Some(poi(k)));
         }
         assert!(ew < 1e-6 * eo, "with the channel {ew}, without {eo}");
+    }
+
+    /// A beat whose fast phase is a different linear system from its slow phase (a
+    /// sharp 0.1 s fall after a slow rise), with a beat-to-beat period that wanders.
+    fn two_phase_beat(n: usize, rate: f64) -> Vec<[f64; 3]> {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let jitter = Normal::new(0.0, 0.03).unwrap();
+        let noise = Normal::new(0.0, 0.005).unwrap();
+        let (mut phase, mut period) = (0.0f64, 0.6);
+        (0..n)
+            .map(|_| {
+                phase += 1.0 / (period * rate);
+                if phase >= 1.0 {
+                    phase -= 1.0;
+                    period = 0.6 * (1.0 + jitter.sample(&mut rng));
+                }
+                let u = if phase < 0.8 {
+                    phase / 0.8
+                } else {
+                    1.0 - (phase - 0.8) / 0.2
+                };
+                let z = 4.0 * u * u * (3.0 - 2.0 * u);
+                [
+                    z + noise.sample(&mut rng),
+                    0.5 * z + noise.sample(&mut rng),
+                    (std::f64::consts::TAU * phase).sin() + noise.sample(&mut rng),
+                ]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn one_sector_is_the_ungated_model_and_sectors_learn_the_fast_phase() {
+        let rate = 50.0;
+        let s = RlsSettings {
+            lambda: 0.999,
+            delta: 1e-2,
+            max_trace_factor: 1.0,
+        };
+        let y = two_phase_beat((120.0 * rate) as usize, rate);
+        let lags = Lags::dense(12);
+        let mut plain = VarxPredictor::with_lags(0, lags.clone(), s, Form::Standard);
+        let mut one = VarxPredictor::with_lags(0, lags.clone(), s, Form::Standard).gated(
+            1,
+            rate,
+            s,
+            Form::Standard,
+        );
+        let mut eight =
+            VarxPredictor::with_lags(0, lags, s, Form::Standard).gated(8, rate, s, Form::Standard);
+        let (mut e_plain, mut e_eight) = (0.0, 0.0);
+        let mut h = [[0.0; 3]; 1];
+        let mut g = [[0.0; 3]; 1];
+        for (k, yk) in y.iter().enumerate() {
+            if k as f64 > 60.0 * rate {
+                plain.predict(&mut h);
+                one.predict(&mut g);
+                assert_eq!(h, g, "one sector differs from the ungated model at {k}");
+                e_plain += (0..3).map(|a| (h[0][a] - yk[a]).powi(2)).sum::<f64>();
+                eight.predict(&mut g);
+                e_eight += (0..3).map(|a| (g[0][a] - yk[a]).powi(2)).sum::<f64>();
+            }
+            plain.observe(Some(*yk));
+            one.observe(Some(*yk));
+            eight.observe(Some(*yk));
+        }
+        assert!(
+            e_eight < 0.7 * e_plain,
+            "8 sectors {e_eight:.4}, ungated {e_plain:.4}"
+        );
+    }
+
+    #[test]
+    fn a_gated_model_coasts_through_dropouts() {
+        let rate = 50.0;
+        let s = RlsSettings::default();
+        let y = two_phase_beat((30.0 * rate) as usize, rate);
+        let mut p = VarxPredictor::with_lags(0, Lags::dense(8), s, Form::Standard).gated(
+            8,
+            rate,
+            s,
+            Form::Standard,
+        );
+        let mut h = [[0.0; 3]; 10];
+        for (k, yk) in y.iter().enumerate() {
+            p.observe(if k % 97 < 5 { None } else { Some(*yk) });
+            p.predict(&mut h);
+            assert!(h.iter().flatten().all(|v| v.is_finite()), "{k}: {h:?}");
+        }
     }
 }
