@@ -140,6 +140,39 @@ def test_a_foreign_fmu_state_is_refused_without_touching_it(make):
     heart.freeFMUstate(hstate)
 
 
+
+def test_a_state_belongs_to_the_instance_that_made_it(make):
+    """Another instance of the same FMU can neither overwrite, restore, serialize nor
+    free a state (a misuse harness had one plant's fmi2GetFMUstate overwrite another's
+    saved state, and free it); the bytes move by serialization instead."""
+    a, rec, var = make("phantom_plant", "A")
+    b, _, _ = make("phantom_plant", "B")
+    start(a)
+    start(b)
+    q1 = var["q[1]"].valueReference
+    b.setReal([var["tau[1]"].valueReference], [0.3])
+    b.doStep(0.0, 0.01)
+    saved_q = b.getReal([q1])[0]
+    sb = b.getFMUstate()
+    alias = fmi2FMUstate(sb.value)
+    for call in (lambda: a.fmi2GetFMUstate(a.component, byref(alias)),
+                 lambda: a.setFMUstate(sb), lambda: a.serializeFMUstate(sb),
+                 lambda: a.freeFMUstate(fmi2FMUstate(sb.value))):
+        with pytest.raises(FMICallException):
+            call()
+    assert "belongs to another instance" in rec.text(), rec.text()
+    # B's state is B's still: it restores t = 0.01 and its q[1].
+    b.doStep(0.01, 0.01)
+    b.setFMUstate(sb)
+    assert b.getReal([q1])[0] == saved_q != 0.0
+    # By serialization a state moves to A as a state of A's own.
+    bytes_ = b.serializeFMUstate(sb)
+    sa = a.deSerializeFMUstate(bytes_)
+    a.setFMUstate(sa)
+    assert a.getReal([q1])[0] == saved_q
+    a.freeFMUstate(sa)
+    b.freeFMUstate(sb)
+
 # 3. Records are read within bounds: no device, no FIFO, no monster.
 
 @pytest.mark.parametrize("model", ["armc_controller", "armc_heart"])
@@ -331,3 +364,71 @@ sys.exit(pytest.main(["-q", "-p", "no:cacheprovider", {str(ROOT / 'tests' / 'tes
                        timeout=300, cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "panicked" not in r.stderr and "backtrace" not in r.stderr, r.stderr
+
+
+HUGE_COUNT = r"""
+import ctypes as C, mmap, sys, zipfile, tempfile, pathlib
+from fmpy import read_model_description
+path, model, fn = sys.argv[1:4]
+d = pathlib.Path(tempfile.mkdtemp())
+zipfile.ZipFile(path).extractall(d)
+md = read_model_description(path)
+so = C.CDLL(str(d / "binaries" / "linux64" / f"{model}.so"))
+so.fmi2Instantiate.restype = C.c_void_p
+so.fmi2Instantiate.argtypes = [C.c_char_p, C.c_int, C.c_char_p, C.c_char_p, C.c_void_p,
+                               C.c_int, C.c_int]
+LOG = C.CFUNCTYPE(None, C.c_void_p, C.c_char_p, C.c_int, C.c_char_p, C.c_char_p)(
+    lambda *a: None)
+class CB(C.Structure):
+    _fields_ = [("logger", C.c_void_p), ("alloc", C.c_void_p), ("free", C.c_void_p),
+                ("step", C.c_void_p), ("env", C.c_void_p)]
+cb = CB(C.cast(LOG, C.c_void_p), None, None, None, None)
+c = so.fmi2Instantiate(b"huge", 1, md.guid.encode(), (d / "resources").as_uri().encode(),
+                       C.byref(cb), 0, 0)
+assert c
+n = 2 ** 31
+flags = mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | 0x4000  # MAP_NORESERVE: all zeros
+a = mmap.mmap(-1, 8 * n, flags=flags)
+b = mmap.mmap(-1, 8 * n, flags=flags)
+addr = lambda m: C.c_void_p(C.addressof(C.c_char.from_buffer(m)))
+f = getattr(so, fn)
+if fn == "fmi2SetDebugLogging":
+    f.argtypes = [C.c_void_p, C.c_int, C.c_size_t, C.c_void_p]
+    status = f(c, 1, n, addr(a))
+else:
+    f.argtypes = [C.c_void_p, C.c_void_p, C.c_size_t, C.c_void_p]
+    status = f(c, addr(a), n, addr(b))
+print(status)
+"""
+
+
+@pytest.mark.parametrize("model, fn", [
+    ("phantom_plant", "fmi2GetString"), ("phantom_plant", "fmi2SetString"),
+    ("phantom_plant", "fmi2SetDebugLogging"), ("armc_heart", "fmi2GetString"),
+    ("armc_controller", "fmi2SetString"),
+])
+def test_a_huge_count_is_refused_not_an_abort(tmp_path, model, fn):
+    """2^31 value references (all 0: no String variable of the plant has it) or NULL
+    categories: each call reserved room for the whole count first, and the allocator's
+    failure aborted the host (found by a misuse harness)."""
+    script = tmp_path / "huge.py"
+    script.write_text(HUGE_COUNT)
+    r = subprocess.run([sys.executable, str(script), str(fmu_file(model)), model, fn],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.strip() == str(ERROR), r.stdout
+    assert "memory allocation" not in r.stderr, r.stderr
+
+
+def test_a_short_file_of_a_very_long_record_is_refused(make, tmp_path):
+    """Three rows 10^7 s apart: resampling to 2 kHz asked for 320 GB and aborted the
+    host; now fmi2ExitInitializationMode refuses it and says why."""
+    f = tmp_path / "slow.csv"
+    f.write_text("t,x,y,z\n0,1,2,3\n10000000,4,5,6\n20000000,1,1,1\n")
+    fmu, rec, var = make("armc_heart")
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setString([var["data_file"].valueReference], [str(f)])
+    with pytest.raises(FMICallException):
+        fmu.exitInitializationMode()
+    assert "values a resampled record may hold" in rec.text(), rec.text()

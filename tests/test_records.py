@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2Terminated
+from fmpy.fmi2 import FMU2Slave, fmi2LastSuccessfulTime, fmi2Terminated
 
 from conftest import ARMC, ROOT, fmu_file
 
@@ -87,6 +87,10 @@ def test_past_the_end_the_record_holds_loops_or_stops(heart, tmp_path):
         except FMICallException:
             pass
         seen[mode] = (np.array(xs), f.getBooleanStatus(fmi2Terminated))
+        if mode == 2:
+            # The refused step did not happen: the last successful time is the end of
+            # the last step taken (1.0 s), not of the refused one (1.0005 s).
+            assert f.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(1.0, abs=1e-12)
     held, _ = seen[0]
     assert len(held) == 3000 and np.all(held[2000:] == held[1999])
     looped, _ = seen[1]

@@ -246,6 +246,15 @@ pub unsafe fn free_instance<C: Component>(c: fmi2Component) {
     }));
 }
 
+/// Room for `n` values, or a refusal: a count from the caller must never reach the
+/// allocator's abort (a 2^31-element array of value references is legal to pass).
+pub(crate) fn room<T>(n: usize, what: &str) -> CallResult<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(n)
+        .map_err(|_| format!("{what}: {n} values do not fit in memory"))?;
+    Ok(v)
+}
+
 /// # Safety
 /// FMI 2.0 pointers.
 pub unsafe fn set_debug_logging<C: Component>(
@@ -257,7 +266,10 @@ pub unsafe fn set_debug_logging<C: Component>(
     with::<C>(c, "fmi2SetDebugLogging", |inst| {
         inst.check(Call::SetDebugLogging, "fmi2SetDebugLogging")?;
         let cats = slice(categories, n, "fmi2SetDebugLogging: categories")?;
-        let mut names = Vec::with_capacity(n);
+        if cats.iter().any(|p| p.is_null()) {
+            return Err("fmi2SetDebugLogging: a category is NULL".into());
+        }
+        let mut names = room(n, "fmi2SetDebugLogging")?;
         for &p in cats {
             names.push(string(p).ok_or("fmi2SetDebugLogging: a category is NULL")?);
         }
@@ -354,7 +366,8 @@ pub unsafe fn get_boolean<C: Component>(
     with::<C>(c, "fmi2GetBoolean", |inst| {
         let vr = slice(vr, n, "fmi2GetBoolean: vr[]")?;
         let out = slice_mut(value, n, "fmi2GetBoolean: value[]")?;
-        let mut b = vec![false; n];
+        let mut b = room(n, "fmi2GetBoolean")?;
+        b.resize(n, false);
         inst.get_boolean(vr, &mut b)?;
         for (o, b) in out.iter_mut().zip(b) {
             *o = b as fmi2Boolean;
@@ -424,10 +437,12 @@ pub unsafe fn set_boolean<C: Component>(
 ) -> fmi2Status {
     with::<C>(c, "fmi2SetBoolean", |inst| {
         let vr = slice(vr, n, "fmi2SetBoolean: vr[]")?;
-        let v: Vec<bool> = slice(value, n, "fmi2SetBoolean: value[]")?
-            .iter()
-            .map(|&b| b != 0)
-            .collect();
+        let mut v = room(n, "fmi2SetBoolean")?;
+        v.extend(
+            slice(value, n, "fmi2SetBoolean: value[]")?
+                .iter()
+                .map(|&b| b != 0),
+        );
         inst.set_boolean(vr, &v)?;
         Ok(OK)
     })
@@ -443,8 +458,12 @@ pub unsafe fn set_string<C: Component>(
 ) -> fmi2Status {
     with::<C>(c, "fmi2SetString", |inst| {
         let vr = slice(vr, n, "fmi2SetString: vr[]")?;
-        let mut v = Vec::with_capacity(n);
-        for &p in slice(value, n, "fmi2SetString: value[]")? {
+        let values = slice(value, n, "fmi2SetString: value[]")?;
+        if values.iter().any(|p| p.is_null()) {
+            return Err("fmi2SetString: a value is NULL".into());
+        }
+        let mut v = room(n, "fmi2SetString")?;
+        for &p in values {
             v.push(string(p).ok_or("fmi2SetString: a value is NULL")?);
         }
         inst.set_string(vr, &v)?;
@@ -454,7 +473,11 @@ pub unsafe fn set_string<C: Component>(
 
 /// A snapshot behind an fmi2FMUstate pointer, checked against the registry before it
 /// is read: a pointer this library did not hand out (or already freed) is refused.
+/// A state belongs to the instance that made it: another instance of the same FMU
+/// can neither overwrite, restore nor free it (its bytes travel by fmi2SerializeFMUstate
+/// and fmi2DeSerializeFMUstate, which make a state of the receiving instance's own).
 unsafe fn snapshot_ref<'a, C: Component>(
+    inst: &C,
     s: fmi2FMUstate,
     fname: &str,
 ) -> CallResult<&'a mut C::State> {
@@ -462,12 +485,16 @@ unsafe fn snapshot_ref<'a, C: Component>(
         return Err(format!("{fname}: FMUstate is NULL"));
     }
     let p = s as *mut C::State;
-    if !crate::registry::is_live(p as *const C::State) {
-        return Err(format!(
+    match crate::registry::owner_of(p as *const C::State) {
+        None => Err(format!(
             "{fname}: FMUstate {s:p} was not made by this FMU (or was freed already)"
-        ));
+        )),
+        Some(o) if o != inst as *const C as usize => Err(format!(
+            "{fname}: FMUstate {s:p} belongs to another instance of this FMU; \
+             states move between instances by fmi2SerializeFMUstate / fmi2DeSerializeFMUstate"
+        )),
+        Some(_) => Ok(&mut *p),
     }
-    Ok(&mut *p)
 }
 
 /// A new snapshot on the heap, registered as owned by instance `inst`.
@@ -492,7 +519,7 @@ pub unsafe fn get_fmu_state<C: Component>(
         if (*state).is_null() {
             *state = new_state(inst, snap);
         } else {
-            *snapshot_ref::<C>(*state, "fmi2GetFMUstate")? = snap;
+            *snapshot_ref::<C>(inst, *state, "fmi2GetFMUstate")? = snap;
         }
         Ok(OK)
     })
@@ -503,7 +530,7 @@ pub unsafe fn get_fmu_state<C: Component>(
 pub unsafe fn set_fmu_state<C: Component>(c: fmi2Component, state: fmi2FMUstate) -> fmi2Status {
     with::<C>(c, "fmi2SetFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2SetFMUstate")?;
-        let snap = snapshot_ref::<C>(state, "fmi2SetFMUstate")?;
+        let snap = snapshot_ref::<C>(inst, state, "fmi2SetFMUstate")?;
         inst.set_state(snap)?;
         Ok(OK)
     })
@@ -520,7 +547,7 @@ pub unsafe fn free_fmu_state<C: Component>(
         if state.is_null() || (*state).is_null() {
             return Ok(OK);
         }
-        snapshot_ref::<C>(*state, "fmi2FreeFMUstate")?;
+        snapshot_ref::<C>(inst, *state, "fmi2FreeFMUstate")?;
         crate::registry::unregister(*state as *const C::State);
         drop(Box::from_raw(*state as *mut C::State));
         *state = std::ptr::null_mut();
@@ -540,7 +567,7 @@ pub unsafe fn serialized_fmu_state_size<C: Component>(
         if size.is_null() {
             return Err("fmi2SerializedFMUstateSize: size is NULL".into());
         }
-        let snap = snapshot_ref::<C>(state, "fmi2SerializedFMUstateSize")?;
+        let snap = snapshot_ref::<C>(inst, state, "fmi2SerializedFMUstateSize")?;
         *size = inst.serialize(snap)?.len();
         Ok(OK)
     })
@@ -556,7 +583,7 @@ pub unsafe fn serialize_fmu_state<C: Component>(
 ) -> fmi2Status {
     with::<C>(c, "fmi2SerializeFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2SerializeFMUstate")?;
-        let snap = snapshot_ref::<C>(state, "fmi2SerializeFMUstate")?;
+        let snap = snapshot_ref::<C>(inst, state, "fmi2SerializeFMUstate")?;
         let bytes = inst.serialize(snap)?;
         if size < bytes.len() {
             return Err(format!(
@@ -590,7 +617,7 @@ pub unsafe fn deserialize_fmu_state<C: Component>(
         if (*state).is_null() {
             *state = new_state(inst, snap);
         } else {
-            *snapshot_ref::<C>(*state, "fmi2DeSerializeFMUstate")? = snap;
+            *snapshot_ref::<C>(inst, *state, "fmi2DeSerializeFMUstate")? = snap;
         }
         Ok(OK)
     })

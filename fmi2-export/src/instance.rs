@@ -206,7 +206,11 @@ impl<M: Model> Instance<M> {
     /// The strings stay valid until the next fmi2GetString on this instance.
     pub fn get_string(&mut self, vrs: &[u32]) -> CallResult<&[CString]> {
         self.before_get("fmi2GetString")?;
-        let mut strings = Vec::with_capacity(vrs.len());
+        // Every reference checked before room is made for the answers.
+        for vr in vrs {
+            self.lookup(BaseType::String, *vr, "fmi2GetString")?;
+        }
+        let mut strings = crate::ffi::room(vrs.len(), "fmi2GetString")?;
         for vr in vrs {
             let v = self.lookup(BaseType::String, *vr, "fmi2GetString")?;
             let Access::String { get, .. } = &v.access else {
@@ -259,7 +263,11 @@ impl<M: Model> Instance<M> {
     /// fmi2SetString, with the same all-or-nothing rule.
     pub fn set_string(&mut self, vrs: &[u32], values: &[String]) -> CallResult {
         self.check(Call::SetOther, "fmi2SetString")?;
-        let mut setters = Vec::with_capacity(vrs.len());
+        for vr in vrs {
+            let v = self.lookup(BaseType::String, *vr, "fmi2SetString")?;
+            self.settable_now(v, "fmi2SetString")?;
+        }
+        let mut setters = crate::ffi::room(vrs.len(), "fmi2SetString")?;
         for (vr, x) in vrs.iter().zip(values) {
             let v = self.lookup(BaseType::String, *vr, "fmi2SetString")?;
             self.settable_now(v, "fmi2SetString")?;
@@ -303,7 +311,12 @@ impl<M: Model> Instance<M> {
         }
         match self.model.do_step(self.time, h, &self.log) {
             Ok(outcome) => {
-                self.time = t + h;
+                // A step the model ended instead of taking leaves the time (and the
+                // outputs) where they were: fmi2LastSuccessfulTime is the end of the
+                // last step completed, not of the one refused.
+                if outcome == StepOutcome::Complete {
+                    self.time = t + h;
+                }
                 if let Err(e) = self.check_outputs() {
                     self.state = State::Error;
                     return Err(format!("fmi2DoStep at t = {t}: {e}"));

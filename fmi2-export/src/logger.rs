@@ -71,15 +71,18 @@ impl Logger {
             self.enabled.iter_mut().for_each(|e| *e = on);
             return Ok(());
         }
-        let mut idx = Vec::with_capacity(categories.len());
-        for c in categories {
-            match LOG_CATEGORIES.iter().position(|k| k.name == c) {
-                Some(i) => idx.push(i),
-                None => return Err(format!("unknown log category {c:?}")),
-            }
+        // Every name checked first (nothing changes if one is unknown); no room
+        // proportional to the caller's count is needed.
+        if let Some(c) = categories
+            .iter()
+            .find(|c| !LOG_CATEGORIES.iter().any(|k| k.name == c.as_str()))
+        {
+            return Err(format!("unknown log category {c:?}"));
         }
-        for i in idx {
-            self.enabled[i] = on;
+        for c in categories {
+            if let Some(i) = LOG_CATEGORIES.iter().position(|k| k.name == c.as_str()) {
+                self.enabled[i] = on;
+            }
         }
         Ok(())
     }

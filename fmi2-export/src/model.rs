@@ -87,7 +87,9 @@ impl Log for NoLog {
 pub enum StepOutcome {
     /// The step reached the end of the communication interval.
     Complete,
-    /// The model asks the master to stop (reported through fmi2Terminated).
+    /// The model cannot take this step and asks the master to stop (fmi2Discard, then
+    /// fmi2Terminated reads true); its state and outputs stay those of the step's start,
+    /// which is what fmi2LastSuccessfulTime reports.
     Terminate,
 }
 

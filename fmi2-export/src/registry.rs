@@ -39,6 +39,11 @@ pub fn is_live<T: 'static>(p: *const T) -> bool {
     live().as_ref().is_some_and(|m| m.contains_key(&key(p)))
 }
 
+/// The owner of a live `p` (None: not live).
+pub fn owner_of<T: 'static>(p: *const T) -> Option<usize> {
+    live().as_ref().and_then(|m| m.get(&key(p)).copied())
+}
+
 /// Forget every live `T` owned by `owner` and return them (to be freed).
 pub fn take_owned<T: 'static>(owner: usize) -> Vec<*mut T> {
     let mut g = live();

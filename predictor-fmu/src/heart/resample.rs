@@ -64,6 +64,12 @@ fn at(n: usize, x: f64, get: impl Fn(usize) -> f64) -> f64 {
     acc / wsum
 }
 
+/// The most values (samples x (time, POI and further channels)) a resampled record
+/// may hold: 2^27, 1 GiB of numbers (an hour at 2 kHz with 12 further channels is
+/// 115 M). A file of three rows a day apart would otherwise ask for hundreds of GB
+/// and abort the host.
+pub const MAX_RESAMPLED_VALUES: usize = 1 << 27;
+
 impl HeartData {
     /// The record at `rate` Hz from its first to its last sample time, POI and every
     /// further channel, by Lanczos interpolation. The same record if it is at that rate.
@@ -76,12 +82,29 @@ impl HeartData {
         }
         let n = self.len();
         let t0 = self.t[0];
-        let out_n = (self.duration() * rate + 1e-9).floor() as usize + 1;
-        let ratio = self.sample_rate / rate;
         let nc = self.channel_count();
-        let mut t = Vec::with_capacity(out_n);
-        let mut p = Vec::with_capacity(out_n);
-        let mut ch = Vec::with_capacity(out_n * nc);
+        let samples = (self.duration() * rate + 1e-9).floor() + 1.0;
+        let values = samples * (4 + nc) as f64;
+        if !(values <= MAX_RESAMPLED_VALUES as f64) {
+            return Err(format!(
+                "the record is {:.6} s long: at {rate} Hz that is {samples:.0} samples of {} values, \
+                 more than the {MAX_RESAMPLED_VALUES} values a resampled record may hold",
+                self.duration(),
+                4 + nc
+            ));
+        }
+        let out_n = samples as usize;
+        let ratio = self.sample_rate / rate;
+        let room = |v: &mut Vec<_>, n: usize| {
+            v.try_reserve_exact(n)
+                .map_err(|_| format!("resampling to {rate} Hz: {n} values do not fit in memory"))
+        };
+        let (mut t, mut p, mut ch) = (Vec::new(), Vec::new(), Vec::new());
+        room(&mut t, out_n)?;
+        p.try_reserve_exact(out_n).map_err(|_| {
+            format!("resampling to {rate} Hz: {out_n} samples do not fit in memory")
+        })?;
+        room(&mut ch, out_n * nc)?;
         for k in 0..out_n {
             let x = k as f64 * ratio;
             t.push(t0 + k as f64 / rate);
@@ -106,6 +129,21 @@ mod tests {
             .iter()
             .map(|(h, a)| a * (2.0 * PI * 1.5 * h * t + h).sin())
             .sum()
+    }
+
+    #[test]
+    fn a_short_file_of_a_long_record_is_refused_before_anything_is_allocated() {
+        // Three rows 10^7 s apart: 320 GB at 2 kHz (this aborted the host).
+        let d = HeartData::new(vec![0.0, 1e7, 2e7], vec![[1.0; 3], [2.0; 3], [3.0; 3]]).unwrap();
+        let e = d.resampled(2000.0).unwrap_err();
+        assert!(e.contains("values a resampled record may hold"), "{e}");
+        // An hour at 2 kHz still resamples (the limit is not in the way of real use).
+        let hour = HeartData::new(
+            vec![0.0, 1800.0, 3600.0],
+            vec![[1.0; 3], [2.0; 3], [3.0; 3]],
+        )
+        .unwrap();
+        assert_eq!(hour.resampled(2000.0).unwrap().len(), 7_200_001);
     }
 
     fn record(rate: f64, seconds: f64) -> HeartData {
