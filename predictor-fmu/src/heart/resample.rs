@@ -85,7 +85,7 @@ impl HeartData {
         let nc = self.channel_count();
         let samples = (self.duration() * rate + 1e-9).floor() + 1.0;
         let values = samples * (4 + nc) as f64;
-        if !(values <= MAX_RESAMPLED_VALUES as f64) {
+        if values.is_nan() || values > MAX_RESAMPLED_VALUES as f64 {
             return Err(format!(
                 "the record is {:.6} s long: at {rate} Hz that is {samples:.0} samples of {} values, \
                  more than the {MAX_RESAMPLED_VALUES} values a resampled record may hold",
