@@ -20,6 +20,8 @@ impl log::Log for FmuLogger {
                 "warning"
             };
             eprintln!("armc: FMU instance {}: {level}: {}", r.target(), r.args());
+            // A served instance's refusal carries these words to its remote client.
+            bridge::fmu_messages::record(&r.args().to_string());
         }
     }
 

@@ -57,7 +57,7 @@ def main(endpoint, name, steps=2000, mb=10):
         return json.loads(bytes(r[0].ok.payload.to_bytes())[5:]) if r else None
 
     version = 2
-    pong = ask(f"{base}/ping", {"version": 2, "guid": guid, "instance": "", "token": "",
+    pong = ask(f"{base}/ping", {"version": 3, "guid": guid, "instance": "", "token": "",
                                 "seq": 1, "body": "Ping"})
     if "Error" in pong["body"]:
         version = 1
@@ -65,7 +65,7 @@ def main(endpoint, name, steps=2000, mb=10):
     def env(body, seq, inst, token):
         if version == 1:
             return {"version": 1, "guid": guid, "instance": inst or 0, "seq": seq, "body": body}
-        return {"version": 2, "guid": guid, "instance": inst or "", "token": token or "",
+        return {"version": 3, "guid": guid, "instance": inst or "", "token": token or "",
                 "seq": seq, "body": body}
 
     tau = [vr[f"tau[{i}]"] for i in (1, 2, 3)]

@@ -109,7 +109,7 @@ def test_refused_values_are_fmi2error_with_a_message(server, tmp_path):
 
 
 def frame(body, seq, guid, instance="", token=""):
-    env = {"version": 2, "guid": guid, "instance": instance, "token": token, "seq": seq,
+    env = {"version": 3, "guid": guid, "instance": instance, "token": token, "seq": seq,
            "body": body}
     return b"ARMBJ" + json.dumps(env).encode()
 
@@ -228,7 +228,7 @@ conf.insert_json5("scouting/multicast/enabled", "false")
 s = zenoh.open(conf)
 r = list(s.get(base + "/open", payload=frame, timeout=5.0))[0]
 env = json.loads(bytes(r.ok.payload.to_bytes())[5:])
-token = s.liveliness().declare_token(base + "/lease/" + env["instance"])
+token = s.liveliness().declare_token(base + "/lease/" + env["instance"] + "/" + env["body"]["Opened"]["lease"])
 print(env["instance"], env["body"]["Opened"]["token"], flush=True)
 time.sleep(120)
 """
@@ -368,3 +368,85 @@ def test_any_fmu_gets_a_proxy(tmp_path):
     assert conf == {"connect": "tcp/127.0.0.1:7999", "server": "lab", "prefix": "armc"}
     start = {v.name: v.start for v in md.modelVariables}
     assert start["bridge.endpoint"] == "tcp/127.0.0.1:7999"
+
+
+@pytest.fixture
+def short_lease_server():
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen(
+        [str(ARMC), "serve", "--name", "brief", "--listen", endpoint, "--seconds", "120",
+         "--lease", "2"], stderr=subprocess.PIPE, text=True)
+    try:
+        wait_ready(proc)
+        yield {"endpoint": endpoint, "name": "brief"}
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_no_other_client_can_keep_free_or_probe_an_instance(short_lease_server):
+    """A second black-box client: (1) its Forbidden steps renewed the lease of an
+    instance it may not touch; (2) declaring and undeclaring the bare lease key freed an
+    instance whose owner had not declared its token yet; (3) the reasons of the hosted
+    FMU's refusals stayed on the server's stderr; (4) a NoInstance reply did not echo
+    the request's instance and sequence number."""
+    srv = short_lease_server
+    guid, vr = controller_vrs()
+    base = f"armc/{srv['name']}"
+    with zenoh.open(client_config(srv["endpoint"])) as owner, \
+            zenoh.open(client_config(srv["endpoint"])) as other:
+        opened = open_none(owner, base, guid, vr, name="victim")
+        inst, token = opened["instance"], opened["body"]["Opened"]["token"]
+        lease = opened["body"]["Opened"]["lease"]
+        assert len(lease) == 32 and lease not in (inst, token)
+        key = f"{base}/{inst}"
+        step = {"Step": {"sets": {"real": [], "integer": [], "boolean": [], "string": []},
+                         "t": 0.0, "h": H, "get": {"real": [], "integer": [], "boolean": [],
+                                                   "string": []}}}
+        # (2) The bare key and a guessed tag, declared and undeclared by another session.
+        for k in (f"{base}/lease/{inst}", f"{base}/lease/{inst}/{'0' * 32}"):
+            t = other.liveliness().declare_token(k)
+            time.sleep(0.3)
+            t.undeclare()
+        time.sleep(0.5)
+        assert "Stepped" in ask(owner, key, frame(step, 3, guid, inst, token))["body"]
+        last = time.monotonic()
+        # (1) Forbidden requests every 0.4 s: the 2 s lease still runs out (before,
+        # each of them renewed it and the instance lived on).
+        for k in range(20):
+            r = ask(other, key, frame(step, 4 + k, guid, inst, "f" * 32))
+            if r["body"]["Error"]["kind"] == "NoInstance":
+                break
+            assert r["body"]["Error"]["kind"] == "Forbidden", r
+            time.sleep(0.4)
+        assert time.monotonic() - last < 4.0, "the other client's requests kept it alive"
+        gone = ask(owner, key, frame({"Step": step["Step"] | {"t": H}}, 4, guid, inst, token))
+        assert gone["body"]["Error"]["kind"] == "NoInstance", gone
+        # (4) ... and that reply says which instance and request it answers.
+        assert gone["instance"] == inst and gone["seq"] == 4, gone
+        # (3) The FMU's own reason reaches the client.
+        bad = ask(owner, f"{base}/open", frame({"Open": {
+            "name": "bogus", "start_time": 0.0, "stop_time": None,
+            "sets": {"real": [[vr["step"], H]], "integer": [], "boolean": [],
+                     "string": [[vr["reference"], "bogus"]]},
+            "get": {"real": [], "integer": [], "boolean": [], "string": []}}}, 9, guid))
+        assert bad["body"]["Error"]["kind"] == "Fmu", bad
+        assert "unknown predictor" in bad["body"]["Error"]["message"], bad
+
+
+def test_idle_connections_do_not_lock_new_sessions_out(short_lease_server):
+    """A black-box client held 100 TCP connections open without a handshake: zenoh's
+    default 100 pending handshakes (each held 10 s) then refused every new session."""
+    import socket
+    port = int(short_lease_server["endpoint"].rsplit(":", 1)[1])
+    socks = [socket.create_connection(("127.0.0.1", port), timeout=5) for _ in range(150)]
+    try:
+        time.sleep(0.5)
+        with zenoh.open(client_config(short_lease_server["endpoint"])) as s:
+            guid, _ = controller_vrs()
+            pong = ask(s, f"armc/{short_lease_server['name']}/ping", frame("Ping", 1, guid))
+            assert "Pong" in pong["body"], pong
+    finally:
+        for x in socks:
+            x.close()

@@ -285,6 +285,22 @@ pub fn check_string(what: &str, s: &str, limits: &Limits) -> Result<(), Refusal>
     Ok(())
 }
 
+/// `p` with `.` and `..` resolved by spelling alone (no link followed).
+fn lexical(p: &Path) -> PathBuf {
+    use std::path::Component;
+    let mut out = PathBuf::new();
+    for c in p.components() {
+        match c {
+            Component::ParentDir => {
+                out.pop();
+            }
+            Component::CurDir => {}
+            other => out.push(other.as_os_str()),
+        }
+    }
+    out
+}
+
 /// A file a client names, resolved under the server's data directory: a regular file
 /// inside it (after following links), at most [`MAX_FILE_BYTES`]; the absolute path.
 /// An empty name (the FMU's own default) passes as is.
@@ -306,9 +322,20 @@ pub fn confine(what: &str, name: &str, data_dir: Option<&Path>) -> Result<String
     } else {
         root.join(asked)
     };
+    // Outside by its spelling (`..` taken lexically) is refused before the file
+    // system is asked, so the reply is the same whether such a path exists or not
+    // (no probing of the server's disk).
+    let outside = || {
+        Refusal::Forbidden(format!(
+            "{what} {name:?}: outside the server's data directory"
+        ))
+    };
+    if !lexical(&joined).starts_with(&root) {
+        return Err(outside());
+    }
     let real = joined
         .canonicalize()
-        .map_err(|e| Refusal::Invalid(format!("{what} {name:?}: {e}")))?;
+        .map_err(|e| Refusal::Invalid(format!("{what} {name:?}: in the data directory: {e}")))?;
     if !real.starts_with(&root) {
         return Err(Refusal::Forbidden(format!(
             "{what} {name:?}: outside the server's data directory"
@@ -445,6 +472,18 @@ mod tests {
         ));
         assert!(matches!(run("sub", Some(&dir)), Err(Refusal::Invalid(_))));
         assert!(matches!(run("a\0b", Some(&dir)), Err(Refusal::Invalid(_))));
+        // Outside, the reply does not tell whether the path exists (a misuse harness
+        // told /etc/shadow from /etc/doesnotexist by the kind of refusal).
+        let reply = |name: &str| match run(name, Some(&dir)) {
+            Err(Refusal::Forbidden(m)) => m.replace(name, "NAME"),
+            other => panic!("{name}: {other:?}"),
+        };
+        assert_eq!(reply("/etc/passwd"), reply("/etc/no-such-file-here"));
+        assert_eq!(reply("../../etc/passwd"), reply("../../no-such-file-here"));
+        assert!(matches!(
+            run("missing.csv", Some(&dir)),
+            Err(Refusal::Invalid(_))
+        ));
         assert_eq!(run("", None).unwrap().string[0].1, "");
         std::fs::remove_dir_all(&dir).unwrap();
     }

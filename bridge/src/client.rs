@@ -229,11 +229,11 @@ impl Client {
                 );
             }
         }
-        if let Reply::Opened { token, .. } = &back.body {
+        if let Reply::Opened { token, lease, .. } = &back.body {
             self.instance = back.instance.clone();
             self.token = token.clone();
             self.declare_querier()?;
-            let key = format!("{}/lease/{}", self.base, self.instance);
+            let key = format!("{}/lease/{}/{lease}", self.base, self.instance);
             self.lease = Some(
                 self.session
                     .liveliness()

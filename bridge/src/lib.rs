@@ -6,6 +6,7 @@
 
 pub mod catalog;
 pub mod client;
+pub mod fmu_messages;
 pub mod link;
 pub mod proxy_spec;
 pub mod secure;

@@ -165,6 +165,10 @@ impl Shared {
 /// A live instance as the router sees it.
 struct Slot {
     tx: mpsc::SyncSender<Job>,
+    /// The last part of the owner's liveliness key `<base>/lease/<id>/<lease>`: a
+    /// second secret of the Open's reply, so no one who has not been told it can
+    /// declare (and undeclare) that key to free the instance.
+    lease: String,
     /// When its last request arrived (ms since the server started).
     active: Arc<AtomicU64>,
     /// Bytes of the frames waiting for the worker.
@@ -375,10 +379,11 @@ impl Worker {
             Ok(s) => s,
             Err((k, m)) => return fail(seq, k, m),
         };
-        let token = match secret() {
-            Ok(t) => t,
-            Err(e) => return fail(seq, ErrorKind::Fmu, format!("{e:#}")),
+        let (token, lease) = match (secret(), secret()) {
+            (Ok(t), Ok(l)) => (t, l),
+            (Err(e), _) | (_, Err(e)) => return fail(seq, ErrorKind::Fmu, format!("{e:#}")),
         };
+        crate::fmu_messages::clear();
         let made = catch_unwind(AssertUnwindSafe(
             || -> Result<(InstanceCS, Values), String> {
                 let mut inst = shared
@@ -392,7 +397,7 @@ impl Worker {
         .unwrap_or_else(|_| Err("the FMU panicked while opening".into()));
         let (inst, values) = match made {
             Ok(x) => x,
-            Err(m) => return fail(seq, ErrorKind::Fmu, m),
+            Err(m) => return fail(seq, ErrorKind::Fmu, crate::fmu_messages::explain(m)),
         };
         let (tx, rx) = mpsc::sync_channel(QUEUE);
         let active = Arc::new(AtomicU64::new(shared.now_ms()));
@@ -405,6 +410,7 @@ impl Worker {
                 id.clone(),
                 Slot {
                     tx,
+                    lease: lease.clone(),
                     active: active.clone(),
                     queued: queued.clone(),
                 },
@@ -415,6 +421,7 @@ impl Worker {
             seq,
             Reply::Opened {
                 token: token.clone(),
+                lease,
                 values,
             },
         );
@@ -462,7 +469,6 @@ impl Worker {
                             break "a request panicked";
                         }
                     }
-                    self.active.store(self.shared.now_ms(), Ordering::Relaxed);
                 }
                 Ok(Job::Expire) => break "",
                 Err(_) => break "",
@@ -493,10 +499,14 @@ impl Worker {
 
     /// One request for this instance: the reply, and whether the instance is done.
     fn handle(&mut self, bytes: &[u8]) -> (Envelope<Reply>, bool) {
+        crate::fmu_messages::clear();
         let sh = self.shared.clone();
         let env = match wire::decode::<Request>(bytes) {
             Ok((_, env)) => env,
-            Err(e) => return (sh.refusal(&self.id, 0, e.kind, e.message), false),
+            Err(e) => {
+                let seq = wire::seq_hint(bytes);
+                return (sh.refusal(&self.id, seq, e.kind, e.message), false);
+            }
         };
         let seq = env.seq;
         let no = |kind, m: String| (sh.refusal(&self.id, seq, kind, m), false);
@@ -521,6 +531,10 @@ impl Worker {
                 ),
             );
         }
+        // Only the owner's requests keep the instance alive: a refused one (another
+        // client's, a malformed one) must not renew the lease of an instance it may
+        // not touch.
+        self.active.store(sh.now_ms(), Ordering::Relaxed);
         match env.body {
             Request::Ping => (
                 sh.envelope(
@@ -616,7 +630,7 @@ impl Worker {
                             Ok(v) => Reply::Stepped(v),
                             Err(m) => Reply::Error {
                                 kind: ErrorKind::Fmu,
-                                message: m,
+                                message: crate::fmu_messages::explain(m),
                             },
                         }
                     }
@@ -634,7 +648,7 @@ impl Worker {
                             Ok(v) => Reply::Reset(v),
                             Err(m) => Reply::Error {
                                 kind: ErrorKind::Fmu,
-                                message: m,
+                                message: crate::fmu_messages::explain(m),
                             },
                         }
                     }
@@ -816,7 +830,7 @@ pub fn serve(
             .map_err(|e| anyhow!("declaring queryable {key}: {e}"))?;
         let leases = session
             .liveliness()
-            .declare_subscriber(format!("{base}/lease/*"))
+            .declare_subscriber(format!("{base}/lease/*/*"))
             .wait()
             .map_err(|e| anyhow!("subscribing to the clients' liveliness: {e}"))?;
         Ok((shared, session, queryable, leases, workers))
@@ -847,7 +861,22 @@ pub fn serve(
                 continue;
             }
             let key = sample.key_expr().as_str().to_string();
-            let id = key.rsplit('/').next().unwrap_or("").to_string();
+            let mut parts = key.rsplit('/');
+            let (tag, id) = (
+                parts.next().unwrap_or("").to_string(),
+                parts.next().unwrap_or("").to_string(),
+            );
+            // Only the key the owner was told frees it: another session's token (a
+            // guessed tag, or the bare id) going away is no news of the owner.
+            let owners = shared
+                .table
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .get(&id)
+                .is_some_and(|s| same_secret(&s.lease, &tag));
+            if !owners {
+                continue;
+            }
             let alive = session
                 .liveliness()
                 .get(&key)
@@ -1002,8 +1031,14 @@ fn route(
                 .unwrap_or_else(|p| p.into_inner())
                 .get(id)
                 .map(|s| (s.tx.clone(), s.queued.clone()));
+            // Refused here, the reply still echoes the key's instance and the frame's
+            // sequence number (read from its header only).
+            let to = |kind, m: String| {
+                let r = shared.refusal(id, wire::seq_hint(&bytes), kind, m);
+                shared.answer(&query, &r, enc)
+            };
             let Some((tx, queued)) = slot else {
-                return no(
+                return to(
                     ErrorKind::NoInstance,
                     format!("no instance {id} on this server (closed, expired, or the server restarted)"),
                 );
@@ -1011,7 +1046,7 @@ fn route(
             let n = bytes.len() as u64;
             if queued.fetch_add(n, Ordering::Relaxed) + n > QUEUE_BYTES as u64 {
                 queued.fetch_sub(n, Ordering::Relaxed);
-                return no(
+                return to(
                     ErrorKind::Limit,
                     format!("{QUEUE_BYTES} bytes already queued for instance {id}"),
                 );
@@ -1024,18 +1059,18 @@ fn route(
                     &q,
                     &shared.refusal(
                         id,
-                        0,
+                        wire::seq_hint(&b),
                         ErrorKind::Limit,
                         format!("{QUEUE} requests already queued for instance {id}"),
                     ),
                     enc,
                     )
                 }
-                Err(mpsc::TrySendError::Disconnected(Job::Request(q, _))) => shared.answer(
+                Err(mpsc::TrySendError::Disconnected(Job::Request(q, b))) => shared.answer(
                     &q,
                     &shared.refusal(
                         id,
-                        0,
+                        wire::seq_hint(&b),
                         ErrorKind::NoInstance,
                         format!("instance {id} was just freed"),
                     ),

@@ -51,6 +51,12 @@ fn json_list(v: &[String]) -> String {
     serde_json::to_string(v).expect("strings encode")
 }
 
+/// Handshakes a listening session keeps pending at once (zenoh's default: 100).
+pub const ACCEPT_PENDING: usize = 1024;
+/// How long a listening session waits for a connection's handshake, ms (zenoh's
+/// default: 10000).
+pub const ACCEPT_TIMEOUT_MS: u64 = 2000;
+
 /// The zenoh configuration these options describe.
 pub fn config(o: &SessionOptions) -> Result<zenoh::Config> {
     let mut c = match &o.config {
@@ -80,6 +86,21 @@ pub fn config(o: &SessionOptions) -> Result<zenoh::Config> {
         "scouting/multicast/enabled",
         if o.multicast { "true" } else { "false" },
     )?;
+    if !o.listen.is_empty() && o.config.is_none() {
+        // A listener's handshake slots: zenoh's defaults (100 pending, each held 10 s)
+        // let 100 idle TCP connections lock every new session out. More slots, held
+        // [`ACCEPT_TIMEOUT_MS`] (a handshake on a lab network takes milliseconds).
+        set(
+            &mut c,
+            "transport/unicast/accept_pending",
+            &ACCEPT_PENDING.to_string(),
+        )?;
+        set(
+            &mut c,
+            "transport/unicast/accept_timeout",
+            &ACCEPT_TIMEOUT_MS.to_string(),
+        )?;
+    }
     if let Some(d) = &o.secure {
         if !d.is_dir() {
             anyhow::bail!("secure setup {}: not a directory", d.display());

@@ -15,7 +15,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Protocol version; a server refuses any other.
-pub const VERSION: u16 = 2;
+pub const VERSION: u16 = 3;
 /// First four bytes of every frame.
 pub const MAGIC: &[u8; 4] = b"ARMB";
 
@@ -168,6 +168,9 @@ pub enum Reply {
     /// secret every later request for it must carry.
     Opened {
         token: String,
+        /// The last part of the liveliness key the owner declares,
+        /// `<base>/lease/<instance>/<lease>` (a second secret; see the server).
+        lease: String,
         values: Values,
     },
     Stepped(Values),
@@ -378,6 +381,31 @@ mod real_pairs {
 
 /// The encoding a frame says it is in (JSON when it says nothing readable), to answer
 /// a refused frame in kind without decoding it.
+/// The sequence number of a frame that may not decode as a whole (another version, a
+/// body this side does not know), read from its envelope's header; 0 if even that
+/// cannot be read. A refusal echoes it, so the client can match the reply.
+pub fn seq_hint(bytes: &[u8]) -> u64 {
+    if bytes.len() < 5 || &bytes[..4] != MAGIC {
+        return 0;
+    }
+    let body = &bytes[5..];
+    match bytes[4] {
+        b'J' => serde_json::from_slice::<serde_json::Value>(body)
+            .ok()
+            .and_then(|v| v.get("seq").and_then(|s| s.as_u64()))
+            .unwrap_or(0),
+        b'P' => (|| {
+            let (_, r) = postcard::take_from_bytes::<u16>(body).ok()?;
+            let (_, r) = postcard::take_from_bytes::<String>(r).ok()?;
+            let (_, r) = postcard::take_from_bytes::<String>(r).ok()?;
+            let (_, r) = postcard::take_from_bytes::<String>(r).ok()?;
+            postcard::take_from_bytes::<u64>(r).ok().map(|(s, _)| s)
+        })()
+        .unwrap_or(0),
+        _ => 0,
+    }
+}
+
 pub fn encoding_of(bytes: &[u8]) -> Encoding {
     match bytes.get(4) {
         Some(b'P') if bytes.starts_with(MAGIC) => Encoding::Postcard,
@@ -437,6 +465,20 @@ mod tests {
     }
 
     #[test]
+    fn a_frame_of_another_version_still_gives_its_sequence_number() {
+        let mut old = step();
+        old.version = 2;
+        for enc in [Encoding::Postcard, Encoding::Json] {
+            let f = encode(&old, enc);
+            assert_eq!(decode::<Request>(&f).unwrap_err().kind, ErrorKind::Version);
+            assert_eq!(seq_hint(&f), 42);
+        }
+        assert_eq!(seq_hint(b"ARMBJ{\"seq\": 7, \"body\": \"Nonsense\"}"), 7);
+        assert_eq!(seq_hint(b"ARMBJ not json"), 0);
+        assert_eq!(seq_hint(b"ARMBP\x03"), 0);
+    }
+
+    #[test]
     fn postcard_step_is_compact() {
         // 3 reals in, 3 out, the id and the token (64 hex digits): the per-step
         // request stays well under a TCP segment.
@@ -455,7 +497,7 @@ mod tests {
             decode::<Request>(&f).unwrap_err().kind,
             ErrorKind::Malformed
         );
-        let e = decode::<Request>(b"ARMBJ{\"version\":2,\"guid\":3}").unwrap_err();
+        let e = decode::<Request>(b"ARMBJ{\"version\":3,\"guid\":3}").unwrap_err();
         assert_eq!(e.kind, ErrorKind::Malformed);
     }
 
@@ -474,7 +516,7 @@ mod tests {
     fn json_is_what_the_readme_says() {
         let f = encode(&step(), Encoding::Json);
         let v: serde_json::Value = serde_json::from_slice(&f[5..]).unwrap();
-        assert_eq!(v["version"], 2);
+        assert_eq!(v["version"], 3);
         assert_eq!(v["token"], "fedcba9876543210fedcba9876543210");
         assert_eq!(v["seq"], 42);
         assert_eq!(v["body"]["Step"]["h"], 0.0005);
@@ -505,7 +547,7 @@ mod tests {
         // Postcard keeps the bits; a word that is not a number is refused.
         let (_, p) = decode::<Request>(&encode(&s, Encoding::Postcard)).unwrap();
         assert!(matches!(p.body, Request::Step { t, .. } if t.is_nan()));
-        let bad = br#"ARMBJ{"version":2,"guid":"g","instance":"","seq":1,"body":{"Step":{"sets":{"real":[[0,"nan"]],"integer":[],"boolean":[],"string":[]},"t":0,"h":1,"get":{"real":[],"integer":[],"boolean":[],"string":[]}}}}"#;
+        let bad = br#"ARMBJ{"version":3,"guid":"g","instance":"","seq":1,"body":{"Step":{"sets":{"real":[[0,"nan"]],"integer":[],"boolean":[],"string":[]},"t":0,"h":1,"get":{"real":[],"integer":[],"boolean":[],"string":[]}}}}"#;
         let e = decode::<Request>(bad).unwrap_err();
         assert_eq!(e.kind, ErrorKind::Malformed);
         assert!(e.message.contains("not a number"), "{e}");
