@@ -432,3 +432,14 @@ def test_a_short_file_of_a_very_long_record_is_refused(make, tmp_path):
     with pytest.raises(FMICallException):
         fmu.exitInitializationMode()
     assert "values a resampled record may hold" in rec.text(), rec.text()
+
+
+@pytest.mark.parametrize("model", ["phantom_plant", "armc_heart", "armc_controller"])
+def test_a_defined_tolerance_must_be_one(make, model):
+    fmu, rec, _ = make(model)
+    for bad in (-1.0, 0.0, float("nan"), float("inf")):
+        with pytest.raises(FMICallException):
+            fmu.setupExperiment(tolerance=bad, startTime=0.0)
+    assert "must be finite and > 0" in rec.text(), rec.text()
+    fmu.setupExperiment(tolerance=1e-6, startTime=0.0)  # a real one, then on as usual
+    fmu.enterInitializationMode()

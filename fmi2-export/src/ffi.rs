@@ -186,7 +186,8 @@ pub unsafe fn instantiate<C: Component>(
         }
         if fmu_type != sys::fmi2Type_fmi2CoSimulation {
             log.error(&format!(
-                "fmi2Instantiate: this FMU supports Co-Simulation only, not fmuType {fmu_type}"
+                "fmi2Instantiate: this FMU supports Co-Simulation only, not fmuType {}",
+                fmu_type as i32
             ));
             return std::ptr::null_mut();
         }
@@ -284,13 +285,20 @@ pub unsafe fn set_debug_logging<C: Component>(
 /// FMI 2.0 pointers.
 pub unsafe fn setup_experiment<C: Component>(
     c: fmi2Component,
-    _tolerance_defined: fmi2Boolean,
-    _tolerance: fmi2Real,
+    tolerance_defined: fmi2Boolean,
+    tolerance: fmi2Real,
     start: fmi2Real,
     stop_defined: fmi2Boolean,
     stop: fmi2Real,
 ) -> fmi2Status {
     with::<C>(c, "fmi2SetupExperiment", |inst| {
+        // The models are fixed-step and use no tolerance, but a defined one must still
+        // be one (a relative tolerance > 0), checked before anything changes.
+        if tolerance_defined != 0 && !(tolerance.is_finite() && tolerance > 0.0) {
+            return Err(format!(
+                "fmi2SetupExperiment: tolerance {tolerance} (toleranceDefined) must be finite and > 0"
+            ));
+        }
         inst.setup_experiment(start, (stop_defined != 0).then_some(stop))?;
         Ok(OK)
     })
