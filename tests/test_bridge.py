@@ -5,6 +5,7 @@ format (JSON frames) with the eclipse-zenoh package."""
 import json
 import os
 import subprocess
+import sys
 import time
 import zipfile
 
@@ -450,3 +451,72 @@ def test_idle_connections_do_not_lock_new_sessions_out(short_lease_server):
     finally:
         for x in socks:
             x.close()
+
+
+def test_the_proxy_refuses_at_the_set_and_a_failed_open_stays_failed(server, tmp_path):
+    """A third black-box client: the proxy took out-of-range values and refused them at
+    the next step; and after the server refused the Open, a second
+    fmi2ExitInitializationMode returned fmi2OK with a remote controller opened on
+    defaults (every value set before was gone)."""
+    fmu, log, vr = proxy_instance(tmp_path, "strict")
+    fmu.instantiate(callbacks=log.callbacks)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    # (NaN is a dropout on poi, declared so; not on the joint angles.)
+    for name, bad in (("poi[1]", 1e300), ("poi[1]", float("inf")), ("q[1]", float("nan"))):
+        with pytest.raises(Exception):
+            fmu.setReal([vr[name]], [bad])
+    assert "poi[1]" in log.text(), log.text()
+    with pytest.raises(Exception):
+        fmu.setInteger([vr["order"]], [0])
+    fmu.setString([vr["reference"]], ["bogus"])
+    with pytest.raises(Exception):
+        fmu.exitInitializationMode()
+    assert "unknown predictor" in log.text(), log.text()
+    with pytest.raises(Exception):
+        fmu.exitInitializationMode()
+    fmu.reset()  # the way back: instantiated again with the start values
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+HOSTILE_RESOURCES = r"""
+import os, shutil, sys, zipfile, pathlib
+sys.path.insert(0, sys.argv[1])
+from conftest import InstanceLog, fmu_file
+from fmpy import read_model_description
+from fmpy.fmi2 import FMU2Slave
+d = pathlib.Path(sys.argv[2])
+zipfile.ZipFile(fmu_file("armc_controller_proxy")).extractall(d)
+res = d / "resources"
+target = res / sys.argv[3]
+target.unlink()
+if sys.argv[4] == "fifo":
+    os.mkfifo(target)
+else:
+    os.symlink("/dev/zero", target)
+md = read_model_description(str(fmu_file("armc_controller_proxy")))
+log = InstanceLog("hostile")
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(d), modelIdentifier="armc_controller_proxy",
+                instanceName="hostile")
+try:
+    fmu.instantiate(callbacks=log.callbacks)
+    print("instantiated")
+except Exception:
+    print("refused:", log.text())
+"""
+
+
+@pytest.mark.parametrize("name", ["bridge.json", "modelDescription.xml"])
+@pytest.mark.parametrize("kind", ["fifo", "zero"])
+def test_hostile_resources_are_refused_at_once(tmp_path, name, kind):
+    """bridge.json or the description as a FIFO hung fmi2Instantiate; as /dev/zero it
+    read without end."""
+    script = tmp_path / "hostile.py"
+    script.write_text(HOSTILE_RESOURCES)
+    r = subprocess.run([sys.executable, str(script), str(ROOT / "tests"), str(tmp_path / "u"),
+                        name, kind], capture_output=True, text=True, timeout=60)
+    assert "refused:" in r.stdout and "not a regular file" in r.stdout, r.stdout + r.stderr

@@ -471,8 +471,12 @@ pub unsafe fn set_string<C: Component>(
             return Err("fmi2SetString: a value is NULL".into());
         }
         let mut v = room(n, "fmi2SetString")?;
-        for &p in values {
-            v.push(string(p).ok_or("fmi2SetString: a value is NULL")?);
+        for (i, &p) in values.iter().enumerate() {
+            // Strictly UTF-8: a value is never stored altered (no replacement marks).
+            let text = CStr::from_ptr(p)
+                .to_str()
+                .map_err(|_| format!("fmi2SetString: value {i} is not UTF-8"))?;
+            v.push(text.to_string());
         }
         inst.set_string(vr, &v)?;
         Ok(OK)

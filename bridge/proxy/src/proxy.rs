@@ -41,6 +41,43 @@ pub enum Value {
     String(String),
 }
 
+/// The most bytes the proxy reads of resources/bridge.json and of its copy of the
+/// target's modelDescription.xml.
+pub const MAX_BRIDGE_JSON: u64 = 64 << 10;
+pub const MAX_DESCRIPTION: u64 = 64 << 20;
+
+/// A resource file, checked before it is opened: a regular file (a FIFO would block
+/// fmi2Instantiate, /dev/zero would read without end) of at most `max` bytes, UTF-8.
+/// `Ok(None)` where an `optional` file is absent.
+fn read_resource(p: &Path, max: u64, optional: bool) -> CallResult<Option<String>> {
+    use std::io::Read as _;
+    let meta = match std::fs::metadata(p) {
+        Ok(m) => m,
+        Err(e) if optional && e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(format!("{}: {e}", p.display())),
+    };
+    if !meta.is_file() {
+        return Err(format!("{}: not a regular file", p.display()));
+    }
+    if meta.len() > max {
+        return Err(format!(
+            "{}: {} bytes, at most {max}",
+            p.display(),
+            meta.len()
+        ));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(p)
+        .and_then(|f| f.take(max + 1).read_to_end(&mut bytes))
+        .map_err(|e| format!("{}: {e}", p.display()))?;
+    if bytes.len() as u64 > max {
+        return Err(format!("{}: more than {max} bytes", p.display()));
+    }
+    String::from_utf8(bytes)
+        .map(Some)
+        .map_err(|_| format!("{}: not UTF-8", p.display()))
+}
+
 /// Where to connect, from resources/bridge.json, overridable by ARMC_BRIDGE_CONNECT,
 /// ARMC_BRIDGE_SERVER, ARMC_BRIDGE_PREFIX; ARMC_BRIDGE_SECURE names a secure setup's
 /// directory (its client.txt holds the credentials).
@@ -60,18 +97,24 @@ impl Endpoint {
         };
         if let Some(d) = dir {
             let p = d.join("bridge.json");
-            if let Ok(text) = std::fs::read_to_string(&p) {
+            if let Some(text) = read_resource(&p, MAX_BRIDGE_JSON, true)? {
                 let v: serde_json::Value =
                     serde_json::from_str(&text).map_err(|err| format!("{}: {err}", p.display()))?;
-                let get = |k: &str| v.get(k).and_then(|x| x.as_str()).map(str::to_string);
-                if let Some(s) = get("connect") {
-                    e.connect = s;
-                }
-                if let Some(s) = get("server") {
-                    e.server = s;
-                }
-                if let Some(s) = get("prefix") {
-                    e.prefix = s;
+                for (k, slot) in [
+                    ("connect", &mut e.connect),
+                    ("server", &mut e.server),
+                    ("prefix", &mut e.prefix),
+                ] {
+                    match v.get(k) {
+                        None => {}
+                        Some(serde_json::Value::String(s)) => *slot = s.clone(),
+                        Some(other) => {
+                            return Err(format!(
+                                "{}: {k} must be a string, not {other}",
+                                p.display()
+                            ))
+                        }
+                    }
                 }
             }
         }
@@ -115,6 +158,9 @@ impl Endpoint {
 /// resources/).
 pub struct Description {
     pub guid: String,
+    /// The target's variables with their ranges: a set is checked here as the server
+    /// will check it, so a refusal comes at the set, not at the next step.
+    pub catalog: bridge::catalog::Catalog,
     pub vars: HashMap<(Ty, u32), Var>,
     pub starts: HashMap<(Ty, u32), Value>,
     /// The target's outputs, read back after every step.
@@ -178,7 +224,7 @@ fn find_plan(md: &Fmi2ModelDescription) -> Option<Plan> {
 impl Description {
     pub fn read(resources: &Path) -> CallResult<Description> {
         let p = resources.join("modelDescription.xml");
-        let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+        let text = read_resource(&p, MAX_DESCRIPTION, false)?.unwrap_or_default();
         let md =
             Fmi2ModelDescription::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
         let mut vars = HashMap::new();
@@ -229,6 +275,8 @@ impl Description {
             );
         }
         Ok(Description {
+            catalog: bridge::catalog::Catalog::from_xml(&text)
+                .map_err(|e| format!("{}: {e}", p.display()))?,
             guid: md.guid.clone(),
             plan: find_plan(&md),
             vars,
@@ -386,6 +434,17 @@ impl Proxy {
     /// in one round trip.
     pub fn exit_initialization_mode(&mut self) -> CallResult<()> {
         self.check(Call::ExitInitializationMode, "fmi2ExitInitializationMode")?;
+        // A failed exit leaves the instance in the error state, as the target's own
+        // would be: a retry must not open the remote instance without the values set
+        // before (they went with the refused Open). fmi2Reset is the way back.
+        let r = self.open_remote();
+        if r.is_err() {
+            self.state = State::Error;
+        }
+        r
+    }
+
+    fn open_remote(&mut self) -> CallResult<()> {
         self.link = Some(Link::new(self.settings.link).map_err(|e| format!("bridge link: {e}"))?);
         if self.settings.compensate != 0 && self.desc.plan.is_none() {
             return Err("bridge.compensate = 1, but the target publishes no plan (outputs X_plan[k,i] with plan_dt and plan_len)".into());
@@ -700,6 +759,30 @@ impl Proxy {
         Ok(())
     }
 
+    /// The target's own checks of `sets` (ranges, NaN, infinities, causality now), so
+    /// the proxy refuses at the set what the server would refuse at the next step.
+    fn in_catalog(&self, sets: &Sets, fname: &str) -> CallResult<()> {
+        use bridge::catalog::{Limits, Phase, Refusal};
+        let phase = match self.state {
+            State::StepComplete => Phase::Step,
+            _ => Phase::Init,
+        };
+        let limits = Limits {
+            max_values: usize::MAX,
+            ..Limits::default()
+        };
+        match self
+            .desc
+            .catalog
+            .check(sets, &Gets::default(), phase, &limits, None)
+        {
+            Ok(_) => Ok(()),
+            Err(Refusal::Limit(m) | Refusal::Invalid(m) | Refusal::Forbidden(m)) => {
+                Err(format!("{fname}: {m}"))
+            }
+        }
+    }
+
     pub fn set_real(&mut self, vr: &[u32], v: &[f64]) -> CallResult<()> {
         self.check(Call::SetReal, "fmi2SetReal")?;
         // All or nothing: check every value before storing any.
@@ -714,6 +797,16 @@ impl Proxy {
                 self.settable(r, Ty::Real)?;
             }
         }
+        let target = Sets {
+            real: vr
+                .iter()
+                .zip(v)
+                .filter(|(r, _)| **r < spec::VR_BASE)
+                .map(|(r, x)| (*r, *x))
+                .collect(),
+            ..Sets::default()
+        };
+        self.in_catalog(&target, "fmi2SetReal")?;
         for (&r, &x) in vr.iter().zip(v) {
             match r {
                 spec::DELAY => self.settings.link.delay = x,
@@ -749,6 +842,16 @@ impl Proxy {
                 self.settable(r, Ty::Integer)?;
             }
         }
+        let target = Sets {
+            integer: vr
+                .iter()
+                .zip(v)
+                .filter(|(r, _)| **r < spec::VR_BASE)
+                .map(|(r, x)| (*r, *x))
+                .collect(),
+            ..Sets::default()
+        };
+        self.in_catalog(&target, "fmi2SetInteger")?;
         for (&r, &x) in vr.iter().zip(v) {
             match r {
                 spec::MODE => self.settings.mode = x,
