@@ -65,6 +65,14 @@ fn numbers(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
 pub fn params(a: &GenerateArgs) -> Result<HeartParams> {
     let mut p = match &a.config {
         Some(f) => {
+            // A regular file of at most 1 MiB (a FIFO blocked, /dev/zero grew without end).
+            let meta = std::fs::metadata(f).with_context(|| format!("reading {}", f.display()))?;
+            if !meta.is_file() || meta.len() > 1 << 20 {
+                anyhow::bail!(
+                    "{}: a settings file must be a regular file of at most 1 MiB",
+                    f.display()
+                );
+            }
             let text =
                 std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
             serde_json::from_str(&text)

@@ -8,6 +8,7 @@ pub mod figures;
 pub mod fmu_log;
 pub mod fmus;
 pub mod generate;
+pub mod guard;
 pub mod plant_sim;
 pub mod predict;
 pub mod proxy_fmu;

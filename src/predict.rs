@@ -374,6 +374,18 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
         )?;
     }
     let data = r.load()?;
+    // The predictors that regress on further channels hold (3 + N) x taps regressors
+    // per filter: as many channels as the controller FMU takes, no more (5000 columns
+    // asked for 109 GB and aborted).
+    let max = predictor::controller::MAX_AUX_CHANNELS;
+    if data.channel_count() > max {
+        bail!(
+            "{}: {} further channels; the predictors take at most {max} (the controller \
+             FMU's aux inputs): cut the columns to those to regress on",
+            r.data.display(),
+            data.channel_count()
+        );
+    }
     let beats = load_beats(a.beats.as_deref())?;
     let low = data.sample_rate / f.factor as f64;
     let leads: Vec<f64> = (1..=a.horizon).map(|k| k as f64 / low).collect();

@@ -170,3 +170,67 @@ def test_a_reader_that_stops_early_ends_the_command_quietly(args):
     assert first, "the command printed nothing"
     assert p.returncode == 0, (p.returncode, err.decode())
     assert b"panicked" not in err and b"Broken pipe" not in err, err.decode()
+
+
+def fake_fmu(path, xml, libs=()):
+    """A .fmu with `xml` as its description and `libs` = [(name, bytes)] under
+    binaries/linux64/."""
+    import zipfile
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", xml)
+        for name, data in libs:
+            z.writestr(f"binaries/linux64/{name}", data)
+    return path
+
+
+def test_hostile_inputs_to_the_cli_are_refused_not_hung_or_aborted(tmp_path):
+    """A third black-box client: 5000 further columns aborted predict (109 GB asked
+    for); a FIFO hung generate --config and describe; an FMU whose library lacks the
+    FMI functions panicked run-fmu; a modelIdentifier with ../ loaded a library from
+    outside the archive; a description unpacking to gigabytes was read whole; an unknown
+    settings key was ignored."""
+    import os
+    import zipfile
+    wide = tmp_path / "wide.csv"
+    cols = [f"c{i}" for i in range(20)]
+    wide.write_text("t,x,y,z," + ",".join(cols) + "\n" + "".join(
+        f"{k * 0.04:.2f},1,2,3," + ",".join("0" for _ in cols) + "\n" for k in range(300)))
+    r = armc("predict", "--data", wide, "--factor", 1, check=False)
+    assert r.returncode == 1 and "20 further channels" in r.stderr and "at most 16" in r.stderr, r.stderr
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    r = armc("generate", "--config", fifo, "--out", tmp_path / "g.csv", check=False)
+    assert r.returncode == 1 and "regular file" in r.stderr, r.stderr
+    fifo_fmu = tmp_path / "x.fmu"
+    os.mkfifo(fifo_fmu)
+    r = armc("describe", fifo_fmu, check=False)
+    assert r.returncode == 1 and "not a regular file" in r.stderr, r.stderr
+    cfg = tmp_path / "c.json"
+    cfg.write_text('{"seed": 2, "heart_rate_bmp": 90}')
+    r = armc("generate", "--config", cfg, "--out", tmp_path / "g.csv", check=False)
+    assert r.returncode == 1 and "heart_rate_bmp" in r.stderr, r.stderr
+    # The controller's own description, with a library that exports no FMI function,
+    # and with a modelIdentifier that walks out of the archive.
+    with zipfile.ZipFile(FMU_DIR / "armc_controller.fmu") as z:
+        xml = z.read("modelDescription.xml").decode()
+    src = tmp_path / "dummy.c"
+    src.write_text("void fmi2Dummy(void) {}\n")
+    lib = tmp_path / "dummy.so"
+    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
+    empty = fake_fmu(tmp_path / "noexports.fmu", xml, [("armc_controller.so", lib.read_bytes())])
+    r = armc("run-fmu", empty, "--stop-time", 0.002, check=False)
+    assert r.returncode == 1 and "cannot be used as an FMI 2.0" in r.stderr, r.stderr
+    assert "panicked" not in r.stderr and "backtrace" not in r.stderr, r.stderr
+    marker = tmp_path / "EVIL.so"
+    marker.write_bytes(lib.read_bytes())
+    evil_id = "../" * 12 + str(tmp_path / "EVIL").lstrip("/")
+    evil = fake_fmu(tmp_path / "evil.fmu",
+                    xml.replace('modelIdentifier="armc_controller"', f'modelIdentifier="{evil_id}"'),
+                    [("x.so", b"")])
+    r = armc("run-fmu", evil, "--stop-time", 0.002, check=False)
+    assert r.returncode == 1 and "is not an identifier" in r.stderr, r.stderr
+    bomb = tmp_path / "bomb.fmu"
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", xml[:100] + " " * (70 << 20))
+    r = armc("describe", bomb, check=False)
+    assert r.returncode == 1 and "at most" in r.stderr, r.stderr

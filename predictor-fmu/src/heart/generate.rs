@@ -24,6 +24,8 @@ pub enum RateChange {
 
 /// Everything the generator uses; defaults in [`HeartParams::default`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// A misspelt key is an error, not a setting silently left at its default.
+#[serde(deny_unknown_fields)]
 pub struct HeartParams {
     /// Seed of every random draw. Default 1.
     pub seed: u64,
