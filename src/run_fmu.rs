@@ -369,13 +369,33 @@ impl Sink {
             return Ok(());
         };
         let w = |e: std::io::Error| anyhow!("writing {}: {e}", dest.display());
+        // The scratch file is private (0600); the result gets the permissions of the
+        // file it replaces, or those of a new file (0644), as a plain write would.
+        let perms = std::fs::metadata(&dest).ok().map(|m| m.permissions());
         match tmp.persist(&dest) {
-            Ok(_) => Ok(()),
+            Ok(_) => {}
             Err(e) => {
                 std::fs::copy(e.file.path(), &dest).map_err(w)?;
-                Ok(())
             }
         }
+        match perms.or_else(new_file_permissions) {
+            Some(p) => std::fs::set_permissions(&dest, p).map_err(w),
+            None => Ok(()),
+        }
+    }
+}
+
+/// A new output file's permissions: rw-r--r-- on Unix (elsewhere the scratch file's
+/// are a plain file's already).
+fn new_file_permissions() -> Option<std::fs::Permissions> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        Some(std::fs::Permissions::from_mode(0o644))
+    }
+    #[cfg(not(unix))]
+    {
+        None
     }
 }
 

@@ -234,3 +234,15 @@ def test_hostile_inputs_to_the_cli_are_refused_not_hung_or_aborted(tmp_path):
         z.writestr("modelDescription.xml", xml[:100] + " " * (70 << 20))
     r = armc("describe", bomb, check=False)
     assert r.returncode == 1 and "at most" in r.stderr, r.stderr
+
+
+def test_run_fmu_output_gets_a_plain_files_permissions(tmp_path):
+    """It was written as its private scratch file (0600) and moved into place."""
+    import os
+    import stat
+    out = tmp_path / "o.csv"
+    armc("run-fmu", FMU_DIR / "armc_heart.fmu", "--stop-time", 0.01, "--out", out)
+    assert stat.S_IMODE(os.stat(out).st_mode) == 0o644
+    os.chmod(out, 0o600)  # an existing file keeps its own
+    armc("run-fmu", FMU_DIR / "armc_heart.fmu", "--stop-time", 0.01, "--out", out)
+    assert stat.S_IMODE(os.stat(out).st_mode) == 0o600
