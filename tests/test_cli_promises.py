@@ -246,3 +246,11 @@ def test_run_fmu_output_gets_a_plain_files_permissions(tmp_path):
     os.chmod(out, 0o600)  # an existing file keeps its own
     armc("run-fmu", FMU_DIR / "armc_heart.fmu", "--stop-time", 0.01, "--out", out)
     assert stat.S_IMODE(os.stat(out).st_mode) == 0o600
+
+
+def test_a_record_of_dropouts_only_is_refused_not_scored_as_perfect(tmp_path):
+    f = tmp_path / "nan.csv"
+    f.write_text("t,x,y,z\n" + "".join(f"{k * 0.04:.2f},nan,nan,nan\n" for k in range(400)))
+    for cmd in (["predict", "--data", f, "--factor", 1], ["simulate", "--data", f]):
+        r = armc(*cmd, "--out", tmp_path, check=False) if cmd[0] == "simulate" else armc(*cmd, check=False)
+        assert r.returncode == 1 and "every row is a dropout" in r.stderr, (cmd, r.stderr)

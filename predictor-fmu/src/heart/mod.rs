@@ -438,6 +438,17 @@ impl HeartData {
                 "grew past the size limit while read".into(),
             ));
         }
+        // A record of dropouts only has nothing to predict or follow: scored, it would
+        // read as a perfect 0 mm.
+        if !p.iter().any(|y| y.iter().all(|v| v.is_finite())) {
+            return Err(err(
+                None,
+                Some("x"),
+                "no sample of the POI is there (every row is a dropout): nothing to \
+                 predict or follow"
+                    .into(),
+            ));
+        }
         HeartData::new(t, p)
             .and_then(|d| d.with_channels(extra, channels))
             .map_err(|m| err(None, Some("t"), m))
