@@ -438,9 +438,12 @@ impl HeartData {
                 "grew past the size limit while read".into(),
             ));
         }
+        let d = HeartData::new(t, p)
+            .and_then(|d| d.with_channels(extra, channels))
+            .map_err(|m| err(None, Some("t"), m))?;
         // A record of dropouts only has nothing to predict or follow: scored, it would
         // read as a perfect 0 mm.
-        if !p.iter().any(|y| y.iter().all(|v| v.is_finite())) {
+        if !d.p.iter().any(|y| y.iter().all(|v| v.is_finite())) {
             return Err(err(
                 None,
                 Some("x"),
@@ -449,9 +452,7 @@ impl HeartData {
                     .into(),
             ));
         }
-        HeartData::new(t, p)
-            .and_then(|d| d.with_channels(extra, channels))
-            .map_err(|m| err(None, Some("t"), m))
+        Ok(d)
     }
 
     /// Write as `t,x,y,z[,channels]` CSV (dropouts as `nan`).
