@@ -66,15 +66,18 @@ pub fn params(a: &GenerateArgs) -> Result<HeartParams> {
     let mut p = match &a.config {
         Some(f) => {
             // A regular file of at most 1 MiB (a FIFO blocked, /dev/zero grew without end).
-            let meta = std::fs::metadata(f).with_context(|| format!("reading {}", f.display()))?;
-            if !meta.is_file() || meta.len() > 1 << 20 {
-                anyhow::bail!(
-                    "{}: a settings file must be a regular file of at most 1 MiB",
-                    f.display()
-                );
-            }
-            let text =
-                std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+            use fmi2_export::files::{read_at_most, regular_file};
+            let bytes = regular_file(f)
+                .and_then(|meta| {
+                    let file =
+                        std::fs::File::open(f).map_err(|e| format!("{}: {e}", f.display()))?;
+                    read_at_most(file, meta.len(), 1 << 20, &f.display().to_string())
+                })
+                .map_err(|e| {
+                    anyhow::anyhow!("{e} (a settings file: a regular file of at most 1 MiB)")
+                })?;
+            let text = String::from_utf8(bytes)
+                .map_err(|_| anyhow::anyhow!("{}: not UTF-8", f.display()))?;
             serde_json::from_str(&text)
                 .with_context(|| format!("{}: not a settings file", f.display()))?
         }

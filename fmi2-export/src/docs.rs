@@ -91,38 +91,19 @@ pub struct DeclaredVariable {
 /// The modelDescription.xml inside an `.fmu` (any FMU, ours or not): what the bundler,
 /// the bridge server and `armc describe` read of an archive.
 pub fn read_description(fmu: &std::path::Path) -> Result<String, String> {
-    use std::io::Read as _;
-    // A regular file (a FIFO would block the open), and a description of bounded size
-    // (a 3 MB zip can unpack 3 GB of spaces).
-    let meta = std::fs::metadata(fmu).map_err(|e| format!("opening {}: {e}", fmu.display()))?;
-    if !meta.is_file() {
-        return Err(format!("{}: not a regular file (an .fmu)", fmu.display()));
-    }
+    // A regular file, and a description of bounded size (a 3 MB zip can unpack 3 GB
+    // of spaces): see [`crate::files`].
+    crate::files::regular_file(fmu).map_err(|e| format!("{e} (an .fmu)"))?;
     let f = std::fs::File::open(fmu).map_err(|e| format!("opening {}: {e}", fmu.display()))?;
     let mut z =
         zip::ZipArchive::new(f).map_err(|e| format!("{}: not a zip: {e}", fmu.display()))?;
-    let mut entry = z
+    let entry = z
         .by_name("modelDescription.xml")
         .map_err(|_| format!("{}: no modelDescription.xml", fmu.display()))?;
-    if entry.size() > MAX_DESCRIPTION_BYTES {
-        return Err(format!(
-            "{}: modelDescription.xml unpacks to {} bytes, at most {MAX_DESCRIPTION_BYTES}",
-            fmu.display(),
-            entry.size()
-        ));
-    }
-    let mut s = String::new();
-    (&mut entry)
-        .take(MAX_DESCRIPTION_BYTES + 1)
-        .read_to_string(&mut s)
-        .map_err(|e| format!("{}: modelDescription.xml: {e}", fmu.display()))?;
-    if s.len() as u64 > MAX_DESCRIPTION_BYTES {
-        return Err(format!(
-            "{}: modelDescription.xml is over {MAX_DESCRIPTION_BYTES} bytes",
-            fmu.display()
-        ));
-    }
-    Ok(s)
+    let size = entry.size();
+    let what = format!("{}: modelDescription.xml", fmu.display());
+    let bytes = crate::files::read_at_most(entry, size, MAX_DESCRIPTION_BYTES, &what)?;
+    String::from_utf8(bytes).map_err(|_| format!("{what}: not UTF-8"))
 }
 
 /// The most bytes a modelDescription.xml may unpack to (ours are under 100 KB).

@@ -16,6 +16,7 @@ pub mod component;
 pub mod description;
 pub mod docs;
 pub mod ffi;
+pub mod files;
 pub mod instance;
 pub mod logger;
 pub mod model;

@@ -50,32 +50,26 @@ pub const MAX_DESCRIPTION: u64 = 64 << 20;
 /// fmi2Instantiate, /dev/zero would read without end) of at most `max` bytes, UTF-8.
 /// `Ok(None)` where an `optional` file is absent.
 fn read_resource(p: &Path, max: u64, optional: bool) -> CallResult<Option<String>> {
-    use std::io::Read as _;
-    let meta = match std::fs::metadata(p) {
-        Ok(m) => m,
-        Err(e) if optional && e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(format!("{}: {e}", p.display())),
-    };
-    if !meta.is_file() {
-        return Err(format!("{}: not a regular file", p.display()));
+    use fmi2_export::files::{read_at_most, regular_file};
+    if optional && !p.exists() && p.symlink_metadata().is_err() {
+        return Ok(None);
     }
-    if meta.len() > max {
-        return Err(format!(
-            "{}: {} bytes, at most {max}",
-            p.display(),
-            meta.len()
-        ));
-    }
-    let mut bytes = Vec::new();
-    std::fs::File::open(p)
-        .and_then(|f| f.take(max + 1).read_to_end(&mut bytes))
-        .map_err(|e| format!("{}: {e}", p.display()))?;
-    if bytes.len() as u64 > max {
-        return Err(format!("{}: more than {max} bytes", p.display()));
-    }
+    let meta = regular_file(p)?;
+    let file = std::fs::File::open(p).map_err(|e| format!("{}: {e}", p.display()))?;
+    let bytes = read_at_most(file, meta.len(), max, &p.display().to_string())?;
     String::from_utf8(bytes)
         .map(Some)
         .map_err(|_| format!("{}: not UTF-8", p.display()))
+}
+
+/// The (value reference, value) pairs of a set call that are the target's (the
+/// proxy's own parameters are numbered from [`spec::VR_BASE`]).
+fn target_pairs<T: Copy>(vr: &[u32], v: &[T]) -> Vec<(u32, T)> {
+    vr.iter()
+        .zip(v)
+        .filter(|(r, _)| **r < spec::VR_BASE)
+        .map(|(r, x)| (*r, *x))
+        .collect()
 }
 
 /// Where to connect, from resources/bridge.json, overridable by ARMC_BRIDGE_CONNECT,
@@ -798,12 +792,7 @@ impl Proxy {
             }
         }
         let target = Sets {
-            real: vr
-                .iter()
-                .zip(v)
-                .filter(|(r, _)| **r < spec::VR_BASE)
-                .map(|(r, x)| (*r, *x))
-                .collect(),
+            real: target_pairs(vr, v),
             ..Sets::default()
         };
         self.in_catalog(&target, "fmi2SetReal")?;
@@ -843,12 +832,7 @@ impl Proxy {
             }
         }
         let target = Sets {
-            integer: vr
-                .iter()
-                .zip(v)
-                .filter(|(r, _)| **r < spec::VR_BASE)
-                .map(|(r, x)| (*r, *x))
-                .collect(),
+            integer: target_pairs(vr, v),
             ..Sets::default()
         };
         self.in_catalog(&target, "fmi2SetInteger")?;
