@@ -3,6 +3,7 @@ the README's "Anatomy of the phantom's error" (section *Real heart motion*).
 
     .venv/bin/python docs/phantom_anatomy.py            # about 20 s
     .venv/bin/python docs/phantom_anatomy.py --gated    # also the cycle-gated prototypes, ~3 min
+    .venv/bin/python docs/phantom_anatomy.py --frontier # also accuracy against cost, ~10 s
 
 numpy only, deterministic (no random source). It re-implements, outside armc, what it
 measures: a VARX over the four points as an exponentially weighted ridge regression
@@ -65,19 +66,23 @@ def depth_noise_bound(x, reach=2, fit=0.7):
     return rms(x[s:hi, 2] - a[s:hi] @ w)
 
 
-def gated_online(x, chans, taps, bins, delta, gate):
+def gated_online(x, groups, bins, delta, gate):
     """The correlated RLS split by where in the cycle the newest sample is: one filter
     per phase bin, each sample updating the two bins around its phase with weights
-    (1 - f, f). `gate` is "oracle" (t / 16.786 samples, the period that folds the whole
-    record most smoothly: not causal) or "plane" (the angle of the dominant axis in its
-    position-velocity plane, normalized by running spreads: causal, no period)."""
-    n = taps * len(chans) + 1
+    (1 - f, f). `groups` are (channels, lags) pairs: the regressor holds each group's
+    channels at its lags, and a bias. `gate` is "oracle" (t / 16.786 samples, the period
+    that folds the whole record most smoothly: not causal) or "plane" (the angle of the
+    dominant axis in its position-velocity plane, normalized by running spreads: causal,
+    no period). One bin is the ungated RLS."""
+    span = max(max(lags) for _, lags in groups)
+    n = sum(len(lags) * len(chans) for chans, lags in groups) + 1
     ps = [np.eye(n) / delta for _ in range(bins)]
     ws = [np.zeros((n, 3)) for _ in range(bins)]
-    lam = np.exp(-1 / (20.0 * RATE * 2.0 / bins))  # 20 s in each bin's own updates
+    # 20 s in each bin's own updates (a bin sees about 2 / bins of the samples)
+    lam = LAMBDA if bins == 1 else np.exp(-1 / (20.0 * RATE * 2.0 / bins))
     mean, cov, ss, vs = x[0, :3].copy(), np.eye(3) * 1e-6, 1e-6, 1e-6
     e = np.full((len(x), 3), np.nan)
-    for k in range(taps, len(x)):
+    for k in range(span, len(x)):
         y = x[k - 1, :3]
         mean += (y - mean) / (0.7 * RATE)
         cov += (np.outer(y - mean, y - mean) - cov) / (0.5 * RATE)
@@ -91,8 +96,8 @@ def gated_online(x, chans, taps, bins, delta, gate):
             phase = np.arctan2(v / np.sqrt(vs), s / np.sqrt(ss)) / (2 * np.pi) % 1.0
         u = phase * bins
         b0, f = int(u) % bins, u - int(u)
-        pair = [(b0, 1 - f), ((b0 + 1) % bins, f)]
-        a = np.concatenate([x[k - l, list(chans)] for l in range(1, taps + 1)] + [[1.0]])
+        pair = [(b0, 1 - f), ((b0 + 1) % bins, f)] if bins > 1 else [(0, 1.0)]
+        a = np.concatenate([x[k - l, list(ch)] for ch, lags in groups for l in lags] + [[1.0]])
         if k >= WARMUP:
             e[k] = x[k, :3] - sum(wb * (a @ ws[b]) for b, wb in pair)
         for b, wb in pair:
@@ -106,9 +111,54 @@ def gated_online(x, chans, taps, bins, delta, gate):
     return e
 
 
+def spread(taps, span):
+    """armc's `Lags::spread`: the first quarter of the taps dense, the rest evenly
+    spaced back to `span`."""
+    if taps >= span:
+        return list(range(1, span + 1))
+    d = -(-taps // 4)
+    v = list(range(1, d + 1))
+    for j in range(1, taps - d + 1):
+        v.append(max(d + int(np.floor(j * (span - d) / (taps - d) + 0.5)), v[-1] + 1))
+    return v
+
+
+# The accuracy-cost frontier on the phantom: (what, groups, bins). Cost of an update is
+# the number of P entries it touches, sectors updated x n^2, against the default
+# (rls-correlated: 99 regressors and a bias here, one update) = 1.
+POI, FURTHER, DEPTH = range(3), range(3, 12), [5, 8, 11]
+FRONTIER = [
+    ("POI, 33 taps (rls-correlated)", [(POI, range(1, 34))], 1),
+    ("POI and further points, 33 taps (rls-varx)", [(range(12), range(1, 34))], 1),
+    ("POI, 25 taps over 40, gated", [(POI, spread(25, 40))], 8),
+    ("POI, 33 taps, gated (rls-gated on the POI)", [(POI, range(1, 34))], 8),
+    ("POI 33 taps, further points 1 tap, gated", [(POI, range(1, 34)), (FURTHER, [1])], 8),
+    ("POI and further points, 6 taps, gated", [(range(12), range(1, 7))], 8),
+    ("POI and further points, 12 taps, gated", [(range(12), range(1, 13))], 8),
+    ("POI 33 taps, further depths (z) 11 over 33, gated", [(POI, range(1, 34)), (DEPTH, spread(11, 33))], 8),
+    ("POI 33 taps, further depths (z) 33 taps, gated", [(POI, range(1, 34)), (DEPTH, range(1, 34))], 8),
+    ("POI and further points, 33 taps, gated (rls-gated)", [(range(12), range(1, 34))], 8),
+]
+
+
+def frontier(x):
+    """Each structure's on-line 40 ms error (RLS, P(0) = I, the causal gate) and cost."""
+    print("accuracy against cost of an update (RLS, P(0) = I, 8 sectors where gated):")
+    print("  structure                                            n    updates  cost  40 ms, mm")
+    for what, groups, bins in FRONTIER:
+        n = sum(len(lags) * len(ch) for ch, lags in groups) + 1
+        s = 1 if bins == 1 else 2
+        e = gated_online(x, groups, bins, 1.0, "plane")
+        ok = ~np.isnan(e[:, 0])
+        print(f"  {what:52s} {n:3d}  {s}        {s * n * n / 100 ** 2:4.1f}  "
+              f"{rms(np.sqrt(np.sum(e[ok] ** 2, axis=1))):.3f}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--gated", action="store_true", help="also the cycle-gated prototypes")
+    ap.add_argument("--frontier", action="store_true",
+                    help="also accuracy against cost over structures, ~10 s")
     args = ap.parse_args()
     x = load()
     e = varx_online(x)
@@ -133,10 +183,14 @@ def main():
                                                (range(3), 17, 12, 1.0, "oracle"),
                                                (range(3), 17, 12, 1.0, "plane"),
                                                (range(12), 12, 8, 1.0, "plane")]:
-            g = gated_online(x, chans, taps, bins, delta, gate)
+            g = gated_online(x, [(chans, range(1, taps + 1))], bins, delta, gate)
             okg = ~np.isnan(g[:, 0])
             print(f"cycle-gated RLS, {len(chans)} channels x {taps} taps, {bins} bins, gate "
                   f"{gate}: {rms(np.sqrt(np.sum(g[okg] ** 2, axis=1))):.3f} mm")
+
+
+    if args.frontier:
+        frontier(x)
 
 
 if __name__ == "__main__":
