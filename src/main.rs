@@ -245,12 +245,16 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
             let wanted = Platform::parse_list(&platforms)
                 .map_err(anyhow::Error::msg)
                 .context("--platforms")?;
-            let platforms = fmus::build_libraries(&fmus::targets(), &wanted)?;
             let ep = armc::proxy_fmu::ProxyEndpoint {
                 connect,
                 server,
                 prefix,
             };
+            // The target is read and checked before anything is built.
+            armc::proxy_fmu::read_description(&fmu)
+                .and_then(|xml| armc::proxy_fmu::proxy_description(&xml, &ep))
+                .with_context(|| format!("making the proxy of {}", fmu.display()))?;
+            let platforms = fmus::build_libraries(&fmus::targets(), &wanted)?;
             let out = out.unwrap_or_else(fmus::default_fmu_dir);
             let (path, id) = fmus::bundle_proxy(&fmu, &out, &ep, &platforms)?;
             println!("{id}: {}", path.display());

@@ -254,3 +254,16 @@ def test_a_record_of_dropouts_only_is_refused_not_scored_as_perfect(tmp_path):
     for cmd in (["predict", "--data", f, "--factor", 1], ["simulate", "--data", f]):
         r = armc(*cmd, "--out", tmp_path, check=False) if cmd[0] == "simulate" else armc(*cmd, check=False)
         assert r.returncode == 1 and "every row is a dropout" in r.stderr, (cmd, r.stderr)
+
+
+def test_proxy_checks_its_target_before_building(tmp_path):
+    # A target that is not an FMU, or not a Co-Simulation one, is refused with its name
+    # before cargo runs (cargo's "Compiling" / "Finished" lines would be on stderr).
+    missing = tmp_path / "missing.fmu"
+    not_zip = tmp_path / "not_zip.fmu"
+    not_zip.write_text("no archive")
+    for target in (missing, not_zip):
+        r = armc("proxy", target, "--out", tmp_path / "out", check=False)
+        assert r.returncode != 0 and str(target) in r.stderr, r.stderr
+        assert "Compiling" not in r.stderr and "Finished" not in r.stderr, r.stderr
+        assert not (tmp_path / "out").exists()

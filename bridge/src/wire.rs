@@ -236,16 +236,26 @@ pub fn decode<B: for<'de> Deserialize<'de>>(
     let (enc, env) = match bytes[4] {
         b'P' => (
             Encoding::Postcard,
-            postcard::from_bytes::<Envelope<B>>(body).map_err(|e| {
-                // A different version may not even decode: look at its first field.
-                match postcard::take_from_bytes::<u16>(body) {
-                    Ok((v, _)) if v != VERSION => WireError {
-                        kind: ErrorKind::Version,
-                        message: format!("protocol version {v}, this side speaks {VERSION}"),
-                    },
-                    _ => malformed(format!("postcard: {e}")),
+            match postcard::take_from_bytes::<Envelope<B>>(body) {
+                // One envelope and nothing after it: trailing bytes are not ignored.
+                Ok((env, [])) => env,
+                Ok((_, rest)) => {
+                    return Err(malformed(format!(
+                        "postcard: {} bytes after the envelope",
+                        rest.len()
+                    )))
                 }
-            })?,
+                // A different version may not even decode: look at its first field.
+                Err(e) => {
+                    return Err(match postcard::take_from_bytes::<u16>(body) {
+                        Ok((v, _)) if v != VERSION => WireError {
+                            kind: ErrorKind::Version,
+                            message: format!("protocol version {v}, this side speaks {VERSION}"),
+                        },
+                        _ => malformed(format!("postcard: {e}")),
+                    })
+                }
+            },
         ),
         b'J' => (
             Encoding::Json,
@@ -499,6 +509,13 @@ mod tests {
         );
         let e = decode::<Request>(b"ARMBJ{\"version\":3,\"guid\":3}").unwrap_err();
         assert_eq!(e.kind, ErrorKind::Malformed);
+        // Bytes after a whole envelope are refused in both encodings.
+        for enc in [Encoding::Postcard, Encoding::Json] {
+            let mut f = encode(&step(), enc);
+            f.extend_from_slice(b"xyz");
+            let e = decode::<Request>(&f).unwrap_err();
+            assert_eq!(e.kind, ErrorKind::Malformed, "{enc:?}: {e}");
+        }
     }
 
     #[test]
