@@ -486,7 +486,7 @@ pub trait Scalar: Copy + 'static {
 
 /// Refuse `x` outside [min, max]; the message (with `unit`) is made only then, so a
 /// valid set formats and allocates nothing.
-fn out_of_range<T: PartialOrd + std::fmt::Display>(
+fn out_of_range<T: PartialOrd>(
     x: T,
     min: Option<T>,
     max: Option<T>,
@@ -497,7 +497,7 @@ fn out_of_range<T: PartialOrd + std::fmt::Display>(
         let lo = min.map_or("-inf".into(), &text);
         let hi = max.map_or("inf".into(), &text);
         let unit = unit.map(|u| format!(" {u}")).unwrap_or_default();
-        return Err(format!("{x}{unit} refused: outside [{lo}, {hi}]"));
+        return Err(format!("{}{unit} refused: outside [{lo}, {hi}]", text(x)));
     }
     Ok(())
 }
@@ -709,5 +709,33 @@ impl VrIndex {
     fn get(&self, ty: BaseType, vr: u32) -> Option<usize> {
         let v = &self.by_type[ty as usize];
         v.binary_search_by_key(&vr, |e| e.0).ok().map(|k| v[k].1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_refused_value_is_printed_as_the_bounds_are() {
+        let e = out_of_range(
+            1e300,
+            Some(0.0),
+            Some(1.0),
+            Some("m"),
+            crate::variable::format_real,
+        )
+        .unwrap_err();
+        assert_eq!(e, "1e300 m refused: outside [0, 1]");
+        let e = out_of_range(-3i32, Some(0), None, None, |v| v.to_string()).unwrap_err();
+        assert_eq!(e, "-3 refused: outside [0, inf]");
+        assert!(out_of_range(
+            0.5,
+            Some(0.0),
+            Some(1.0),
+            None,
+            crate::variable::format_real
+        )
+        .is_ok());
     }
 }
