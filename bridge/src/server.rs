@@ -32,6 +32,63 @@ use zenoh::Wait;
 pub const QUEUE: usize = 4096;
 /// Bytes queued for one instance before further requests are refused with `Limit`.
 pub const QUEUE_BYTES: usize = 16 << 20;
+/// Opens decoded and instantiated at once; further ones wait for a turn (at most
+/// [`OPEN_WAIT`]), so a flood of big Opens takes two threads' time, not every core's.
+pub const OPENING: usize = 2;
+/// How long an Open waits for its turn before it is refused with `Limit`.
+pub const OPEN_WAIT: Duration = Duration::from_secs(10);
+/// Characters of a client's text (a GUID, a name, a message quoting them) that reach
+/// the log or a reply; control characters are escaped.
+pub const LOG_TEXT: usize = 300;
+
+/// `s` as it may appear in the operator's log: control characters escaped (no forged
+/// lines, no terminal escapes) and at most [`LOG_TEXT`] characters.
+pub fn log_text(s: &str) -> String {
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if i == LOG_TEXT {
+            out.push_str(&format!("... ({} bytes)", s.len()));
+            break;
+        }
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Turns to open an instance: at most [`OPENING`] at once.
+struct Turns {
+    busy: Mutex<usize>,
+    freed: std::sync::Condvar,
+}
+
+/// One turn; given back when dropped.
+struct Turn<'a>(&'a Turns);
+
+impl Turns {
+    fn take(&self, wait: Duration) -> Option<Turn<'_>> {
+        let busy = self.busy.lock().unwrap_or_else(|p| p.into_inner());
+        let (mut busy, _) = self
+            .freed
+            .wait_timeout_while(busy, wait, |b| *b >= OPENING)
+            .unwrap_or_else(|p| p.into_inner());
+        if *busy >= OPENING {
+            return None;
+        }
+        *busy += 1;
+        Some(Turn(self))
+    }
+}
+
+impl Drop for Turn<'_> {
+    fn drop(&mut self) {
+        *self.0.busy.lock().unwrap_or_else(|p| p.into_inner()) -= 1;
+        self.0.freed.notify_one();
+    }
+}
 /// Largest forward jump of an instance's sequence number (strictly increasing, never
 /// near a wrap).
 pub const MAX_SEQ_GAP: u64 = 1 << 32;
@@ -101,6 +158,8 @@ struct Shared {
     table: Mutex<HashMap<String, Slot>>,
     /// Instances open or being opened (the `max_instances` count).
     count: AtomicU64,
+    /// Opens being decoded and instantiated.
+    turns: Turns,
     t0: Instant,
 }
 
@@ -132,9 +191,10 @@ impl Shared {
                 self.stats.forbidden.fetch_add(1, Ordering::Relaxed);
             }
             eprintln!(
-                "bridge server {}: refused a request on {}: {kind:?}: {message}",
+                "bridge server {}: refused a request on {}: {kind:?}: {}",
                 self.opts.name,
-                q.key_expr().as_str()
+                log_text(q.key_expr().as_str()),
+                log_text(message)
             );
         }
         if let Err(e) = q
@@ -173,6 +233,8 @@ struct Slot {
     active: Arc<AtomicU64>,
     /// Bytes of the frames waiting for the worker.
     queued: Arc<AtomicU64>,
+    /// The owner's secret: a frame without it is refused before it is queued.
+    token: String,
 }
 
 enum Job {
@@ -341,9 +403,21 @@ impl Worker {
             shared.answer(&q, &shared.refusal("", seq, kind, m), enc);
             shared.count.fetch_sub(1, Ordering::SeqCst);
         };
+        // A turn first: a flood of big Opens decodes on OPENING threads at a time.
+        let Some(turn) = shared.turns.take(OPEN_WAIT) else {
+            return fail(
+                wire::seq_hint(&bytes),
+                ErrorKind::Limit,
+                format!(
+                    "the server is busy opening other instances ({OPENING} at a time; \
+                     waited {} s)",
+                    OPEN_WAIT.as_secs()
+                ),
+            );
+        };
         let env = match wire::decode::<Request>(&bytes) {
             Ok((_, env)) => env,
-            Err(e) => return fail(0, e.kind, e.message),
+            Err(e) => return fail(wire::seq_hint(&bytes), e.kind, e.message),
         };
         let seq = env.seq;
         if env.guid != shared.guid {
@@ -363,6 +437,13 @@ impl Worker {
                 "the `open` key takes Open only".into(),
             );
         };
+        if name.is_empty() {
+            return fail(
+                seq,
+                ErrorKind::Invalid,
+                "an empty instance name (fmi2Instantiate needs one)".into(),
+            );
+        }
         let checked = catalog::check_string("instance name", &name, &shared.opts.limits)
             .and_then(|_| {
                 shared.catalog.check(
@@ -413,6 +494,7 @@ impl Worker {
                     lease: lease.clone(),
                     active: active.clone(),
                     queued: queued.clone(),
+                    token: token.clone(),
                 },
             );
         shared.stats.opened.fetch_add(1, Ordering::Relaxed);
@@ -429,6 +511,7 @@ impl Worker {
         // Dropping the query finalizes it: a client consolidating replies gets its
         // answer now, not at its timeout.
         drop(q);
+        drop(turn);
         let mut w = Worker {
             shared,
             id,
@@ -492,7 +575,9 @@ impl Worker {
         if !why.is_empty() {
             eprintln!(
                 "bridge server {}: instance {} ({}) {why}",
-                self.shared.opts.name, self.id, self.name
+                self.shared.opts.name,
+                self.id,
+                log_text(&self.name)
             );
         }
     }
@@ -665,8 +750,10 @@ impl Worker {
 
 fn guid_message(sh: &Shared, theirs: &str) -> String {
     format!(
-        "this server hosts {} (GUID {}), not GUID {theirs}",
-        sh.model_identifier, sh.guid
+        "this server hosts {} (GUID {}), not GUID {}",
+        sh.model_identifier,
+        sh.guid,
+        log_text(theirs)
     )
 }
 
@@ -790,6 +877,10 @@ fn load(opts: &ServerOptions, stats: Arc<ServerStats>) -> Result<Shared> {
         stats,
         table: Mutex::new(HashMap::new()),
         count: AtomicU64::new(0),
+        turns: Turns {
+            busy: Mutex::new(0),
+            freed: std::sync::Condvar::new(),
+        },
         t0: Instant::now(),
     })
 }
@@ -960,16 +1051,19 @@ fn route(
         .map(|p| p.to_bytes().into_owned())
         .unwrap_or_default();
     let enc = wire::encoding_of(&bytes);
-    let no = |kind, m: String| shared.answer(&query, &shared.refusal("", 0, kind, m), enc);
+    // A refusal echoes the seq of the frame's header (bounded to read: see wire::header).
+    let no = |kind, m: String| {
+        let r = shared.refusal("", wire::seq_hint(&bytes), kind, m);
+        shared.answer(&query, &r, enc)
+    };
     if bytes.len() > shared.opts.limits.max_frame {
-        return no(
-            ErrorKind::Limit,
-            format!(
-                "a frame of {} bytes, at most {}",
-                bytes.len(),
-                shared.opts.limits.max_frame
-            ),
+        // Refused by its size before it is read: seq 0.
+        let m = format!(
+            "a frame of {} bytes, at most {}",
+            bytes.len(),
+            shared.opts.limits.max_frame
         );
+        return shared.answer(&query, &shared.refusal("", 0, ErrorKind::Limit, m), enc);
     }
     let rest = key
         .strip_prefix(base)
@@ -992,7 +1086,7 @@ fn route(
                     ErrorKind::Malformed,
                     "the `ping` key takes Ping only".into(),
                 ),
-                Err(e) => shared.refusal("", 0, e.kind, e.message),
+                Err(e) => shared.refusal("", wire::seq_hint(&bytes), e.kind, e.message),
             };
             shared.answer(&query, &reply, enc);
         }
@@ -1030,19 +1124,32 @@ fn route(
                 .lock()
                 .unwrap_or_else(|p| p.into_inner())
                 .get(id)
-                .map(|s| (s.tx.clone(), s.queued.clone()));
+                .map(|s| (s.tx.clone(), s.queued.clone(), s.token.clone()));
             // Refused here, the reply still echoes the key's instance and the frame's
             // sequence number (read from its header only).
             let to = |kind, m: String| {
                 let r = shared.refusal(id, wire::seq_hint(&bytes), kind, m);
                 shared.answer(&query, &r, enc)
             };
-            let Some((tx, queued)) = slot else {
+            let Some((tx, queued, token)) = slot else {
                 return to(
                     ErrorKind::NoInstance,
                     format!("no instance {id} on this server (closed, expired, or the server restarted)"),
                 );
             };
+            // The owner's token before anything else: another client's frames never
+            // take the owner's queue or its worker's time (nor renew its lease). The
+            // header is read without the body, in time bounded by the header.
+            match wire::header(&bytes) {
+                Err(e) => return to(e.kind, e.message),
+                Ok(h) if !same_secret(&h.token, &token) => {
+                    return to(
+                        ErrorKind::Forbidden,
+                        format!("instance {id} belongs to another client (wrong token)"),
+                    )
+                }
+                Ok(_) => {}
+            }
             let n = bytes.len() as u64;
             if queued.fetch_add(n, Ordering::Relaxed) + n > QUEUE_BYTES as u64 {
                 queued.fetch_sub(n, Ordering::Relaxed);

@@ -389,33 +389,141 @@ mod real_pairs {
     }
 }
 
-/// The encoding a frame says it is in (JSON when it says nothing readable), to answer
-/// a refused frame in kind without decoding it.
-/// The sequence number of a frame that may not decode as a whole (another version, a
-/// body this side does not know), read from its envelope's header; 0 if even that
-/// cannot be read. A refusal echoes it, so the client can match the reply.
-pub fn seq_hint(bytes: &[u8]) -> u64 {
-    if bytes.len() < 5 || &bytes[..4] != MAGIC {
-        return 0;
+/// How far into a JSON frame its header is looked for: the fields before `body`.
+pub const HEADER_SCAN: usize = 4096;
+
+/// An envelope's header: what the server checks before it queues a frame for an
+/// instance (so another client's frames never occupy the owner's queue or worker).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Header {
+    pub version: u16,
+    pub guid: String,
+    pub instance: String,
+    pub token: String,
+    pub seq: u64,
+}
+
+/// The header fields found before the body (JSON: within [`HEADER_SCAN`] bytes).
+#[derive(Default)]
+struct Parts {
+    version: Option<u64>,
+    guid: Option<String>,
+    instance: Option<String>,
+    token: Option<String>,
+    seq: Option<u64>,
+    body: bool,
+    duplicate: bool,
+}
+
+/// Reads a JSON envelope's keys up to `body` and stops there, so a header is read in
+/// time bounded by the header, whatever the body holds.
+struct HeadVisitor<'a>(&'a mut Parts);
+
+impl<'de> serde::de::Visitor<'de> for HeadVisitor<'_> {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("an envelope object")
     }
-    let body = &bytes[5..];
-    match bytes[4] {
-        b'J' => serde_json::from_slice::<serde_json::Value>(body)
-            .ok()
-            .and_then(|v| v.get("seq").and_then(|s| s.as_u64()))
-            .unwrap_or(0),
-        b'P' => (|| {
-            let (_, r) = postcard::take_from_bytes::<u16>(body).ok()?;
-            let (_, r) = postcard::take_from_bytes::<String>(r).ok()?;
-            let (_, r) = postcard::take_from_bytes::<String>(r).ok()?;
-            let (_, r) = postcard::take_from_bytes::<String>(r).ok()?;
-            postcard::take_from_bytes::<u64>(r).ok().map(|(s, _)| s)
-        })()
-        .unwrap_or(0),
-        _ => 0,
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut m: A) -> Result<(), A::Error> {
+        fn put<T>(slot: &mut Option<T>, v: T, dup: &mut bool) {
+            *dup |= slot.is_some();
+            *slot = Some(v);
+        }
+        let p = self.0;
+        while let Some(k) = m.next_key::<std::borrow::Cow<'de, str>>()? {
+            match k.as_ref() {
+                "version" => put(&mut p.version, m.next_value()?, &mut p.duplicate),
+                "guid" => put(&mut p.guid, m.next_value()?, &mut p.duplicate),
+                "instance" => put(&mut p.instance, m.next_value()?, &mut p.duplicate),
+                "token" => put(&mut p.token, m.next_value()?, &mut p.duplicate),
+                "seq" => put(&mut p.seq, m.next_value()?, &mut p.duplicate),
+                "body" => {
+                    p.body = true;
+                    return Ok(());
+                }
+                _ => {
+                    m.next_value::<serde::de::IgnoredAny>()?;
+                }
+            }
+        }
+        Ok(())
     }
 }
 
+/// The header fields of a frame, as far as they can be read before its body.
+fn parts(bytes: &[u8]) -> Parts {
+    let mut p = Parts::default();
+    if bytes.len() < 5 || &bytes[..4] != MAGIC {
+        return p;
+    }
+    let body = &bytes[5..];
+    match bytes[4] {
+        b'J' => {
+            use serde::Deserializer as _;
+            let scan = &body[..body.len().min(HEADER_SCAN)];
+            // Stopping at `body` leaves the object unfinished: the parser's complaint
+            // about that is expected, and what was read before it stands.
+            let _ = serde_json::Deserializer::from_slice(scan).deserialize_map(HeadVisitor(&mut p));
+        }
+        b'P' => {
+            // Postcard's fields come in declaration order: the header, then the body.
+            let _ = (|| -> Option<()> {
+                let (v, r) = postcard::take_from_bytes::<u16>(body).ok()?;
+                p.version = Some(v as u64);
+                let (g, r) = postcard::take_from_bytes::<&str>(r).ok()?;
+                p.guid = Some(g.to_string());
+                let (i, r) = postcard::take_from_bytes::<&str>(r).ok()?;
+                p.instance = Some(i.to_string());
+                let (t, r) = postcard::take_from_bytes::<&str>(r).ok()?;
+                p.token = Some(t.to_string());
+                let (s, _) = postcard::take_from_bytes::<u64>(r).ok()?;
+                p.seq = Some(s);
+                p.body = true;
+                Some(())
+            })();
+        }
+        _ => {}
+    }
+    p
+}
+
+/// A frame's header, read without its body: in JSON its fields must come before
+/// `body`, within the first [`HEADER_SCAN`] bytes (as this side writes them).
+pub fn header(bytes: &[u8]) -> Result<Header, WireError> {
+    let p = parts(bytes);
+    if let Some(v) = p.version.filter(|v| *v != VERSION as u64) {
+        return Err(WireError {
+            kind: ErrorKind::Version,
+            message: format!("protocol version {v}, this side speaks {VERSION}"),
+        });
+    }
+    if p.duplicate {
+        return Err(malformed("a header field given twice"));
+    }
+    match (p.version, p.guid, p.instance, p.token, p.seq, p.body) {
+        (Some(v), Some(guid), Some(instance), token, Some(seq), true) => Ok(Header {
+            version: v as u16,
+            guid,
+            instance,
+            token: token.unwrap_or_default(),
+            seq,
+        }),
+        _ => Err(malformed(format!(
+            "no envelope header: version, guid, instance, token and seq must come before \
+             the body (JSON: within the first {HEADER_SCAN} bytes)"
+        ))),
+    }
+}
+
+/// The sequence number of a frame that did not decode (another version, or with a
+/// body this side does not know), read from its envelope's header; 0 if even that
+/// cannot be read. A refusal echoes it, so the client can match the reply.
+pub fn seq_hint(bytes: &[u8]) -> u64 {
+    parts(bytes).seq.unwrap_or(0)
+}
+
+/// The encoding a frame says it is in (JSON when it says nothing readable), to answer
+/// a refused frame in kind without decoding it.
 pub fn encoding_of(bytes: &[u8]) -> Encoding {
     match bytes.get(4) {
         Some(b'P') if bytes.starts_with(MAGIC) => Encoding::Postcard,
@@ -486,6 +594,36 @@ mod tests {
         assert_eq!(seq_hint(b"ARMBJ{\"seq\": 7, \"body\": \"Nonsense\"}"), 7);
         assert_eq!(seq_hint(b"ARMBJ not json"), 0);
         assert_eq!(seq_hint(b"ARMBP\x03"), 0);
+    }
+
+    #[test]
+    fn a_header_is_read_without_its_body() {
+        for enc in [Encoding::Postcard, Encoding::Json] {
+            let h = header(&encode(&step(), enc)).unwrap();
+            assert_eq!(h.instance, step().instance);
+            assert_eq!((h.token.as_str(), h.seq), (step().token.as_str(), 42));
+            // A body far past the scan, even one that would not decode, is not read.
+            let mut big = encode(&step(), enc);
+            big.extend(std::iter::repeat_n(b'{', 2 * HEADER_SCAN));
+            assert_eq!(header(&big).unwrap().seq, 42);
+        }
+        // JSON: the header's fields must come before the body; token may be absent.
+        let late =
+            br#"ARMBJ{"body":"Close","version":3,"guid":"g","instance":"i","token":"t","seq":5}"#;
+        assert_eq!(header(late).unwrap_err().kind, ErrorKind::Malformed);
+        let ping = br#"ARMBJ{"version":3,"guid":"g","instance":"","seq":5,"body":"Ping"}"#;
+        assert_eq!(header(ping).unwrap().token, "");
+        let twice = br#"ARMBJ{"version":3,"guid":"g","instance":"i","token":"a","token":"b","seq":1,"body":"Close"}"#;
+        assert_eq!(header(twice).unwrap_err().kind, ErrorKind::Malformed);
+        let mut old = step();
+        old.version = 2;
+        let e = header(&encode(&old, Encoding::Postcard)).unwrap_err();
+        assert_eq!(e.kind, ErrorKind::Version);
+        assert_eq!(header(b"ARMBP").unwrap_err().kind, ErrorKind::Malformed);
+        assert_eq!(
+            header(b"ARMBP\x03\x05g").unwrap_err().kind,
+            ErrorKind::Malformed
+        );
     }
 
     #[test]

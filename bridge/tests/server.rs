@@ -556,6 +556,91 @@ fn a_hung_instance_stalls_no_one_else() {
     srv.stop().unwrap();
 }
 
+/// Another client's frames are refused before they are queued: 20 frames of 1 MB with
+/// a wrong token, sent while the owner's step is stalled, are each answered Forbidden
+/// at once (the worker is busy: it is not the one answering) and take none of the
+/// owner's 16 MiB queue, so the owner's next step is not refused with Limit. The log
+/// shows a client's text escaped and bounded.
+#[test]
+fn another_clients_frames_never_take_the_owners_queue() {
+    let (srv, endpoint) = serve(plant_fmu(), "flood", |o| {
+        o.stall = Duration::from_millis(3000);
+        o.stall_name = Some("slow".into());
+    });
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let mut opts = client_options(&endpoint, "flood");
+    opts.timeout = 8.0;
+    let mut owner = Client::connect(&opts, &srv.guid).unwrap();
+    owner
+        .open("slow", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    let id = owner.instance().to_string();
+    let first = owner
+        .send_step(Sets::default(), 0.0, 5e-4, get.clone())
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(50));
+    let s = raw_session(&endpoint);
+    let key = format!("armc/flood/{id}");
+    let big = Request::Step {
+        sets: Sets {
+            string: vec![(0, "x".repeat(1_000_000))],
+            ..Sets::default()
+        },
+        t: 5e-4,
+        h: 5e-4,
+        get: get.clone(),
+    };
+    for (k, enc) in (0..20).zip([Encoding::Postcard, Encoding::Json].into_iter().cycle()) {
+        let f = frame(&srv.guid, &id, &"0".repeat(32), 2 + k, big.clone(), enc);
+        assert!(f.len() > 1_000_000 && f.len() < 1 << 20);
+        let r = raw(&s, &key, f);
+        assert_eq!(kind(&r), Some(ErrorKind::Forbidden), "{r:?}");
+        assert_eq!(r.seq, 2 + k);
+    }
+    assert!(
+        matches!(owner.poll(&first), bridge::client::Poll::Waiting),
+        "the stalled step answered before the foreign frames"
+    );
+    // 20 MB were sent at the owner's instance; its own next step still queues.
+    let second = owner
+        .send_step(Sets::default(), 5e-4, 5e-4, get.clone())
+        .unwrap();
+    for p in [&first, &second] {
+        let mut answer = None;
+        for _ in 0..600 {
+            match owner.poll(p) {
+                bridge::client::Poll::Ready(r) => {
+                    answer = Some(r);
+                    break;
+                }
+                bridge::client::Poll::Waiting => std::thread::sleep(Duration::from_millis(20)),
+                bridge::client::Poll::Gone => panic!("a reply was lost"),
+            }
+        }
+        answer.expect("the owner's step answered").unwrap();
+    }
+    s.close().wait().unwrap();
+    owner.close().unwrap();
+    srv.stop().unwrap();
+}
+
+#[test]
+fn a_clients_text_reaches_the_log_escaped_and_bounded() {
+    let forged = "{x}\nbridge server bb: instance 0 (admin) closed\x1b[2J";
+    let t = server::log_text(forged);
+    assert!(!t.chars().any(|c| c.is_control()), "{t}");
+    assert!(t.contains("\\n") && t.contains("\\u{1b}"), "{t}");
+    let long = "g".repeat(1 << 20);
+    let t = server::log_text(&long);
+    assert!(
+        t.len() < server::LOG_TEXT + 40 && t.ends_with("(1048576 bytes)"),
+        "{t}"
+    );
+}
+
 /// Finding 7: a client names a file only inside the server's data directory.
 #[test]
 fn files_only_where_the_server_allows() {
