@@ -125,13 +125,12 @@ def test_a_foreign_fmu_state_is_refused_without_touching_it(make):
                  lambda: c.serializeFMUstate(forged)):
         with pytest.raises(FMICallException):
             call()
-    # A state freed already (a dangling pointer), and a copy of a live one's bytes.
+    # A state freed already (a dangling handle), and handles not handed out (yet): a
+    # state handle is opaque, not the state's address.
     own = c.getFMUstate()
-    copy = create_string_buffer(4096)
-    ctypes.memmove(copy, own.value, 2048)
-    dangling = fmi2FMUstate(own.value)
+    h = own.value
     c.freeFMUstate(own)
-    for s in (dangling, fmi2FMUstate(ctypes.addressof(copy))):
+    for s in (fmi2FMUstate(h), fmi2FMUstate(h + 16), fmi2FMUstate(h + 16000)):
         with pytest.raises(FMICallException):
             c.setFMUstate(s)
     assert "was not made by this FMU" in rec.text()
@@ -443,3 +442,136 @@ def test_a_defined_tolerance_must_be_one(make, model):
     assert "must be finite and > 0" in rec.text(), rec.text()
     fmu.setupExperiment(tolerance=1e-6, startTime=0.0)  # a real one, then on as usual
     fmu.enterInitializationMode()
+
+
+def test_a_freed_instance_handle_never_reaches_another_instance(make):
+    """An instance's address came back for the next instance (49 of 50 times), so a
+    stale handle terminated another instance with fmi2OK (found by a misuse harness).
+    A handle is now never handed out twice."""
+    for k in range(20):
+        a, _, _ = make("phantom_plant", f"gone{k}")
+        start(a)
+        stale = a.component
+        a.fmi2FreeInstance(stale)  # FMPy's freeInstance would also unload the library
+        a.component = None
+        b, _, var = make("phantom_plant", f"live{k}")
+        start(b)
+        assert b.component != stale
+        with pytest.raises(FMICallException):
+            b.fmi2Terminate(stale)
+        b.doStep(0.0, H)  # B was not terminated
+        assert b.getReal([var["q[1]"].valueReference])[0] == 0.0
+
+
+REENTRY = r"""
+import ctypes as C, sys, zipfile, tempfile, pathlib
+from fmpy import read_model_description
+path, model, mode = sys.argv[1:4]
+d = pathlib.Path(tempfile.mkdtemp())
+zipfile.ZipFile(path).extractall(d)
+md = read_model_description(path)
+so = C.CDLL(str(d / "binaries" / "linux64" / f"{model}.so"))
+so.fmi2Instantiate.restype = C.c_void_p
+so.fmi2Instantiate.argtypes = [C.c_char_p, C.c_int, C.c_char_p, C.c_char_p, C.c_void_p,
+                               C.c_int, C.c_int]
+for f in ("fmi2FreeInstance", "fmi2Terminate", "fmi2EnterInitializationMode",
+          "fmi2ExitInitializationMode"):
+    getattr(so, f).argtypes = [C.c_void_p]
+so.fmi2SetupExperiment.argtypes = [C.c_void_p, C.c_int, C.c_double, C.c_double, C.c_int,
+                                   C.c_double]
+so.fmi2DoStep.argtypes = [C.c_void_p, C.c_double, C.c_double, C.c_int]
+so.fmi2SetDebugLogging.argtypes = [C.c_void_p, C.c_int, C.c_size_t,
+                                   C.POINTER(C.c_char_p)]
+state = {"c": None, "done": False, "messages": []}
+def log(env, name, status, category, message, text):
+    # The FMUs log ("%s", text): on x86-64 the variadic text comes as a 6th argument.
+    m = (text if message == b"%s" else message).decode()
+    state["messages"].append(m)
+    if "fmi2DoStep" in m and not state["done"]:
+        state["done"] = True
+        if mode == "free":
+            so.fmi2FreeInstance(state["c"])
+        else:
+            print("inner", so.fmi2DoStep(state["c"], 0.0, 0.0005, 1))
+LOG = C.CFUNCTYPE(None, C.c_void_p, C.c_char_p, C.c_int, C.c_char_p, C.c_char_p,
+                 C.c_char_p)(log)
+class CB(C.Structure):
+    _fields_ = [("logger", C.c_void_p), ("alloc", C.c_void_p), ("free", C.c_void_p),
+                ("step", C.c_void_p), ("env", C.c_void_p)]
+cb = CB(C.cast(LOG, C.c_void_p), None, None, None, None)
+c = so.fmi2Instantiate(b"reentry", 1, md.guid.encode(), (d / "resources").as_uri().encode(),
+                       C.byref(cb), 0, 1)
+state["c"] = c
+assert so.fmi2SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0) == 0
+assert so.fmi2EnterInitializationMode(c) == 0
+assert so.fmi2ExitInitializationMode(c) == 0
+cats = (C.c_char_p * 1)(b"logCalls")
+assert so.fmi2SetDebugLogging(c, 1, 1, cats) == 0
+print("outer", so.fmi2DoStep(c, 0.0, 0.0005, 1))
+print("after", so.fmi2Terminate(c))
+print("said", any("called while another call" in m for m in state["messages"]))
+"""
+
+
+@pytest.mark.parametrize("model", ["phantom_plant", "armc_controller"])
+@pytest.mark.parametrize("mode", ["free", "reenter"])
+def test_a_call_from_the_logger_never_reaches_a_running_instance(tmp_path, model, mode):
+    """fmi2FreeInstance called from the logger while fmi2DoStep ran on the same
+    instance freed it under the running step (valgrind: invalid reads and writes in
+    the freed block; found by a misuse harness). The free now waits for the step to
+    return, and any other call re-entering a running instance is refused."""
+    script = tmp_path / "reentry.py"
+    script.write_text(REENTRY)
+    r = subprocess.run([sys.executable, str(script), str(fmu_file(model)), model, mode],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = dict(line.split(" ", 1) for line in r.stdout.strip().splitlines())
+    assert out["outer"] == "0", r.stdout
+    if mode == "free":
+        assert out["after"] == str(ERROR), r.stdout  # freed once the step returned
+    else:
+        assert out["inner"] == str(ERROR) and out["said"] == "True", r.stdout
+        assert out["after"] == "0", r.stdout
+    assert "panicked" not in r.stderr, r.stderr
+
+
+def test_a_re_signed_state_out_of_range_is_refused(make):
+    """The checksum shows a state was not damaged, not that its writer kept the ranges:
+    a plant state edited to substeps = 0 or max_substep = NaN and re-signed was
+    restored with fmi2OK and stepped (found by a misuse harness)."""
+    import struct
+    import zlib
+    fmu, rec, var = make("phantom_plant")
+    start(fmu)
+    s = fmu.getFMUstate()
+    good = bytes(fmu.serializeFMUstate(s))
+    k = good.find(b"\x04" + struct.pack("<d", 0.001))  # substeps 4, max_substep 1 ms
+    assert k > 0
+    for edit, name in ((good[:k] + b"\x00" + good[k + 1:], "substeps"),
+                       (good[:k + 1] + struct.pack("<d", float("nan")) + good[k + 9:],
+                        "max_substep")):
+        forged = edit[:-4] + struct.pack("<I", zlib.crc32(edit[:-4]))
+        with pytest.raises(FMICallException):
+            fmu.deSerializeFMUstate(forged)
+        assert f"refused: {name}" in rec.text(), rec.text()
+    # The honest bytes still restore, and the instance still steps.
+    fmu.setFMUstate(fmu.deSerializeFMUstate(good))
+    fmu.doStep(0.0, H)
+    fmu.freeFMUstate(s)
+
+
+def test_a_record_line_longer_than_any_record_is_refused_by_its_number(make, tmp_path):
+    """A header of 100 MB of commas made the record reader ask for 6.4 GB (and abort
+    the host under a memory limit); a line over 64 KiB is now refused as it is read."""
+    f = tmp_path / "commas.csv"
+    f.write_text("t,x,y,z" + "," * (1 << 20) + "\n0,1,2,3\n")
+    for model in ("armc_heart", "armc_controller"):
+        fmu, rec, var = make(model)
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.setString([var["data_file"].valueReference], [str(f)])
+        if model == "armc_controller":
+            fmu.setString([var["reference"].valueReference], ["exact"])
+        with pytest.raises(FMICallException):
+            fmu.exitInitializationMode()
+        assert "line 1 is longer than 65536 bytes" in rec.text(), rec.text()

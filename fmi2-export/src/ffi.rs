@@ -68,25 +68,60 @@ fn panic_message(p: &(dyn Any + Send)) -> String {
     }
 }
 
-/// Run `f` on the instance behind `c`, turning errors and panics into a logged fmi2Error.
-/// A pointer that is not a live instance of this library is refused unread.
+thread_local! {
+    /// A re-entry refusal is being logged on this thread (an importer whose logger
+    /// re-enters again is not answered with a log line each time, without end).
+    static REPORTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Run `f` on the instance behind handle `c`, turning errors and panics into a logged
+/// fmi2Error. A handle that is not a live instance of this library is refused unread;
+/// a call that re-enters an instance while another call runs on it (from the
+/// importer's logger) is refused without touching it, through the instance's own
+/// logger kept in the registry.
 fn with<C: Component>(
     c: fmi2Component,
     fname: &str,
     f: impl FnOnce(&mut C) -> CallResult<fmi2Status>,
 ) -> fmi2Status {
-    let ptr = c as *mut C;
-    if c.is_null() || !crate::registry::is_live(ptr as *const C) {
-        return ERROR;
-    }
-    // SAFETY: `c` is a live instance made by our fmi2Instantiate (registry), and FMI
-    // forbids concurrent calls on one instance.
+    let handle = c as usize;
+    let ptr: *mut C = match crate::registry::enter::<C>(handle) {
+        Ok(p) => p,
+        Err(crate::registry::Refused::NotLive) => return ERROR,
+        Err(crate::registry::Refused::Busy) => {
+            if let Some(log) = crate::registry::reporter(handle) {
+                if !REPORTING.with(|r| r.replace(true)) {
+                    log.error(&format!(
+                        "{fname}: called while another call on this instance is running \
+                         (from the logger callback?); refused"
+                    ));
+                    REPORTING.with(|r| r.set(false));
+                }
+            }
+            return ERROR;
+        }
+    };
+    // SAFETY: `ptr` is a live instance made by our fmi2Instantiate (registry), marked
+    // busy for this call, and FMI forbids concurrent calls on one instance.
     let result = catch_unwind(AssertUnwindSafe(|| {
         let inst = unsafe { &mut *ptr };
         inst.log().call(fname);
         f(inst)
     }));
-    let inst = unsafe { &mut *ptr };
+    let status = finish(unsafe { &mut *ptr }, fname, result);
+    // Freed from inside the call (the importer's logger called fmi2FreeInstance): now.
+    if let Some(p) = crate::registry::leave::<C>(handle) {
+        unsafe { release::<C>(handle, p) };
+    }
+    status
+}
+
+/// The status of a call's result; an error or panic is logged.
+fn finish<C: Component>(
+    inst: &mut C,
+    fname: &str,
+    result: std::thread::Result<CallResult<fmi2Status>>,
+) -> fmi2Status {
     match result {
         Ok(Ok(status)) => status,
         Ok(Err(msg)) => {
@@ -210,11 +245,11 @@ pub unsafe fn instantiate<C: Component>(
             resource_dir: dir,
             log,
         };
+        let reporter = report.clone();
         match C::instantiate(args) {
             Ok(inst) => {
                 let p = Box::into_raw(Box::new(inst));
-                crate::registry::register(p as *const C, 0);
-                p as fmi2Component
+                crate::registry::register_instance(p, reporter) as fmi2Component
             }
             Err(e) => {
                 report.error(&e);
@@ -228,11 +263,19 @@ pub unsafe fn instantiate<C: Component>(
 /// # Safety
 /// `c` from fmi2Instantiate, not used afterwards.
 pub unsafe fn free_instance<C: Component>(c: fmi2Component) {
-    let ptr = c as *mut C;
-    // A NULL, foreign or already freed pointer is ignored: nothing to free.
-    if c.is_null() || !crate::registry::unregister(ptr as *const C) {
-        return;
+    // A NULL, foreign or already freed handle is ignored: nothing to free. One freed
+    // from inside a call on it is freed when that call returns.
+    if let crate::registry::Free::Now(ptr) = crate::registry::unregister_instance::<C>(c as usize)
+    {
+        release::<C>(c as usize, ptr);
     }
+}
+
+/// Free instance `ptr` (handle `handle`, already out of the registry) and its states.
+///
+/// # Safety
+/// `ptr` came from our fmi2Instantiate and no call runs on it.
+unsafe fn release<C: Component>(handle: usize, ptr: *mut C) {
     let _ = catch_unwind(AssertUnwindSafe(|| {
         let mut inst = Box::from_raw(ptr);
         if let Err(e) = inst.check(Call::FreeInstance, "fmi2FreeInstance") {
@@ -240,7 +283,7 @@ pub unsafe fn free_instance<C: Component>(c: fmi2Component) {
         }
         inst.on_free();
         // The states this instance made go with it.
-        for s in crate::registry::take_owned::<C::State>(ptr as usize) {
+        for s in crate::registry::take_owned::<C::State>(handle) {
             drop(Box::from_raw(s));
         }
         drop(inst);
@@ -489,31 +532,32 @@ pub unsafe fn set_string<C: Component>(
 /// can neither overwrite, restore nor free it (its bytes travel by fmi2SerializeFMUstate
 /// and fmi2DeSerializeFMUstate, which make a state of the receiving instance's own).
 unsafe fn snapshot_ref<'a, C: Component>(
-    inst: &C,
+    owner: fmi2Component,
     s: fmi2FMUstate,
     fname: &str,
 ) -> CallResult<&'a mut C::State> {
     if s.is_null() {
         return Err(format!("{fname}: FMUstate is NULL"));
     }
-    let p = s as *mut C::State;
-    match crate::registry::owner_of(p as *const C::State) {
+    let h = s as usize;
+    match crate::registry::owner_of::<C::State>(h) {
         None => Err(format!(
             "{fname}: FMUstate {s:p} was not made by this FMU (or was freed already)"
         )),
-        Some(o) if o != inst as *const C as usize => Err(format!(
+        Some(o) if o != owner as usize => Err(format!(
             "{fname}: FMUstate {s:p} belongs to another instance of this FMU; \
              states move between instances by fmi2SerializeFMUstate / fmi2DeSerializeFMUstate"
         )),
-        Some(_) => Ok(&mut *p),
+        Some(_) => crate::registry::get::<C::State>(h)
+            .map(|p| &mut *p)
+            .ok_or_else(|| format!("{fname}: FMUstate {s:p} was freed already")),
     }
 }
 
-/// A new snapshot on the heap, registered as owned by instance `inst`.
-fn new_state<C: Component>(inst: &C, snap: C::State) -> fmi2FMUstate {
+/// A new snapshot on the heap, registered as owned by instance handle `owner`.
+fn new_state<C: Component>(owner: fmi2Component, snap: C::State) -> fmi2FMUstate {
     let p = Box::into_raw(Box::new(snap));
-    crate::registry::register(p as *const C::State, inst as *const C as usize);
-    p as fmi2FMUstate
+    crate::registry::register_state(p, owner as usize) as fmi2FMUstate
 }
 
 /// # Safety
@@ -529,9 +573,9 @@ pub unsafe fn get_fmu_state<C: Component>(
         }
         let snap = inst.get_state()?;
         if (*state).is_null() {
-            *state = new_state(inst, snap);
+            *state = new_state::<C>(c, snap);
         } else {
-            *snapshot_ref::<C>(inst, *state, "fmi2GetFMUstate")? = snap;
+            *snapshot_ref::<C>(c, *state, "fmi2GetFMUstate")? = snap;
         }
         Ok(OK)
     })
@@ -542,7 +586,7 @@ pub unsafe fn get_fmu_state<C: Component>(
 pub unsafe fn set_fmu_state<C: Component>(c: fmi2Component, state: fmi2FMUstate) -> fmi2Status {
     with::<C>(c, "fmi2SetFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2SetFMUstate")?;
-        let snap = snapshot_ref::<C>(inst, state, "fmi2SetFMUstate")?;
+        let snap = snapshot_ref::<C>(c, state, "fmi2SetFMUstate")?;
         inst.set_state(snap)?;
         Ok(OK)
     })
@@ -559,9 +603,10 @@ pub unsafe fn free_fmu_state<C: Component>(
         if state.is_null() || (*state).is_null() {
             return Ok(OK);
         }
-        snapshot_ref::<C>(inst, *state, "fmi2FreeFMUstate")?;
-        crate::registry::unregister(*state as *const C::State);
-        drop(Box::from_raw(*state as *mut C::State));
+        snapshot_ref::<C>(c, *state, "fmi2FreeFMUstate")?;
+        if let Some(p) = crate::registry::unregister::<C::State>(*state as usize) {
+            drop(Box::from_raw(p));
+        }
         *state = std::ptr::null_mut();
         Ok(OK)
     })
@@ -579,7 +624,7 @@ pub unsafe fn serialized_fmu_state_size<C: Component>(
         if size.is_null() {
             return Err("fmi2SerializedFMUstateSize: size is NULL".into());
         }
-        let snap = snapshot_ref::<C>(inst, state, "fmi2SerializedFMUstateSize")?;
+        let snap = snapshot_ref::<C>(c, state, "fmi2SerializedFMUstateSize")?;
         *size = inst.serialize(snap)?.len();
         Ok(OK)
     })
@@ -595,7 +640,7 @@ pub unsafe fn serialize_fmu_state<C: Component>(
 ) -> fmi2Status {
     with::<C>(c, "fmi2SerializeFMUstate", |inst| {
         inst.check(Call::FmuState, "fmi2SerializeFMUstate")?;
-        let snap = snapshot_ref::<C>(inst, state, "fmi2SerializeFMUstate")?;
+        let snap = snapshot_ref::<C>(c, state, "fmi2SerializeFMUstate")?;
         let bytes = inst.serialize(snap)?;
         if size < bytes.len() {
             return Err(format!(
@@ -627,9 +672,9 @@ pub unsafe fn deserialize_fmu_state<C: Component>(
         let bytes = slice(buffer as *const u8, size, "fmi2DeSerializeFMUstate: buffer")?;
         let snap = inst.deserialize(bytes)?;
         if (*state).is_null() {
-            *state = new_state(inst, snap);
+            *state = new_state::<C>(c, snap);
         } else {
-            *snapshot_ref::<C>(inst, *state, "fmi2DeSerializeFMUstate")? = snap;
+            *snapshot_ref::<C>(c, *state, "fmi2DeSerializeFMUstate")? = snap;
         }
         Ok(OK)
     })

@@ -436,8 +436,42 @@ impl<M: Model> Instance<M> {
         if !rest.is_empty() {
             return Err(err("trailing bytes inside the record"));
         }
+        check_snapshot(&s).map_err(|e| err(&format!("refused: {e}")))?;
         Ok(s)
     }
+}
+
+/// What a set would have refused, refused in a decoded state too: the checksum only
+/// shows the bytes were not damaged, not that whoever wrote them kept the ranges (a
+/// re-signed state could carry substeps = 0 or a NaN time). Every Real and Integer
+/// variable that can be set must hold a value its set would take, and the times must
+/// be finite.
+fn check_snapshot<M: Model>(s: &Snapshot<M>) -> Result<(), String> {
+    let finite = |what: &str, t: f64| {
+        if t.is_finite() {
+            Ok(())
+        } else {
+            Err(format!("its {what} is {t}"))
+        }
+    };
+    finite("time", s.time)?;
+    finite("start time", s.start_time)?;
+    if let Some(stop) = s.stop_time {
+        finite("stop time", stop)?;
+    }
+    for v in M::variables() {
+        let r = match &v.access {
+            a @ Access::Real { set: Some(_), .. } => {
+                <f64 as Scalar>::validate(a, <f64 as Scalar>::getter(a)(&s.model))
+            }
+            a @ Access::Integer { set: Some(_), .. } => {
+                <i32 as Scalar>::validate(a, <i32 as Scalar>::getter(a)(&s.model))
+            }
+            _ => Ok(()),
+        };
+        r.map_err(|e| format!("{}: {e}", v.name))?;
+    }
+    Ok(())
 }
 
 /// A model with its defaults and then every start value of the table applied.

@@ -31,6 +31,7 @@ impl Level {
 }
 
 /// The logger of one instance.
+#[derive(Clone)]
 pub struct Logger {
     callback: sys::fmi2CallbackLogger,
     env: sys::fmi2ComponentEnvironment,

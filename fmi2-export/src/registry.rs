@@ -1,71 +1,257 @@
-//! The pointers this library has handed out through the C API and not yet taken back:
+//! The handles this library has handed out through the C API and not yet taken back:
 //! instances (fmi2Component) and FMU states (fmi2FMUstate), each with its owner. Every
-//! entry point looks a pointer up here before reading through it, so a stale, foreign
-//! or forged pointer (another FMU's state, a freed instance) is refused instead of
+//! entry point looks a handle up here before it reads anything, so a stale, foreign or
+//! forged handle (another FMU's state, a freed instance) is refused instead of
 //! dereferenced, and the states an instance made are freed with it.
+//!
+//! A handle is not the object's address, which the allocator hands out again once the
+//! object is freed (a stale handle would then reach the next instance): an instance's
+//! handle is the address of a one-byte allocation kept for the life of the process
+//! (unique in the process, across every FMU loaded in it), a state's a number counted
+//! up in this library (states are also checked against their owner). An instance is
+//! marked busy while a call runs on it: a call that re-enters it (from the importer's
+//! logger) is refused, and an fmi2FreeInstance from there frees it once the running
+//! call returns.
 
 use std::any::TypeId;
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard};
 
-type Key = (usize, TypeId);
-static LIVE: Mutex<Option<HashMap<Key, usize>>> = Mutex::new(None);
+struct Entry {
+    /// The object's address.
+    addr: usize,
+    ty: TypeId,
+    /// The owning instance's handle (0: none).
+    owner: usize,
+    /// A call is running on it.
+    busy: bool,
+    /// Freed while busy: gone for every new call, freed when the running one returns.
+    freeing: bool,
+    /// An instance's own logger, for refusals that must not touch the instance (a call
+    /// re-entering it while another runs).
+    reporter: Option<crate::logger::Logger>,
+}
 
-fn live() -> MutexGuard<'static, Option<HashMap<Key, usize>>> {
-    // Each operation is one insert, remove or lookup: a panic elsewhere while the lock
-    // was held cannot leave the map half-changed, so a poisoned lock is still good.
+static LIVE: Mutex<Option<HashMap<usize, Entry>>> = Mutex::new(None);
+static NEXT_STATE: AtomicUsize = AtomicUsize::new(1);
+
+fn live() -> MutexGuard<'static, Option<HashMap<usize, Entry>>> {
+    // Each operation is a few lookups and one change made last: a panic elsewhere while
+    // the lock was held cannot leave the map half-changed, so a poisoned lock is good.
     LIVE.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-fn key<T: 'static>(p: *const T) -> Key {
-    (p as usize, TypeId::of::<T>())
+fn insert<T: 'static>(
+    handle: usize,
+    p: *mut T,
+    owner: usize,
+    reporter: Option<crate::logger::Logger>,
+) -> usize {
+    live().get_or_insert_with(HashMap::new).insert(
+        handle,
+        Entry {
+            addr: p as usize,
+            ty: TypeId::of::<T>(),
+            owner,
+            busy: false,
+            freeing: false,
+            reporter,
+        },
+    );
+    handle
 }
 
-/// Record `p` (an allocation of a `T`) as handed out, owned by `owner` (an instance's
-/// address; 0 for none).
-pub fn register<T: 'static>(p: *const T, owner: usize) {
+/// Hand out an instance `p`, with a logger for refusals that cannot go through it: its
+/// handle, never handed out before in this process.
+pub fn register_instance<T: 'static>(p: *mut T, reporter: crate::logger::Logger) -> usize {
+    // Kept for the life of the process (32 bytes a freed instance): its address is
+    // what no later allocation can have.
+    let handle = Box::into_raw(Box::new(0u8)) as usize;
+    insert(handle, p, 0, Some(reporter))
+}
+
+/// Hand out a state `p` of instance `owner` (its handle): its handle.
+pub fn register_state<T: 'static>(p: *mut T, owner: usize) -> usize {
+    let handle = NEXT_STATE.fetch_add(1, Ordering::Relaxed) * 16 + 8;
+    insert(handle, p, owner, None)
+}
+
+fn entry<T: 'static>(m: &HashMap<usize, Entry>, h: usize) -> Option<&Entry> {
+    m.get(&h)
+        .filter(|e| e.ty == TypeId::of::<T>() && !e.freeing)
+}
+
+/// The live `T` behind handle `h` (None: not ours, or freed).
+pub fn get<T: 'static>(h: usize) -> Option<*mut T> {
     live()
-        .get_or_insert_with(HashMap::new)
-        .insert(key(p), owner);
+        .as_ref()
+        .and_then(|m| entry::<T>(m, h))
+        .map(|e| e.addr as *mut T)
 }
 
-/// Forget `p`; whether it was live (false: not ours, or already freed).
-pub fn unregister<T: 'static>(p: *const T) -> bool {
-    live().as_mut().is_some_and(|m| m.remove(&key(p)).is_some())
+/// The owner of the live `T` behind `h` (None: not live).
+pub fn owner_of<T: 'static>(h: usize) -> Option<usize> {
+    live()
+        .as_ref()
+        .and_then(|m| entry::<T>(m, h))
+        .map(|e| e.owner)
 }
 
-/// Whether `p` is a live `T` handed out by this library.
-pub fn is_live<T: 'static>(p: *const T) -> bool {
-    live().as_ref().is_some_and(|m| m.contains_key(&key(p)))
+/// Why a call cannot run on a handle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refused {
+    /// Not a live `T` of this library.
+    NotLive,
+    /// A call is already running on it (this one re-enters it).
+    Busy,
 }
 
-/// The owner of a live `p` (None: not live).
-pub fn owner_of<T: 'static>(p: *const T) -> Option<usize> {
-    live().as_ref().and_then(|m| m.get(&key(p)).copied())
+/// A copy of instance `h`'s own logger (None: not a live instance).
+pub fn reporter(h: usize) -> Option<crate::logger::Logger> {
+    live()
+        .as_ref()
+        .and_then(|m| m.get(&h))
+        .and_then(|e| e.reporter.clone())
 }
 
-/// Forget every live `T` owned by `owner` and return them (to be freed).
+/// Start a call on instance `h`: its address, marked busy until [`leave`].
+pub fn enter<T: 'static>(h: usize) -> Result<*mut T, Refused> {
+    let mut g = live();
+    let e = g
+        .as_mut()
+        .and_then(|m| m.get_mut(&h))
+        .filter(|e| e.ty == TypeId::of::<T>() && !e.freeing)
+        .ok_or(Refused::NotLive)?;
+    if e.busy {
+        return Err(Refused::Busy);
+    }
+    e.busy = true;
+    Ok(e.addr as *mut T)
+}
+
+/// End the call on instance `h`; the instance's address if it was freed meanwhile
+/// (the caller frees it now).
+pub fn leave<T: 'static>(h: usize) -> Option<*mut T> {
+    let mut g = live();
+    let m = g.as_mut()?;
+    let e = m.get_mut(&h).filter(|e| e.ty == TypeId::of::<T>())?;
+    e.busy = false;
+    if e.freeing {
+        m.remove(&h).map(|e| e.addr as *mut T)
+    } else {
+        None
+    }
+}
+
+/// What fmi2FreeInstance may do with a handle.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Free<T> {
+    /// Not a live instance: nothing to free.
+    NotLive,
+    /// Forgotten: free it now.
+    Now(*mut T),
+    /// A call is running on it: it is gone for new calls and freed when that returns.
+    Deferred,
+}
+
+/// Take instance `h` back for fmi2FreeInstance.
+pub fn unregister_instance<T: 'static>(h: usize) -> Free<T> {
+    let mut g = live();
+    let Some(m) = g.as_mut() else {
+        return Free::NotLive;
+    };
+    match m.get_mut(&h) {
+        Some(e) if e.ty == TypeId::of::<T>() && !e.freeing => {
+            if e.busy {
+                e.freeing = true;
+                Free::Deferred
+            } else {
+                m.remove(&h)
+                    .map_or(Free::NotLive, |e| Free::Now(e.addr as *mut T))
+            }
+        }
+        _ => Free::NotLive,
+    }
+}
+
+/// Forget state `h`; its address if it was live.
+pub fn unregister<T: 'static>(h: usize) -> Option<*mut T> {
+    let mut g = live();
+    let m = g.as_mut()?;
+    match m.get(&h) {
+        Some(e) if e.ty == TypeId::of::<T>() => m.remove(&h).map(|e| e.addr as *mut T),
+        _ => None,
+    }
+}
+
+/// Forget every live `T` owned by instance `owner` and return them (to be freed).
 pub fn take_owned<T: 'static>(owner: usize) -> Vec<*mut T> {
     let mut g = live();
     let Some(m) = g.as_mut() else {
         return Vec::new();
     };
-    let mine: Vec<Key> = m
+    let mine: Vec<usize> = m
         .iter()
-        .filter(|((_, t), o)| *t == TypeId::of::<T>() && **o == owner)
-        .map(|(k, _)| *k)
+        .filter(|(_, e)| e.ty == TypeId::of::<T>() && e.owner == owner)
+        .map(|(h, _)| *h)
         .collect();
     mine.iter()
-        .map(|k| {
-            m.remove(k);
-            k.0 as *mut T
-        })
+        .filter_map(|h| m.remove(h).map(|e| e.addr as *mut T))
         .collect()
 }
 
-/// How many pointers of type `T` are live (for leak tests).
+/// How many handles of type `T` are live (for leak tests).
 pub fn count<T: 'static>() -> usize {
     live().as_ref().map_or(0, |m| {
-        m.keys().filter(|(_, t)| *t == TypeId::of::<T>()).count()
+        m.values().filter(|e| e.ty == TypeId::of::<T>()).count()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quiet() -> crate::logger::Logger {
+        crate::logger::Logger::new(None, std::ptr::null_mut(), "t", false)
+    }
+
+    #[test]
+    fn a_freed_handle_is_never_handed_out_again() {
+        let mut seen = std::collections::HashSet::new();
+        for _ in 0..100 {
+            let p = Box::into_raw(Box::new([0u64; 16]));
+            let h = register_instance(p, quiet());
+            assert!(seen.insert(h), "handle {h:#x} handed out twice");
+            assert_eq!(get::<[u64; 16]>(h), Some(p));
+            let Free::Now(q) = unregister_instance::<[u64; 16]>(h) else {
+                panic!("not freed")
+            };
+            drop(unsafe { Box::from_raw(q) });
+            assert_eq!(get::<[u64; 16]>(h), None);
+            assert_eq!(enter::<[u64; 16]>(h), Err(Refused::NotLive));
+        }
+    }
+
+    #[test]
+    fn a_busy_instance_refuses_reentry_and_is_freed_after_its_call() {
+        let p = Box::into_raw(Box::new(7u32));
+        let h = register_instance(p, quiet());
+        assert_eq!(enter::<u32>(h), Ok(p));
+        assert_eq!(enter::<u32>(h), Err(Refused::Busy));
+        assert_eq!(unregister_instance::<u32>(h), Free::Deferred);
+        // Gone for any new call; a second free finds nothing.
+        assert_eq!(get::<u32>(h), None);
+        assert_eq!(unregister_instance::<u32>(h), Free::NotLive);
+        assert_eq!(leave::<u32>(h), Some(p));
+        drop(unsafe { Box::from_raw(p) });
+        assert_eq!(leave::<u32>(h), None);
+        // Another type behind the same number is not this one.
+        let q = Box::into_raw(Box::new(1u8));
+        let s = register_state(q, h);
+        assert_eq!(get::<u32>(s), None);
+        assert_eq!(owner_of::<u8>(s), Some(h));
+        assert_eq!(take_owned::<u8>(h), vec![q]);
+        drop(unsafe { Box::from_raw(q) });
+    }
 }

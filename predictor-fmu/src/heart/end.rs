@@ -95,7 +95,8 @@ impl HeartData {
     fn end_map(&self, t: f64, end: AtEnd, crossfade: f64) -> Option<Sample> {
         let (t0, t_end) = (self.t[0], self.t[self.len() - 1]);
         let dt = 1.0 / self.sample_rate;
-        let fade = crossfade.clamp(dt, 0.5 * (t_end - t0));
+        // At least a sample, at most half the record (a two-sample record: one sample).
+        let fade = crossfade.min(0.5 * (t_end - t0)).max(dt);
         match end {
             AtEnd::Hold => return Some(Sample::At(t)),
             AtEnd::Stop if t > t_end + 1e-9 * dt => return None,
@@ -126,6 +127,19 @@ enum Sample {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_two_sample_record_plays_in_every_mode() {
+        // Half the record is less than a sample: the crossfade is one sample (this
+        // panicked in f64::clamp with min > max).
+        let d = HeartData::new(vec![0.0, 0.0005], vec![[1.0, 2.0, 3.0]; 2]).unwrap();
+        for end in [AtEnd::Hold, AtEnd::Loop, AtEnd::Stop] {
+            assert_eq!(d.at_extended(0.0, end, 0.125), Some([1.0, 2.0, 3.0]));
+        }
+        for t in [0.0007, 0.0011, 1.0] {
+            assert_eq!(d.at_extended(t, AtEnd::Loop, 0.125), Some([1.0, 2.0, 3.0]));
+        }
+    }
 
     #[test]
     fn hold_loop_and_stop() {

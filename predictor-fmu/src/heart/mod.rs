@@ -17,6 +17,52 @@ use std::sync::{Arc, Mutex, Weak};
 /// Anything larger, and anything that is not a regular file (a device, a FIFO), is
 /// refused before it is read.
 pub const MAX_RECORD_BYTES: u64 = 512 << 20;
+/// The longest line of a record, bytes (64 KiB; a row of `t,x,y,z` and 16 channels at
+/// full precision is under 600). Checked as the file is read, before the CSV parser
+/// holds a line: a 100 MB line of commas asked it for 6.4 GB.
+pub const MAX_LINE_BYTES: usize = 64 << 10;
+/// The most further channels a record may have after `t,x,y,z` (the tools that use
+/// them take at most 16: the controller's `aux[1..16]`).
+pub const MAX_CHANNELS: usize = 256;
+/// The largest magnitude a record's value may have (1e12, in the record's units: no
+/// position in mm or physiological channel comes near it, and resampling a record of
+/// 1e308 overflowed to infinity steps later).
+pub const MAX_VALUE: f64 = 1e12;
+
+/// A reader that refuses a line longer than [`MAX_LINE_BYTES`] (CR or LF ends one)
+/// and says which line it is.
+struct LineBounded<R> {
+    inner: R,
+    run: usize,
+    line: u64,
+}
+
+impl<R: Read> Read for LineBounded<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        for &b in &buf[..n] {
+            if b == b'\n' || b == b'\r' {
+                if b == b'\n' {
+                    self.line += 1;
+                }
+                self.run = 0;
+            } else {
+                self.run += 1;
+                if self.run > MAX_LINE_BYTES {
+                    return Err(std::io::Error::new(
+                        std::io::ErrorKind::InvalidData,
+                        format!(
+                            "line {} is longer than {MAX_LINE_BYTES} bytes (a record's lines \
+                             are a few hundred)",
+                            self.line + 1
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(n)
+    }
+}
 
 /// A record of POI positions at a constant sample rate. NaN marks a sensor dropout.
 #[derive(Debug, Clone, PartialEq)]
@@ -62,11 +108,18 @@ const FIELDS: [&str; 4] = ["t", "x", "y", "z"];
 
 /// Further channel names: non-empty, unique, and none of t, x, y, z again.
 fn check_channel_names(names: &[String]) -> Result<(), String> {
+    if names.len() > MAX_CHANNELS {
+        return Err(format!(
+            "{} channels after t,x,y,z: at most {MAX_CHANNELS}",
+            names.len()
+        ));
+    }
+    let mut seen = std::collections::HashSet::new();
     for (i, n) in names.iter().enumerate() {
         if n.is_empty() {
             return Err(format!("channel {} after t,x,y,z has no name", i + 1));
         }
-        if FIELDS.contains(&n.as_str()) || names[..i].contains(n) {
+        if FIELDS.contains(&n.as_str()) || !seen.insert(n.as_str()) {
             return Err(format!("channel name {n:?} appears twice"));
         }
     }
@@ -343,7 +396,11 @@ impl HeartData {
             .has_headers(true)
             .trim(csv::Trim::All)
             .flexible(true)
-            .from_reader(file.take(MAX_RECORD_BYTES + 1));
+            .from_reader(LineBounded {
+                inner: file.take(MAX_RECORD_BYTES + 1),
+                run: 0,
+                line: 0,
+            });
         let header = rdr
             .headers()
             .map_err(|e| err(Some(1), None, format!("cannot read the header: {e}")))?
@@ -401,6 +458,14 @@ impl HeartData {
                             message: format!("field {name}: {s:?} is not finite"),
                         });
                     }
+                    if x.abs() > MAX_VALUE {
+                        return Err(DataError {
+                            file: path.to_path_buf(),
+                            line,
+                            field: None,
+                            message: format!("field {name}: {s} is beyond +-{MAX_VALUE:e}"),
+                        });
+                    }
                     x
                 });
             }
@@ -415,6 +480,9 @@ impl HeartData {
                     })?;
                     if !x.is_finite() {
                         return Err(err(line, Some(field), format!("{s:?} is not finite")));
+                    }
+                    if x.abs() > MAX_VALUE {
+                        return Err(err(line, Some(field), format!("{s} is beyond +-{MAX_VALUE:e}")));
                     }
                     x
                 };
@@ -527,6 +595,9 @@ mod tests {
                 "not constant",
             ),
             ("e.csv", "t,x,y,z\n", "field t", "two samples"),
+            ("b.csv", "t,x,y,z\n0,1,2,3\n0.1,1,2,1e300\n", ":3: field z", "beyond"),
+            ("c.csv", "t,x,y,z,a\n0,1,2,3,4\n0.1,1,2,3,-2e12\n", ":3:", "field a"),
+            ("d.csv", "t,x,y,z,a,b,a\n", ":1:", "\"a\" appears twice"),
         ];
         for (name, text, at, what) in cases {
             let p = write(name, text);
@@ -538,6 +609,18 @@ mod tests {
         }
         let e = HeartData::read_csv(Path::new("/no/such/file.csv")).unwrap_err();
         assert!(e.to_string().contains("cannot open"));
+        // A line longer than any record's (a 100 MB line of commas took 6.4 GB to parse)
+        // is refused as it is read, by its number; so is a header of too many names.
+        let commas = format!("t,x,y,z{}\n", ",".repeat(MAX_LINE_BYTES));
+        let e = HeartData::read_csv(&write("w.csv", &commas)).unwrap_err();
+        assert!(e.to_string().contains("line 1 is longer than 65536 bytes"), "{e}");
+        let row = format!("t,x,y,z\n0,1,2,3\n0.1,1,2,3{}\n", " ".repeat(MAX_LINE_BYTES));
+        let e = HeartData::read_csv(&write("l.csv", &row)).unwrap_err();
+        assert!(e.to_string().contains("line 3 is longer"), "{e}");
+        let names: Vec<String> = (0..=MAX_CHANNELS).map(|i| format!("c{i}")).collect();
+        let wide = format!("t,x,y,z,{}\n", names.join(","));
+        let e = HeartData::read_csv(&write("m.csv", &wide)).unwrap_err();
+        assert!(e.to_string().contains("257 channels after t,x,y,z: at most 256"), "{e}");
     }
 
     #[test]
