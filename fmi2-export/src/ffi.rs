@@ -265,8 +265,7 @@ pub unsafe fn instantiate<C: Component>(
 pub unsafe fn free_instance<C: Component>(c: fmi2Component) {
     // A NULL, foreign or already freed handle is ignored: nothing to free. One freed
     // from inside a call on it is freed when that call returns.
-    if let crate::registry::Free::Now(ptr) = crate::registry::unregister_instance::<C>(c as usize)
-    {
+    if let crate::registry::Free::Now(ptr) = crate::registry::unregister_instance::<C>(c as usize) {
         release::<C>(c as usize, ptr);
     }
 }

@@ -116,9 +116,14 @@ impl<M: Model> Instance<M> {
             ));
         }
         if let Some(stop) = stop {
-            if stop.is_nan() || stop < start {
+            if stop.is_nan() {
+                return Err("fmi2SetupExperiment: stopTime is NaN".into());
+            }
+            if stop < start {
                 return Err(format!(
-                    "fmi2SetupExperiment: stopTime {stop} is before startTime {start}"
+                    "fmi2SetupExperiment: stopTime {} is before startTime {}",
+                    crate::variable::format_real(stop),
+                    crate::variable::format_real(start)
                 ));
             }
         }

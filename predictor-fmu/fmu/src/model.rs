@@ -492,6 +492,7 @@ impl Model for ControllerFmu {
             // Resources come only from the FMU's own location, never the working folder.
             return Err(
                 "reference = exact needs a record: fmi2Instantiate gave no fmuResourceLocation \
+                 that is a file URI \
                  (where the default record ships), so set data_file"
                     .into(),
             );

@@ -184,7 +184,8 @@ impl Model for HeartSourceFmu {
         } else {
             // Resources come only from the FMU's own location, never the working folder.
             return Err(
-                "no record to play: fmi2Instantiate gave no fmuResourceLocation (where the \
+                "no record to play: fmi2Instantiate gave no fmuResourceLocation \
+                 that is a file URI (where the \
                  default record ships), so set data_file"
                     .into(),
             );

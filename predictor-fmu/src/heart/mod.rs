@@ -119,6 +119,12 @@ fn check_channel_names(names: &[String]) -> Result<(), String> {
         if n.is_empty() {
             return Err(format!("channel {} after t,x,y,z has no name", i + 1));
         }
+        // The heart FMU lists the names joined by commas (aux_names).
+        if n.contains([',', '"']) || n.chars().any(char::is_control) {
+            return Err(format!(
+                "channel name {n:?}: a comma, quote or control character"
+            ));
+        }
         if FIELDS.contains(&n.as_str()) || !seen.insert(n.as_str()) {
             return Err(format!("channel name {n:?} appears twice"));
         }
@@ -482,7 +488,11 @@ impl HeartData {
                         return Err(err(line, Some(field), format!("{s:?} is not finite")));
                     }
                     if x.abs() > MAX_VALUE {
-                        return Err(err(line, Some(field), format!("{s} is beyond +-{MAX_VALUE:e}")));
+                        return Err(err(
+                            line,
+                            Some(field),
+                            format!("{s} is beyond +-{MAX_VALUE:e}"),
+                        ));
                     }
                     x
                 };
@@ -595,9 +605,20 @@ mod tests {
                 "not constant",
             ),
             ("e.csv", "t,x,y,z\n", "field t", "two samples"),
-            ("b.csv", "t,x,y,z\n0,1,2,3\n0.1,1,2,1e300\n", ":3: field z", "beyond"),
-            ("c.csv", "t,x,y,z,a\n0,1,2,3,4\n0.1,1,2,3,-2e12\n", ":3:", "field a"),
+            (
+                "b.csv",
+                "t,x,y,z\n0,1,2,3\n0.1,1,2,1e300\n",
+                ":3: field z",
+                "beyond",
+            ),
+            (
+                "c.csv",
+                "t,x,y,z,a\n0,1,2,3,4\n0.1,1,2,3,-2e12\n",
+                ":3:",
+                "field a",
+            ),
             ("d.csv", "t,x,y,z,a,b,a\n", ":1:", "\"a\" appears twice"),
+            ("q.csv", "t,x,y,z,\"a,b\"\n", ":1:", "a comma"),
         ];
         for (name, text, at, what) in cases {
             let p = write(name, text);
@@ -613,14 +634,24 @@ mod tests {
         // is refused as it is read, by its number; so is a header of too many names.
         let commas = format!("t,x,y,z{}\n", ",".repeat(MAX_LINE_BYTES));
         let e = HeartData::read_csv(&write("w.csv", &commas)).unwrap_err();
-        assert!(e.to_string().contains("line 1 is longer than 65536 bytes"), "{e}");
-        let row = format!("t,x,y,z\n0,1,2,3\n0.1,1,2,3{}\n", " ".repeat(MAX_LINE_BYTES));
+        assert!(
+            e.to_string().contains("line 1 is longer than 65536 bytes"),
+            "{e}"
+        );
+        let row = format!(
+            "t,x,y,z\n0,1,2,3\n0.1,1,2,3{}\n",
+            " ".repeat(MAX_LINE_BYTES)
+        );
         let e = HeartData::read_csv(&write("l.csv", &row)).unwrap_err();
         assert!(e.to_string().contains("line 3 is longer"), "{e}");
         let names: Vec<String> = (0..=MAX_CHANNELS).map(|i| format!("c{i}")).collect();
         let wide = format!("t,x,y,z,{}\n", names.join(","));
         let e = HeartData::read_csv(&write("m.csv", &wide)).unwrap_err();
-        assert!(e.to_string().contains("257 channels after t,x,y,z: at most 256"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("257 channels after t,x,y,z: at most 256"),
+            "{e}"
+        );
     }
 
     #[test]
