@@ -84,6 +84,9 @@ fn settle(roll: &[(f64, f64)], at: f64, until: f64, limit: f64) -> f64 {
 /// Two records made here (a heart-rate step, premature beats), predictors on line.
 pub fn run(a: &AdaptArgs) -> Result<()> {
     let c = &a.filter;
+    crate::figures::check_lead_ms(a.lead_ms)?;
+    c.multirate(c.factor)?;
+    a.detect.validate()?;
     let form = c.form();
     let lead = a.lead_ms * 1e-3;
     let ms = c.multirate(c.factor)?;

@@ -281,6 +281,13 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let c = &a.filter;
     let fs = data.sample_rate;
     let (t0, t1) = (20.0, 22.0);
+    if data.t[data.len() - 1] < t1 {
+        bail!(
+            "Figure 1 shows t = {t0} to {t1} s: {} ends at {:.3} s",
+            a.record.data.display(),
+            data.t[data.len() - 1]
+        );
+    }
     let order = 12;
     let low = fs / c.factor as f64;
     let settings = c.settings(Mode::Online, low)?;
@@ -359,8 +366,21 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     Ok(())
 }
 
+/// A lead time in (0, 1000] ms (1e9 ms spun without end; NaN printed NaN tables).
+pub fn check_lead_ms(ms: f64) -> Result<()> {
+    if !(ms.is_finite() && ms > 0.0 && ms <= 1000.0) {
+        anyhow::bail!(
+            "--lead-ms {}: must be in (0, 1000] ms",
+            fmi2_export::variable::format_real(ms)
+        );
+    }
+    Ok(())
+}
+
 pub fn run(a: &FigureArgs, m: &clap::ArgMatches) -> Result<()> {
     use crate::predict::refuse_given;
+    check_lead_ms(a.lead_ms)?;
+    a.filter.multirate(a.filter.factor)?;
     refuse_given(
         m,
         &["order", "history"],

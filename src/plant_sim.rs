@@ -107,6 +107,8 @@ pub fn value_reference(md: &fmi::fmi2::schema::Fmi2ModelDescription, name: &str)
 impl Fmu {
     /// Load, instantiate and initialize the plant FMU at `path`.
     pub fn load(path: &Path, start_time: f64) -> Result<Self> {
+        // A regular file only (a FIFO hung the archive reader).
+        fmi2_export::files::regular_file(path).map_err(anyhow::Error::msg)?;
         let import: Box<Fmi2Import> = Box::new(
             fmi::import::from_path(path).with_context(|| format!("loading {}", path.display()))?,
         );

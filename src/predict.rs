@@ -51,10 +51,10 @@ impl FilterArgs {
 
     /// The RLS settings for a predictor at `rate` Hz (lambda 1 for the batch fit).
     pub fn settings(&self, mode: Mode, rate: f64) -> Result<RlsSettings> {
-        if !(self.memory.is_finite() && self.memory > 0.0) {
+        if !(self.memory.is_finite() && (0.1..=1000.0).contains(&self.memory)) {
             bail!(
-                "--memory {}: must be a positive number of seconds",
-                self.memory
+                "--memory {}: must be in [0.1, 1000] s (the controller's range)",
+                fmi2_export::variable::format_real(self.memory)
             );
         }
         let lambda = match (mode, self.lambda) {
@@ -128,6 +128,37 @@ impl Default for DetectArgs {
 }
 
 impl DetectArgs {
+    /// Every setting in its range (a forgetting factor of 1.5 blew the error up).
+    pub fn validate(&self) -> Result<()> {
+        let f = fmi2_export::variable::format_real;
+        let within = |x: f64, lo: f64, hi: f64| x.is_finite() && x > lo && x <= hi;
+        if !within(self.detect_ratio, 1.0, 1000.0) {
+            bail!(
+                "--detect-ratio {}: must be in (1, 1000]",
+                f(self.detect_ratio)
+            );
+        }
+        if !within(self.detect_short, 0.0, 60.0) {
+            bail!(
+                "--detect-short {}: must be in (0, 60] s",
+                f(self.detect_short)
+            );
+        }
+        if !within(self.detect_long, self.detect_short, 3600.0) {
+            bail!(
+                "--detect-long {}: must be in (--detect-short, 3600] s",
+                f(self.detect_long)
+            );
+        }
+        if !within(self.boost_lambda, 0.0, 1.0) {
+            bail!("--boost-lambda {}: must be in (0, 1]", f(self.boost_lambda));
+        }
+        if !within(self.boost_s, 0.0, 60.0) {
+            bail!("--boost-s {}: must be in (0, 60] s", f(self.boost_s));
+        }
+        Ok(())
+    }
+
     /// The change-detection settings at predictor rate `rate` (Hz).
     pub fn adaptation(&self, rate: f64) -> Adaptation {
         Adaptation {
@@ -178,6 +209,12 @@ impl RecordArgs {
             if !(f > 0.0 && f < 1.0) {
                 bail!("--split {f}: must be in (0, 1)");
             }
+        }
+        if !(self.warmup.is_finite() && (0.0..=3600.0).contains(&self.warmup)) {
+            bail!(
+                "--warmup {}: must be in [0, 3600] s",
+                fmi2_export::variable::format_real(self.warmup)
+            );
         }
         let mut d = HeartData::read_csv(&self.data)?;
         if let Some(name) = &self.poi {
@@ -279,8 +316,18 @@ pub fn load_beats(beats: Option<&std::path::Path>) -> Result<Option<Vec<f64>>> {
     let Some(path) = beats else {
         return Ok(None);
     };
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    // A regular file of at most a record's size (a device was read without end).
+    let meta = fmi2_export::files::regular_file(path).map_err(anyhow::Error::msg)?;
+    let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let bytes = fmi2_export::files::read_at_most(
+        file,
+        meta.len(),
+        predictor::heart::MAX_RECORD_BYTES,
+        &path.display().to_string(),
+    )
+    .map_err(anyhow::Error::msg)?;
+    let text = String::from_utf8(bytes)
+        .map_err(|_| anyhow::anyhow!("{}: not UTF-8 text", path.display()))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let field = line.split(',').next().unwrap_or("").trim();
@@ -345,6 +392,9 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
     if !(1..=500).contains(&a.horizon) {
         bail!("--horizon {}: must be in [1, 500]", a.horizon);
     }
+    // The ranges before anything derived from them (--factor 0 read as "inf Hz").
+    f.multirate(f.factor)?;
+    a.detect.validate()?;
     let kinds: Vec<Kind> = a
         .predictor
         .split(',')
@@ -438,6 +488,26 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
                 mode,
             )?,
         ));
+    }
+    // A score of nothing is not a score of 0 mm: every lead must have samples.
+    if let Some((k, e)) = results
+        .iter()
+        .find(|(_, e)| e.errors.iter().any(|x| x.count == 0))
+    {
+        let lead = e
+            .errors
+            .iter()
+            .find(|x| x.count == 0)
+            .map_or(0.0, |x| x.lead);
+        bail!(
+            "{}: nothing to score for {} at {:.1} ms (after the warm-up and --split no \
+             sample of the POI is there to compare: dropouts, a record too short for \
+             --factor {}, or a split at its end)",
+            r.data.display(),
+            k.name(),
+            lead * 1e3,
+            f.factor
+        );
     }
     if a.json {
         let preds: Vec<serde_json::Value> = results

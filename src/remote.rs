@@ -105,6 +105,11 @@ pub fn session_options(
 }
 
 pub fn serve(a: &ServeArgs) -> Result<()> {
+    if let Some(s) = a.seconds {
+        if !(s > 0.0 && s <= 1e7) {
+            bail!("--seconds {s} must be in (0, 1e7]");
+        }
+    }
     let fmu = a
         .fmu
         .clone()
@@ -369,6 +374,29 @@ const COUNTERS: [&str; 7] = [
 ];
 
 pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
+    // Every setting before any run (a --delays 201 ran every local loop first and was
+    // refused at the first remote one).
+    let f = fmi2_export::variable::format_real;
+    if !(a.warmup.is_finite() && (0.0..=3600.0).contains(&a.warmup)) {
+        bail!("--warmup {}: must be in [0, 3600] s", f(a.warmup));
+    }
+    if !(a.duration.is_finite() && a.duration > a.warmup && a.duration <= 3600.0) {
+        bail!(
+            "--duration {}: must be in (warmup, 3600] s, the warm-up being {} s",
+            f(a.duration),
+            f(a.warmup)
+        );
+    }
+    bridge::link::LinkSettings {
+        delay: 0.0,
+        jitter: a.jitter * 1e-3,
+        loss: a.loss,
+        uplink_loss: a.uplink_loss,
+        burst: a.burst,
+        ..bridge::link::LinkSettings::default()
+    }
+    .validate()
+    .map_err(|e| anyhow!("--jitter/--loss/--uplink-loss/--burst: {e}"))?;
     let data = crate::simulate::loop_record(&a.data)?.data;
     let plant = crate::fmus::project_fmu("phantom_plant")?;
     let ctrl = crate::fmus::project_fmu("armc_controller")?;
@@ -382,8 +410,9 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
                 .map_err(|_| anyhow!("--delays: {d:?} is not a number (ms)"))
         })
         .collect::<Result<_>>()?;
-    if let Some(d) = delays.iter().find(|d| !(0.0..=1000.0).contains(*d)) {
-        bail!("--delays: {d} ms must be in [0, 1000]");
+    // The controller compensates at most 0.2 s (its `latency` parameter).
+    if let Some(d) = delays.iter().find(|d| !(0.0..=200.0).contains(*d)) {
+        bail!("--delays: {d} ms must be in [0, 200] (the controller compensates at most 0.2 s)");
     }
     let local_server = match &a.connect {
         Some(c) => {
@@ -559,7 +588,9 @@ fn write_outputs(a: &LatencyArgs, rows: &[LatencyRow]) -> Result<()> {
             c("bridge.fallback")
         );
     }
-    std::fs::write(a.out.join("latency.csv"), csv)?;
+    crate::report::replace_file(&a.out.join("latency.csv"), |tmp| {
+        Ok(std::fs::write(tmp, &csv)?)
+    })?;
     const CLIP: f64 = 2.0;
     let sweep = |comp: &str| -> Vec<(f64, f64)> {
         rows.iter()

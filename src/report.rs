@@ -56,14 +56,16 @@ impl Table {
     }
 
     pub fn write_csv(&self, path: &Path) -> Result<()> {
-        let mut f =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        writeln!(f, "{}", self.columns.join(","))?;
-        for r in &self.rows {
-            let v: Vec<String> = r.iter().map(|x| format!("{x}")).collect();
-            writeln!(f, "{}", v.join(","))?;
-        }
-        Ok(())
+        replace_file(path, |tmp| {
+            let mut f = std::io::BufWriter::new(std::fs::File::create(tmp)?);
+            writeln!(f, "{}", self.columns.join(","))?;
+            for r in &self.rows {
+                let v: Vec<String> = r.iter().map(|x| format!("{x}")).collect();
+                writeln!(f, "{}", v.join(","))?;
+            }
+            f.flush()?;
+            Ok(())
+        })
     }
 
     pub fn to_json(&self) -> serde_json::Value {
@@ -84,8 +86,47 @@ impl Table {
     }
 
     pub fn write_json(&self, path: &Path) -> Result<()> {
-        std::fs::write(path, serde_json::to_string_pretty(&self.to_json())? + "\n")
-            .with_context(|| format!("writing {}", path.display()))
+        let text = serde_json::to_string_pretty(&self.to_json())? + "\n";
+        replace_file(path, |tmp| Ok(std::fs::write(tmp, &text)?))
+    }
+}
+
+/// Write `dest` whole or not at all: `write` makes a scratch file beside it, which
+/// then replaces it (an interrupted or failed run left a figure's CSV cut to its
+/// header). The result gets the permissions of the file it replaces, or 0644.
+pub fn replace_file(dest: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let dir = match dest.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    if dest.is_dir() {
+        anyhow::bail!("{}: a directory, not a file to write", dest.display());
+    }
+    let tmp = tempfile::Builder::new()
+        .prefix(".armc-")
+        .tempfile_in(&dir)
+        .with_context(|| format!("a scratch file in {} for {}", dir.display(), dest.display()))?;
+    write(tmp.path()).with_context(|| format!("writing {}", dest.display()))?;
+    let perms = std::fs::metadata(dest).ok().map(|m| m.permissions());
+    tmp.persist(dest)
+        .map_err(|e| anyhow::anyhow!("writing {}: {}", dest.display(), e.error))?;
+    if let Some(p) = perms.or_else(new_file_permissions) {
+        std::fs::set_permissions(dest, p).with_context(|| format!("writing {}", dest.display()))?;
+    }
+    Ok(())
+}
+
+/// A new output file's permissions: rw-r--r-- on Unix (elsewhere a scratch file's are
+/// a plain file's already).
+pub fn new_file_permissions() -> Option<std::fs::Permissions> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        Some(std::fs::Permissions::from_mode(0o644))
+    }
+    #[cfg(not(unix))]
+    {
+        None
     }
 }
 
@@ -97,8 +138,20 @@ pub struct Series {
     pub dotted: bool,
 }
 
-/// A line plot as SVG.
+/// A line plot as SVG (written whole or not at all).
 pub fn line_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<()> {
+    replace_file(path, |tmp| {
+        draw_line_plot(tmp, title, x_label, y_label, series)
+    })
+}
+
+fn draw_line_plot(
     path: &Path,
     title: &str,
     x_label: &str,
@@ -116,10 +169,22 @@ pub fn line_plot(
         y0 = y0.min(y);
         y1 = y1.max(y);
     }
-    if x0 >= x1 {
-        x1 = x0 + 1.0;
+    // No finite point: an empty unit frame (an empty or degenerate range made the
+    // axis' tick search spin without end).
+    if x0 > x1 {
+        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
     }
-    let pad = 0.05 * (y1 - y0).max(1e-9);
+    if !((x1 - x0).is_finite() && (y1 - y0).is_finite()) {
+        anyhow::bail!(
+            "plot {}: values too far apart to draw (x {x0:e} to {x1:e}, y {y0:e} to {y1:e})",
+            path.display()
+        );
+    }
+    if x0 >= x1 {
+        let w = x0.abs().max(1.0) * 1e-6;
+        (x0, x1) = (x0 - w, x1 + w);
+    }
+    let pad = 0.05 * (y1 - y0).max(y0.abs().max(1.0) * 1e-9);
     let (y0, y1) = (
         if y0 >= 0.0 {
             0.0f64.max(y0 - pad)
@@ -189,6 +254,16 @@ pub struct Bar {
 /// A bar chart as SVG, with dashed horizontal marks (e.g. a paper's figure or a
 /// clinical target) so a table's rows can be compared at a glance.
 pub fn bar_plot(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    bars: &[Bar],
+    marks: &[(String, f64)],
+) -> Result<()> {
+    replace_file(path, |tmp| draw_bar_plot(tmp, title, y_label, bars, marks))
+}
+
+fn draw_bar_plot(
     path: &Path,
     title: &str,
     y_label: &str,
@@ -308,4 +383,26 @@ pub fn mean_ci(x: &[f64]) -> (f64, f64) {
     }
     let var = x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0);
     (m, t95(x.len() - 1) * (var / n).sqrt())
+}
+
+#[cfg(test)]
+mod replace_tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_write_leaves_the_old_file_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("fig.csv");
+        std::fs::write(&dest, "KEEP\n").unwrap();
+        let r = replace_file(&dest, |tmp| {
+            std::fs::write(tmp, "t,y\n")?;
+            anyhow::bail!("interrupted")
+        });
+        assert!(r.is_err());
+        assert_eq!(std::fs::read_to_string(&dest).unwrap(), "KEEP\n");
+        replace_file(&dest, |tmp| Ok(std::fs::write(tmp, "t,y\n1,2\n")?)).unwrap();
+        assert_eq!(std::fs::read_to_string(&dest).unwrap(), "t,y\n1,2\n");
+        // No scratch file is left beside it.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
 }

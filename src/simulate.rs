@@ -21,7 +21,11 @@ use std::time::Instant;
 pub struct SimulateArgs {
     /// Heart-motion record driving the loop (t,x,y,z, mm, further channels allowed) at
     /// any constant rate: brought to the loop's 2 kHz by Lanczos interpolation
-    #[arg(long, default_value = "models/heart_default.csv")]
+    #[arg(
+        long,
+        default_value = "models/heart_default.csv",
+        conflicts_with = "seeds"
+    )]
     pub data: PathBuf,
     /// Past the record's end (a --duration longer than the record): stop there, hold
     /// the last sample, or loop the record (crossfaded)
@@ -337,12 +341,15 @@ pub fn run_loop_with(
     // overrides.
     use predictor::controller::MAX_AUX_CHANNELS;
     let n_aux = data.channel_count().min(MAX_AUX_CHANNELS);
+    static SAID: std::sync::Once = std::sync::Once::new();
     if data.channel_count() > MAX_AUX_CHANNELS {
-        eprintln!(
-            "{}: {} further channels, the controller takes the first {MAX_AUX_CHANNELS}",
-            data_path.display(),
-            data.channel_count()
-        );
+        SAID.call_once(|| {
+            eprintln!(
+                "{}: {} further channels, the controller takes the first {MAX_AUX_CHANNELS}",
+                data_path.display(),
+                data.channel_count()
+            )
+        });
     }
     let c_aux: Vec<u32> = (1..=n_aux)
         .map(|k| vr(cmd, &format!("aux[{k}]")))
@@ -457,10 +464,18 @@ pub fn run_loop_with(
             }
         });
     }
+    if count == 0 {
+        bail!(
+            "{}: no step was scored ({reference}): after the {} s warm-up every sample is a \
+             dropout, or the run ended",
+            data_path.display(),
+            fmt_s(warmup)
+        );
+    }
     Ok(LoopResult {
         reported,
         reference: reference.to_string(),
-        rms_mm: (sq / count.max(1) as f64).sqrt(),
+        rms_mm: (sq / count as f64).sqrt(),
         max_mm: max,
         steps,
         wall_s: start.elapsed().as_secs_f64(),
@@ -560,13 +575,59 @@ fn table1_plot(path: &Path, title: &str, bars: Vec<crate::report::Bar>) -> Resul
 }
 
 pub fn run(a: &SimulateArgs) -> Result<()> {
+    // Every clash and range before anything is read or written (a refused --truth with
+    // --seeds had already written the seeds' records over OUT/records/).
     if a.seeds.is_some() && (a.sweep_factor.is_some() || a.sweep_param.is_some() || a.figure8) {
         bail!("--seeds runs Table I only; sweeps and Figure 8 run on --data");
+    }
+    if a.truth.is_some()
+        && (a.seeds.is_some() || a.sweep_factor.is_some() || a.sweep_param.is_some() || a.figure8)
+    {
+        bail!("--truth scores Table I of one record: not with --seeds, sweeps or Figure 8");
+    }
+    if !(a.warmup.is_finite() && (0.0..=3600.0).contains(&a.warmup)) {
+        bail!("--warmup {}: must be in [0, 3600] s", fmt_s(a.warmup));
+    }
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > a.warmup && d <= 3600.0) {
+            bail!(
+                "--duration {}: must be in (warmup, 3600] s, the warm-up being {} s (nothing \
+                 would be scored)",
+                fmt_s(d),
+                fmt_s(a.warmup)
+            );
+        }
+    }
+    if a.figure8 {
+        if let Some(d) = a.duration {
+            if d < FIG8_END {
+                bail!(
+                    "--figure8 shows t = {FIG8_START} to {FIG8_END} s: --duration {} s ends before",
+                    fmt_s(d)
+                );
+            }
+        }
     }
     let recs = records(a)?;
     let plant = crate::fmus::project_fmu("phantom_plant")?;
     let ctrl = crate::fmus::project_fmu("armc_controller")?;
     let duration = a.duration.unwrap_or(recs[0].data.duration());
+    if duration <= a.warmup {
+        bail!(
+            "{}: {} s long, no longer than the warm-up ({} s): nothing would be scored \
+             (--warmup)",
+            recs[0].path.display(),
+            fmt_s(duration),
+            fmt_s(a.warmup)
+        );
+    }
+    if a.figure8 && duration < FIG8_END {
+        bail!(
+            "--figure8 shows t = {FIG8_START} to {FIG8_END} s: {} is {} s long",
+            recs[0].path.display(),
+            fmt_s(duration)
+        );
+    }
     let at_end = AtEnd::parse(&a.at_end).map_err(anyhow::Error::msg)?;
     if duration > recs[0].data.duration() + 1e-9 {
         eprintln!(
@@ -584,10 +645,6 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     let truth = match &a.truth {
         None => None,
         Some(path) => {
-            if a.seeds.is_some() || a.sweep_factor.is_some() || a.sweep_param.is_some() || a.figure8
-            {
-                bail!("--truth scores Table I of one record: not with --seeds, sweeps or Figure 8");
-            }
             let tr = loop_record(path)?.data;
             let d = &recs[0].data;
             if tr.len() != d.len() || (tr.t[0] - d.t[0]).abs() > 1e-9 {
@@ -710,7 +767,7 @@ fn write_table1(a: &SimulateArgs, rows: &[Summary], duration: f64) -> Result<()>
         };
     }
     let csv_path = a.out.join("table1.csv");
-    std::fs::write(&csv_path, csv).with_context(|| format!("writing {}", csv_path.display()))?;
+    crate::report::replace_file(&csv_path, |tmp| Ok(std::fs::write(tmp, &csv)?))?;
     let bars = rows
         .iter()
         .map(|r| Bar {
@@ -973,6 +1030,15 @@ fn sweep(
     Ok(())
 }
 
+/// The window Figure 8 shows, s (the paper's).
+const FIG8_START: f64 = 20.0;
+const FIG8_END: f64 = 25.0;
+
+/// Seconds for a message: short whatever the number (1e308, not 309 digits).
+fn fmt_s(x: f64) -> String {
+    fmi2_export::variable::format_real(x)
+}
+
 /// Figure 8: error magnitude over time with the reference's x superimposed.
 fn figure8(
     a: &SimulateArgs,
@@ -1012,7 +1078,7 @@ fn figure8(
         duration,
         opt,
     )?;
-    let (t0, t1) = (20.0, 25.0);
+    let (t0, t1) = (FIG8_START, FIG8_END);
     let mut s = [Vec::new(), Vec::new(), Vec::new()];
     for (e, r) in ex.trace.iter().zip(&rl.trace).step_by(4) {
         if (t0..t1).contains(&e.0) {

@@ -267,3 +267,101 @@ def test_proxy_checks_its_target_before_building(tmp_path):
         assert r.returncode != 0 and str(target) in r.stderr, r.stderr
         assert "Compiling" not in r.stderr and "Finished" not in r.stderr, r.stderr
         assert not (tmp_path / "out").exists()
+
+
+# Found by a second black-box tester of the CLI (each hung, grew without bound,
+# printed a score of nothing, or accepted a value outside its range).
+
+PHANTOM = ROOT / "models" / "phantom_25hz.csv"
+
+
+def short_record(tmp_path, seconds=10.0):
+    lines = (ROOT / "models" / "heart_default.csv").read_text().splitlines()
+    f = tmp_path / "short.csv"
+    f.write_text("\n".join(lines[: int(seconds * 2000) + 1]) + "\n")
+    return f
+
+
+@pytest.mark.parametrize("args, says", [
+    (["predict", "--predictor", "previous-cycle", "--beats", "/dev/zero"], "not a regular file"),
+    (["generate", "--dropouts", "inf", "--out", "{tmp}/g.csv"], "dropouts per minute must be in [0, 600]"),
+    (["generate", "--duration", "3600", "--rate", "100000", "--out", "{tmp}/g.csv"], "512 MiB"),
+    (["adapt", "--lead-ms", "1e9"], "--lead-ms 1000000000: must be in (0, 1000] ms"),
+    (["figure", "5", "--lead-ms", "nan"], "--lead-ms NaN"),
+    (["predict", "--boost-lambda", "1.5"], "--boost-lambda 1.5: must be in (0, 1]"),
+    (["predict", "--detect-ratio", "nan"], "--detect-ratio NaN"),
+    (["predict", "--memory", "0.05"], "--memory 0.05: must be in [0.1, 1000] s"),
+    (["predict", "--factor", "0"], "--factor 0: must be in [1, 1000]"),
+    (["predict", "--warmup", "nan"], "--warmup NaN"),
+    (["simulate", "--duration", "nan"], "--duration NaN"),
+    (["simulate", "--duration", "2"], "nothing would be scored"),
+    (["simulate", "--figure8", "--duration", "19"], "--figure8 shows t = 20 to 25 s"),
+    (["simulate", "--seeds", "2", "--data", "x.csv"], "cannot be used with"),
+    (["latency", "--delays", "201"], "must be in [0, 200]"),
+    (["latency", "--loss", "1.5"], "loss 1.5 must be in [0, 1)"),
+    (["serve", "--config", "/dev/zero", "--seconds", "1"], "not a regular file"),
+    (["serve", "--seconds", "nan"], "--seconds NaN must be in (0, 1e7]"),
+])
+def test_a_range_or_file_is_checked_before_any_work(tmp_path, args, says):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    r = subprocess.run([str(ARMC), *args], capture_output=True, text=True, timeout=60,
+                       cwd=ROOT)
+    assert r.returncode != 0 and says in r.stderr, r.stderr
+
+
+def test_a_fifo_is_no_fmu_and_a_short_record_no_figure_1(tmp_path):
+    import os
+    fifo = tmp_path / "fifo.fmu"
+    os.mkfifo(fifo)
+    for cmd in (["plant-sim", "--fmu", fifo], ["serve", "--fmu", fifo, "--seconds", "1"]):
+        r = subprocess.run([str(ARMC), *map(str, cmd)], capture_output=True, text=True,
+                           timeout=60, cwd=ROOT)
+        assert r.returncode != 0 and "not a regular file" in r.stderr, r.stderr
+    r = armc("figure", "1", "--data", short_record(tmp_path), "--factor", 1, "--out",
+             tmp_path / "f", check=False)
+    assert r.returncode != 0 and "Figure 1 shows t = 20 to 22 s" in r.stderr, r.stderr
+
+
+def test_a_missing_coordinate_is_a_dropout_and_nothing_scored_is_refused(tmp_path):
+    rows = PHANTOM.read_text().splitlines()
+    cells = rows[300].split(",")
+    cells[3] = ""  # z of one sample
+    rows[300] = ",".join(cells)
+    f = tmp_path / "nan_z.csv"
+    f.write_text("\n".join(rows) + "\n")
+    r = armc("predict", "--data", f, "--factor", 1, "--horizon", 1, "--json",
+             "--predictor", "rls-correlated,last-value")
+    for p in json.loads(r.stdout)["predictors"]:
+        assert all(x == x and 0 < x < 2 for x in p["rms_mm"]), p  # finite, not NaN
+    # A record of dropouts after its warm-up scores nothing: refused, not 0.000.
+    mostly = tmp_path / "mostly_nan.csv"
+    mostly.write_text("\n".join(rows[:90] + [r.split(",")[0] + "," * 12 for r in rows[90:]])
+                      + "\n")
+    r = armc("predict", "--data", mostly, "--factor", 1, "--horizon", 1, check=False)
+    assert r.returncode != 0 and "nothing to score" in r.stderr, r.stderr
+    r = armc("simulate", "--data", mostly, "--reference", "none", "--out", tmp_path / "s",
+             check=False)
+    assert r.returncode != 0 and "no step was scored" in r.stderr, r.stderr
+
+
+def test_a_record_plays_from_its_first_sample_whatever_its_first_time(tmp_path):
+    """The phantom from 5 s on with its times kept was followed from a constant for
+    its first 5 s (rls-correlated 0.504 mm against 0.250 shifted to t = 0)."""
+    rows = PHANTOM.read_text().splitlines()
+    head, body = rows[0], rows[1 + 125:]
+    kept = tmp_path / "from5.csv"
+    kept.write_text("\n".join([head] + body) + "\n")
+    shifted = tmp_path / "from0.csv"
+    out = []
+    for r in body:
+        c = r.split(",")
+        c[0] = f"{float(c[0]) - 5.0:.6f}"
+        out.append(",".join(c))
+    shifted.write_text("\n".join([head] + out) + "\n")
+    res = []
+    for f in (kept, shifted):
+        r = armc("simulate", "--data", f, "--duration", 6, "--warmup", 1, "--json",
+                 "--reference", "exact,none", "--out", tmp_path / f.stem)
+        res.append({x["reference"]: x["rms_mm"] for x in json.loads(r.stdout)["results"]})
+    assert res[0] == pytest.approx(res[1], rel=1e-9), res
+    assert res[0]["exact"] < res[0]["none"]

@@ -854,6 +854,8 @@ fn load(opts: &ServerOptions, stats: Arc<ServerStats>) -> Result<Shared> {
             bail!("--data-dir {}: not a directory", d.display());
         }
     }
+    // A regular file only (a FIFO hung the archive reader).
+    fmi2_export::files::regular_file(&opts.fmu).map_err(|e| anyhow!("--fmu {e}"))?;
     let import: Fmi2Import = fmi::import::from_path(&opts.fmu)
         .with_context(|| format!("loading {}", opts.fmu.display()))?;
     let catalog =

@@ -57,10 +57,23 @@ pub const ACCEPT_PENDING: usize = 1024;
 /// default: 10000).
 pub const ACCEPT_TIMEOUT_MS: u64 = 2000;
 
+/// The largest zenoh configuration file read, bytes.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 /// The zenoh configuration these options describe.
 pub fn config(o: &SessionOptions) -> Result<zenoh::Config> {
     let mut c = match &o.config {
         Some(p) => {
+            // A regular file of a sane size (a device read without end: 4 GB in 3 s).
+            let meta =
+                fmi2_export::files::regular_file(p).map_err(|e| anyhow!("zenoh config {e}"))?;
+            if meta.len() > MAX_CONFIG_BYTES {
+                return Err(anyhow!(
+                    "zenoh config {}: {} bytes, at most {MAX_CONFIG_BYTES}",
+                    p.display(),
+                    meta.len()
+                ));
+            }
             zenoh::Config::from_file(p).map_err(|e| anyhow!("zenoh config {}: {e}", p.display()))?
         }
         None => zenoh::Config::default(),

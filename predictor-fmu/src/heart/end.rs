@@ -52,9 +52,11 @@ impl AtEnd {
 pub const DEFAULT_CROSSFADE: f64 = 0.125;
 
 impl HeartData {
-    /// The POI at any time `t` (s) under the end-of-record rule: `at` inside the
+    /// The POI at any time `t` under the end-of-record rule: `at` inside the
     /// record (but for a loop's blended last `crossfade` s); past its end held,
-    /// looped, or None (stop).
+    /// looped, or None (stop). `t` is the time since the record's first sample, s: a
+    /// loop plays a record from its start whatever its first time stamp (one cut from
+    /// 5 s on, times kept, was followed from its first sample for 5 s).
     pub fn at_extended(&self, t: f64, end: AtEnd, crossfade: f64) -> Option<[f64; 3]> {
         Some(match self.end_map(t, end, crossfade)? {
             Sample::At(tau) => self.at(tau),
@@ -91,9 +93,10 @@ impl HeartData {
         }
     }
 
-    /// Which record time(s) stand for time `t`.
+    /// Which record time(s) stand for time `t` since the record's first sample.
     fn end_map(&self, t: f64, end: AtEnd, crossfade: f64) -> Option<Sample> {
         let (t0, t_end) = (self.t[0], self.t[self.len() - 1]);
+        let t = t0 + t;
         let dt = 1.0 / self.sample_rate;
         // At least a sample, at most half the record (a two-sample record: one sample).
         let fade = crossfade.min(0.5 * (t_end - t0)).max(dt);
@@ -127,6 +130,17 @@ enum Sample {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_record_plays_from_its_first_sample_whatever_its_first_time() {
+        let t: Vec<f64> = (0..=100).map(|i| 5.0 + i as f64 * 0.01).collect();
+        let p = t.iter().map(|&t| [t, 0.0, 0.0]).collect();
+        let d = HeartData::new(t, p).unwrap();
+        assert_eq!(d.at_extended(0.0, AtEnd::Stop, 0.1), Some([5.0, 0.0, 0.0]));
+        assert_eq!(d.at_extended(0.5, AtEnd::Stop, 0.1), Some([5.5, 0.0, 0.0]));
+        assert_eq!(d.at_extended(1.5, AtEnd::Stop, 0.1), None);
+        assert_eq!(d.at_extended(1.5, AtEnd::Hold, 0.1), Some([6.0, 0.0, 0.0]));
+    }
 
     #[test]
     fn a_two_sample_record_plays_in_every_mode() {

@@ -153,14 +153,54 @@ impl HeartParams {
             "systole_fraction must be in [0.1, 0.7]",
         )?;
         check(
-            self.dropouts_per_minute >= 0.0 && self.dropout_length > 0.0,
-            "dropouts need a positive length",
+            (0.0..=600.0).contains(&self.dropouts_per_minute),
+            "dropouts per minute must be in [0, 600]",
+        )?;
+        check(
+            self.dropout_length > 0.0 && self.dropout_length <= 10.0,
+            "dropout_length must be in (0, 10] s",
+        )?;
+        // The file it makes stays one every reader takes (a record over 512 MiB is
+        // refused; about 60 bytes a row): 3600 s at 100 kHz would be 21 GB.
+        check(
+            self.duration * self.sample_rate * 60.0 <= super::MAX_RECORD_BYTES as f64,
+            "duration x sample rate must stay under 8.9 M samples (the 512 MiB a record may have)",
+        )?;
+        // Amplitudes in mm, as a heart moves: every finite, none negative, at most 100.
+        let mm = |v: &[f64]| v.iter().all(|x| x.is_finite() && (0.0..=100.0).contains(x));
+        check(
+            mm(&self.beat_amplitude),
+            "beat_amplitude must be in [0, 100] mm",
+        )?;
+        check(
+            mm(&self.resp_amplitude),
+            "resp_amplitude must be in [0, 100] mm",
+        )?;
+        check(
+            mm(&self.fast_amplitude),
+            "fast_amplitude must be in [0, 100] mm",
+        )?;
+        check(
+            self.harmonics
+                .iter()
+                .all(|x| x.is_finite() && x.abs() <= 10.0),
+            "harmonics must be in [-10, 10] (relative weights)",
+        )?;
+        check(
+            self.rsa.is_finite() && (0.0..=0.5).contains(&self.rsa),
+            "rsa must be in [0, 0.5]",
         )?;
         for c in &self.rate_changes {
             let bpm = match *c {
-                RateChange::Step { bpm, .. } => bpm,
+                RateChange::Step { bpm, at } => {
+                    check(at.is_finite(), "a rate step's time must be finite")?;
+                    bpm
+                }
                 RateChange::Ramp { from, to, bpm } => {
-                    check(from < to, "a ramp must end after it starts")?;
+                    check(
+                        from.is_finite() && to.is_finite() && from < to,
+                        "a ramp must end after it starts",
+                    )?;
                     bpm
                 }
             };

@@ -150,7 +150,15 @@ pub fn default_record_resource() -> Vec<(String, Vec<u8>)> {
 
 impl HeartData {
     /// A record from times and positions; the sample rate must be constant.
-    pub fn new(t: Vec<f64>, p: Vec<[f64; 3]>) -> Result<Self, String> {
+    pub fn new(t: Vec<f64>, mut p: Vec<[f64; 3]>) -> Result<Self, String> {
+        // A dropout is the whole sample: one missing coordinate drops the other two (a
+        // record with only z missing scored NaN everywhere; the predictors, the FMUs
+        // and the scores all test the sample as one).
+        for y in p.iter_mut() {
+            if y.iter().any(|v| v.is_nan()) {
+                *y = [f64::NAN; 3];
+            }
+        }
         if t.len() != p.len() {
             return Err("times and positions differ in length".into());
         }
@@ -638,6 +646,18 @@ mod tests {
             e.to_string().contains("line 1 is longer than 65536 bytes"),
             "{e}"
         );
+        // One missing coordinate is a dropout of the whole sample.
+        let p = write(
+            "z.csv",
+            "t,x,y,z\n0,1,2,3\n0.1,1,2,\n0.2,1,nan,3\n0.3,1,2,3\n",
+        );
+        let d = HeartData::read_csv(&p).unwrap();
+        assert!(
+            d.p[1].iter().chain(&d.p[2]).all(|v| v.is_nan()),
+            "{:?}",
+            d.p
+        );
+        assert_eq!(d.p[3], [1.0, 2.0, 3.0]);
         let row = format!(
             "t,x,y,z\n0,1,2,3\n0.1,1,2,3{}\n",
             " ".repeat(MAX_LINE_BYTES)
