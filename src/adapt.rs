@@ -9,7 +9,7 @@
 
 use crate::predict::{DetectArgs, FilterArgs};
 use crate::report::{line_plot, Series, Table};
-use anyhow::Result;
+use anyhow::{Context as _, Result};
 use predictor::eval::error_trace;
 use predictor::heart::generate::{generate, HeartParams, RateChange};
 use predictor::predict::Kind;
@@ -99,7 +99,8 @@ pub fn run(a: &AdaptArgs) -> Result<()> {
                 as Box<dyn predictor::predict::Predictor>
         }
     };
-    std::fs::create_dir_all(&a.out)?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("--out {}: cannot make the folder", a.out.display()))?;
 
     // Heart-rate step.
     let step_at = 30.0;

@@ -3,7 +3,7 @@
 
 use crate::predict::{evaluate_kind, DetectArgs, FilterArgs, RecordArgs};
 use crate::report::{line_plot, Series, Table};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context as _, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use predictor::eval::{Evaluation, Mode};
 use predictor::heart::HeartData;
@@ -89,7 +89,8 @@ fn run_all(
 }
 
 fn save(out: &Path, n: u32, t: &Table, plot: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    std::fs::create_dir_all(out)?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("--out {}: cannot make the folder", out.display()))?;
     t.write_csv(&out.join(format!("fig{n}.csv")))?;
     t.write_json(&out.join(format!("fig{n}.json")))?;
     let svg = out.join(format!("fig{n}.svg"));
@@ -348,7 +349,8 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
             break;
         }
     }
-    std::fs::create_dir_all(&a.out)?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("--out {}: cannot make the folder", a.out.display()))?;
     t.write_csv(&a.out.join("fig1.csv"))?;
     t.write_json(&a.out.join("fig1.json"))?;
     line_plot(

@@ -148,20 +148,27 @@ pub fn run(a: &GenerateArgs) -> Result<(usize, usize)> {
     if let Some(dir) = a.out.parent() {
         std::fs::create_dir_all(dir).ok();
     }
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(&a.out).with_context(|| format!("creating {}", a.out.display()))?,
-    );
-    g.data.write_csv(&mut f)?;
-    f.flush()?;
-    let mut b = std::io::BufWriter::new(std::fs::File::create(beats_path(&a.out))?);
-    writeln!(b, "t,premature")?;
-    for (t, pre) in g.beats.iter().zip(&g.premature) {
-        writeln!(b, "{t:.6},{}", *pre as u8)?;
-    }
-    b.flush()?;
-    std::fs::write(
-        a.out.with_extension("json"),
-        serde_json::to_string_pretty(&p)? + "\n",
-    )?;
+    // Each file whole or not at all, and its name in any error (a full disk said only
+    // "No space left on device").
+    use crate::report::replace_file;
+    replace_file(&a.out, |tmp| {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(tmp)?);
+        g.data.write_csv(&mut f)?;
+        f.flush()?;
+        Ok(())
+    })?;
+    replace_file(&beats_path(&a.out), |tmp| {
+        let mut b = std::io::BufWriter::new(std::fs::File::create(tmp)?);
+        writeln!(b, "t,premature")?;
+        for (t, pre) in g.beats.iter().zip(&g.premature) {
+            writeln!(b, "{t:.6},{}", *pre as u8)?;
+        }
+        b.flush()?;
+        Ok(())
+    })?;
+    let json = serde_json::to_string_pretty(&p)? + "\n";
+    replace_file(&a.out.with_extension("json"), |tmp| {
+        Ok(std::fs::write(tmp, &json)?)
+    })?;
     Ok((g.data.len(), g.beats.len()))
 }

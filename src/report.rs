@@ -95,13 +95,29 @@ impl Table {
 /// then replaces it (an interrupted or failed run left a figure's CSV cut to its
 /// header). The result gets the permissions of the file it replaces, or 0644.
 pub fn replace_file(dest: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    // A link is followed (its target is what gets replaced); a device or FIFO is never
+    // replaced by a file.
+    let resolved;
+    let dest = match std::fs::symlink_metadata(dest) {
+        Ok(m) if m.file_type().is_symlink() => {
+            resolved = std::fs::canonicalize(dest)
+                .with_context(|| format!("{}: a link to nothing", dest.display()))?;
+            resolved.as_path()
+        }
+        _ => dest,
+    };
+    if let Ok(m) = std::fs::metadata(dest) {
+        if !m.is_file() {
+            anyhow::bail!(
+                "{}: not a regular file (a folder, device or FIFO is not replaced)",
+                dest.display()
+            );
+        }
+    }
     let dir = match dest.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => std::path::PathBuf::from("."),
     };
-    if dest.is_dir() {
-        anyhow::bail!("{}: a directory, not a file to write", dest.display());
-    }
     let tmp = tempfile::Builder::new()
         .prefix(".armc-")
         .tempfile_in(&dir)

@@ -481,7 +481,10 @@ pub fn run(a: &RunFmuArgs) -> Result<usize> {
             };
             r.map_err(|err| {
                 anyhow!(
-                    "input {} = {x} at t = {t} s: refused by the FMU ({err})",
+                    "{}: input {} = {x} at t = {t} s: refused by the FMU ({err})",
+                    a.input
+                        .as_deref()
+                        .map_or(String::new(), |p| p.display().to_string()),
                     c.name
                 )
             })?;

@@ -916,7 +916,8 @@ fn sweep_param(
         }
         t.rows.push(row);
     }
-    std::fs::create_dir_all(&a.out)?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("--out {}: cannot make the folder", a.out.display()))?;
     let stem = format!("closed_loop_{name}");
     t.write_csv(&a.out.join(format!("{stem}.csv")))?;
     let log = values.iter().all(|v| v.1 > 0.0) && {
@@ -1007,7 +1008,8 @@ fn sweep(
             r.max_mm,
         ]);
     }
-    std::fs::create_dir_all(&a.out)?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("--out {}: cannot make the folder", a.out.display()))?;
     t.write_csv(&a.out.join("closed_loop_factor.csv"))?;
     t.write_json(&a.out.join("closed_loop_factor.json"))?;
     let pts = t
@@ -1088,7 +1090,8 @@ fn figure8(
             s[2].push((e.0, e.2));
         }
     }
-    std::fs::create_dir_all(&a.out)?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("--out {}: cannot make the folder", a.out.display()))?;
     t.write_csv(&a.out.join("fig8.csv"))?;
     let [se, sr, sx] = s;
     line_plot(

@@ -84,7 +84,7 @@ def test_predict_any_rate_and_batch(tmp_path):
     [
         ("t,x,y,z\n0,1,2,3\n0.1,1,oops,3\n", ":3: field y"),
         ("t,x,z\n0,1,2\n", ":1:"),
-        ("t,x,y,z\n0,1,2,3\n0.1,1,2,3\n0.5,1,2,3\n", "not constant"),
+        ("t,x,y,z\n0,1,2,3\n0.1,1,2,3\n0.5,1,2,3\n", ":4: field t"),
     ],
 )
 def test_bad_files_name_line_and_field(tmp_path, text, where):

@@ -106,6 +106,16 @@ impl std::error::Error for DataError {}
 
 const FIELDS: [&str; 4] = ["t", "x", "y", "z"];
 
+/// A field as a message quotes it: at most 40 characters (a 5 MB field was echoed whole).
+fn shown(s: &str) -> String {
+    if s.chars().count() <= 40 {
+        format!("{s:?}")
+    } else {
+        let head: String = s.chars().take(40).collect();
+        format!("{head:?}... ({} bytes)", s.len())
+    }
+}
+
 /// Further channel names: non-empty, unique, and none of t, x, y, z again.
 fn check_channel_names(names: &[String]) -> Result<(), String> {
     if names.len() > MAX_CHANNELS {
@@ -462,14 +472,14 @@ impl HeartData {
                         file: path.to_path_buf(),
                         line,
                         field: None,
-                        message: format!("field {name}: cannot read {s:?} as a number"),
+                        message: format!("field {name}: cannot read {} as a number", shown(s)),
                     })?;
                     if !x.is_finite() {
                         return Err(DataError {
                             file: path.to_path_buf(),
                             line,
                             field: None,
-                            message: format!("field {name}: {s:?} is not finite"),
+                            message: format!("field {name}: {} is not finite", shown(s)),
                         });
                     }
                     if x.abs() > MAX_VALUE {
@@ -477,7 +487,10 @@ impl HeartData {
                             file: path.to_path_buf(),
                             line,
                             field: None,
-                            message: format!("field {name}: {s} is beyond +-{MAX_VALUE:e}"),
+                            message: format!(
+                                "field {name}: {} is beyond +-{MAX_VALUE:e}",
+                                shown(s)
+                            ),
                         });
                     }
                     x
@@ -490,16 +503,24 @@ impl HeartData {
                     f64::NAN
                 } else {
                     let x: f64 = s.parse().map_err(|_| {
-                        err(line, Some(field), format!("cannot read {s:?} as a number"))
+                        err(
+                            line,
+                            Some(field),
+                            format!("cannot read {} as a number", shown(s)),
+                        )
                     })?;
                     if !x.is_finite() {
-                        return Err(err(line, Some(field), format!("{s:?} is not finite")));
+                        return Err(err(
+                            line,
+                            Some(field),
+                            format!("{} is not finite", shown(s)),
+                        ));
                     }
                     if x.abs() > MAX_VALUE {
                         return Err(err(
                             line,
                             Some(field),
-                            format!("{s} is beyond +-{MAX_VALUE:e}"),
+                            format!("{} is beyond +-{MAX_VALUE:e}", shown(s)),
                         ));
                     }
                     x
@@ -512,6 +533,24 @@ impl HeartData {
                         Some("t"),
                         format!("time {} does not increase (previous {last})", v[0]),
                     ));
+                }
+                // Each interval as the first, so a gap is named where it is (the
+                // overall check below would name the second sample).
+                if t.len() >= 2 {
+                    let dt0 = t[1] - t[0];
+                    let dt = v[0] - last;
+                    if (dt - dt0).abs() > 2e-3 * dt0 {
+                        return Err(err(
+                            line,
+                            Some("t"),
+                            format!(
+                                "time {} is {dt} s after the previous sample, the first \
+                                 interval is {dt0} s: the sample rate must be constant (a gap \
+                                 or a missing row?)",
+                                v[0]
+                            ),
+                        ));
+                    }
                 }
             }
             t.push(v[0]);
@@ -609,8 +648,8 @@ mod tests {
             (
                 "r.csv",
                 "t,x,y,z\n0,1,2,3\n0.1,1,2,3\n0.3,1,2,3\n",
-                "field t",
-                "not constant",
+                ":4: field t",
+                "must be constant (a gap",
             ),
             ("e.csv", "t,x,y,z\n", "field t", "two samples"),
             (
