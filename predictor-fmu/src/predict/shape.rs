@@ -97,6 +97,9 @@ pub fn lambda_for(memory_s: f64, rate: f64) -> f64 {
 
 /// The memory in seconds of forgetting factor `lambda` at `rate` Hz (infinite at 1).
 pub fn memory_of(lambda: f64, rate: f64) -> f64 {
+    if lambda >= 1.0 {
+        return f64::INFINITY; // no forgetting (-1 / 0 printed -inf)
+    }
     -1.0 / (rate * lambda.ln())
 }
 
@@ -121,5 +124,6 @@ mod tests {
         let l = lambda_for(20.0, 2000.0 / 15.0);
         assert!((l - 0.999625).abs() < 1e-6, "{l}");
         assert!((memory_of(l, 2000.0 / 15.0) - 20.0).abs() < 1e-9);
+        assert_eq!(memory_of(1.0, 25.0), f64::INFINITY);
     }
 }
