@@ -24,7 +24,7 @@ def left(tmp):
 
 @pytest.mark.parametrize("args", [
     ("plant-sim", "--duration", "0.5"),
-    ("simulate", "--duration", "2", "--reference", "exact,none", "--out", "OUT"),
+    ("simulate", "--duration", "2", "--warmup", "1", "--reference", "exact,none", "--out", "OUT"),
     ("latency", "--duration", "2", "--warmup", "1", "--delays", "0", "--out", "OUT"),
 ])
 def test_a_command_leaves_nothing_in_the_temp_directory(tmp_path, args):
@@ -39,8 +39,8 @@ def test_nor_on_error(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     # Fails after both FMUs are loaded: the controller has no such parameter.
-    r = run(tmp, "simulate", "--duration", "1", "--param", "no_such=1", "--out",
-            tmp_path / "out", check=False)
+    r = run(tmp, "simulate", "--duration", "1", "--warmup", "0.5", "--param", "no_such=1",
+            "--out", tmp_path / "out", check=False)
     assert r.returncode != 0 and "no_such" in r.stderr
     assert left(tmp) == []
 
