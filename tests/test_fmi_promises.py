@@ -575,3 +575,25 @@ def test_a_record_line_longer_than_any_record_is_refused_by_its_number(make, tmp
         with pytest.raises(FMICallException):
             fmu.exitInitializationMode()
         assert "line 1 is longer than 65536 bytes" in rec.text(), rec.text()
+
+
+def test_a_state_of_another_fmu_never_names_one_of_this_ones(make):
+    """State handles were counted in each library, so the heart's first state and the
+    plant's first state were both 0x18, and the plant restored its own state when given
+    the heart's (fmi2OK; found by a second misuse harness). Handles are now unique in
+    the process whatever FMU or copy of a library hands them out."""
+    p, rec, var = make("phantom_plant")
+    h, _, _ = make("armc_heart")
+    start(p)
+    start(h)
+    sp, sh = p.getFMUstate(), h.getFMUstate()
+    assert sp.value != sh.value
+    p.doStep(0.0, 0.01)
+    with pytest.raises(FMICallException):
+        p.setFMUstate(sh)
+    with pytest.raises(FMICallException):
+        h.freeFMUstate(fmi2FMUstate(sp.value))
+    assert "was not made by this FMU" in rec.text(), rec.text()
+    p.setFMUstate(sp)  # its own still restores
+    p.freeFMUstate(sp)
+    h.freeFMUstate(sh)

@@ -5,17 +5,18 @@
 //! dereferenced, and the states an instance made are freed with it.
 //!
 //! A handle is not the object's address, which the allocator hands out again once the
-//! object is freed (a stale handle would then reach the next instance): an instance's
-//! handle is the address of a one-byte allocation kept for the life of the process
-//! (unique in the process, across every FMU loaded in it), a state's a number counted
-//! up in this library (states are also checked against their owner). An instance is
+//! object is freed (a stale handle would then reach the next instance), nor a number
+//! counted in this library (another FMU, or a second loaded copy of this one, would
+//! count the same numbers: a heart state's handle restored a plant state): it is an
+//! address in a block of memory this library keeps for the life of the process, one
+//! byte a handle, so no handle is handed out twice in the process by any FMU. An
+//! instance is
 //! marked busy while a call runs on it: a call that re-enters it (from the importer's
 //! logger) is refused, and an fmi2FreeInstance from there frees it once the running
 //! call returns.
 
 use std::any::TypeId;
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard};
 
 struct Entry {
@@ -34,7 +35,25 @@ struct Entry {
 }
 
 static LIVE: Mutex<Option<HashMap<usize, Entry>>> = Mutex::new(None);
-static NEXT_STATE: AtomicUsize = AtomicUsize::new(1);
+/// The next unused handle and the end of its block.
+static HANDLES: Mutex<(usize, usize)> = Mutex::new((0, 0));
+/// Handles a block holds (a byte each, kept for the life of the process: 64 KiB for
+/// 65536 instances or states).
+const BLOCK: usize = 1 << 16;
+
+/// A handle no one in this process has had: the address of a byte of a block that is
+/// never freed (no allocation by anyone can reuse it).
+fn unique_handle() -> usize {
+    let mut g = HANDLES.lock().unwrap_or_else(|p| p.into_inner());
+    if g.0 == g.1 {
+        let block: &'static mut [u8] = Box::leak(vec![0u8; BLOCK].into_boxed_slice());
+        let start = block.as_ptr() as usize;
+        *g = (start, start + BLOCK);
+    }
+    let h = g.0;
+    g.0 += 1;
+    h
+}
 
 fn live() -> MutexGuard<'static, Option<HashMap<usize, Entry>>> {
     // Each operation is a few lookups and one change made last: a panic elsewhere while
@@ -65,16 +84,12 @@ fn insert<T: 'static>(
 /// Hand out an instance `p`, with a logger for refusals that cannot go through it: its
 /// handle, never handed out before in this process.
 pub fn register_instance<T: 'static>(p: *mut T, reporter: crate::logger::Logger) -> usize {
-    // Kept for the life of the process (32 bytes a freed instance): its address is
-    // what no later allocation can have.
-    let handle = Box::into_raw(Box::new(0u8)) as usize;
-    insert(handle, p, 0, Some(reporter))
+    insert(unique_handle(), p, 0, Some(reporter))
 }
 
 /// Hand out a state `p` of instance `owner` (its handle): its handle.
 pub fn register_state<T: 'static>(p: *mut T, owner: usize) -> usize {
-    let handle = NEXT_STATE.fetch_add(1, Ordering::Relaxed) * 16 + 8;
-    insert(handle, p, owner, None)
+    insert(unique_handle(), p, owner, None)
 }
 
 fn entry<T: 'static>(m: &HashMap<usize, Entry>, h: usize) -> Option<&Entry> {

@@ -106,6 +106,24 @@ impl std::error::Error for DataError {}
 
 const FIELDS: [&str; 4] = ["t", "x", "y", "z"];
 
+/// What else tells a rewritten file from the one cached: on Unix its inode and its
+/// status-change time, which no one can set back (a file rewritten at the same size
+/// with its modification time restored played the old copy).
+type FileId = (u64, i64, i64);
+
+fn file_id(meta: &std::fs::Metadata) -> FileId {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt as _;
+        (meta.ino(), meta.ctime(), meta.ctime_nsec())
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = meta;
+        (0, 0, 0)
+    }
+}
+
 /// A field as a message quotes it: at most 40 characters (a 5 MB field was echoed whole).
 fn shown(s: &str) -> String {
     if s.chars().count() <= 40 {
@@ -327,7 +345,13 @@ impl HeartData {
     }
 
     fn shared_at(path: &Path, rate: Option<f64>) -> Result<Arc<Self>, DataError> {
-        type Key = (PathBuf, u64, Option<std::time::SystemTime>, Option<u64>);
+        type Key = (
+            PathBuf,
+            u64,
+            Option<std::time::SystemTime>,
+            FileId,
+            Option<u64>,
+        );
         static CACHE: Mutex<Option<HashMap<Key, Weak<HeartData>>>> = Mutex::new(None);
         let meta = Self::check_file(path)?;
         let canonical = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
@@ -336,6 +360,7 @@ impl HeartData {
                 canonical.clone(),
                 meta.len(),
                 meta.modified().ok(),
+                file_id(&meta),
                 r.map(f64::to_bits),
             )
         };
