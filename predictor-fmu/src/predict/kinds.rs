@@ -8,6 +8,7 @@ use super::shape::Shape;
 use super::var::{Adaptation, RlsPredictor, Structure};
 use super::varx::VarxPredictor;
 use super::Predictor;
+use crate::horizon::Lags;
 use crate::rls::{Form, RlsSettings};
 
 /// The NLMS step (normalized, so independent of the signal's scale): 0.05, chosen on
@@ -21,6 +22,19 @@ pub const NLMS_STEP: f64 = 0.05;
 /// 0.264; default record in the loop 0.344 / 0.322 / 0.319 (12: not run). Each sector
 /// adds a filter's memory and 4 or more cost a second filter update a sample.
 pub const GATED_BINS: usize = 8;
+
+/// `rls-surface`: the POI's own history, s, and its taps (0.16 s: 4 samples at 25 Hz).
+/// Chosen on the phantom record (numpy prototype, README *Real heart motion*: 3 / 4 / 5
+/// taps 0.1947 / 0.1951 / 0.1959 mm at 40 ms) with the centroid's history below.
+pub const SURFACE_POI_S: f64 = 0.16;
+pub const SURFACE_POI_TAPS: usize = 4;
+/// `rls-surface`: the further points' centroid's history, s, and its taps (1 s: 25
+/// samples at 25 Hz; 0.8 / 1.0 / 1.2 s 0.199 / 0.195 / 0.196 mm on the phantom).
+pub const SURFACE_CENTROID_S: f64 = 1.0;
+pub const SURFACE_CENTROID_TAPS: usize = 25;
+/// `rls-surface`'s prior against the given delta: P(0) = I / (30 delta), 3.3 I at the
+/// default delta (the phantom: P(0) = I 0.200, 3.3 I 0.195, 10 I 0.195 mm at 40 ms).
+pub const SURFACE_DELTA_FACTOR: f64 = 30.0;
 
 /// The choices only some kinds take.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -145,11 +159,15 @@ pub enum Kind {
     Krls,
     /// The VARX split by where in the cycle a sample is: one filter per sector.
     RlsGated,
+    /// Gated like `rls-gated`, over the POI's short past and the further points'
+    /// centroid's long one.
+    RlsSurface,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 11] = [
+    pub const ALL: [Kind; 12] = [
         Kind::RlsAuto,
+        Kind::RlsSurface,
         Kind::RlsGated,
         Kind::RlsCorrelated,
         Kind::RlsVarx,
@@ -175,6 +193,7 @@ impl Kind {
             Kind::RlsAuto => "rls-auto",
             Kind::Krls => "krls",
             Kind::RlsGated => "rls-gated",
+            Kind::RlsSurface => "rls-surface",
         }
     }
 
@@ -294,6 +313,39 @@ impl Kind {
                         .gated(GATED_BINS, rate, s, form),
                 )
             }
+            Kind::RlsSurface => {
+                // Further channels are points (x, y, z each) when there are three or
+                // more and their count is a multiple of three; otherwise it is
+                // rls-gated over the POI alone, with the given shape and delta.
+                let points = if channels >= 3 && channels % 3 == 0 {
+                    channels / 3
+                } else {
+                    0
+                };
+                let p = if points == 0 {
+                    VarxPredictor::with_lags(0, shape.lags(), settings, form)
+                        .gated(GATED_BINS, rate, settings, form)
+                } else {
+                    let lags = |s, taps| {
+                        Shape::from_history(s, rate, taps)
+                            .map(|sh| sh.lags())
+                            .unwrap_or_else(|_| Lags::dense(taps))
+                    };
+                    let s = RlsSettings {
+                        delta: settings.delta * SURFACE_DELTA_FACTOR,
+                        ..settings
+                    };
+                    VarxPredictor::surface(
+                        points,
+                        lags(SURFACE_POI_S, SURFACE_POI_TAPS),
+                        lags(SURFACE_CENTROID_S, SURFACE_CENTROID_TAPS),
+                        s,
+                        form,
+                    )
+                    .gated(GATED_BINS, rate, s, form)
+                };
+                AnyPredictor::Varx(p)
+            }
         }
     }
 
@@ -308,6 +360,7 @@ impl Kind {
                 | Kind::RlsVarx
                 | Kind::RlsAuto
                 | Kind::RlsGated
+                | Kind::RlsSurface
         )
     }
 }

@@ -23,10 +23,17 @@ pub struct VarxPredictor {
     m: usize,
     /// The lags regressed on (1 = the newest sample).
     lags: Lags,
+    /// The regressor's entries in order (the weights' rows): (lag, channel) each. The
+    /// VARX takes every channel at every lag; `rls-surface` the POI at its lags and the
+    /// centroid at its own.
+    cols: Vec<(usize, usize)>,
+    /// With > 0: the further channels are this many points (x, y, z each) that enter
+    /// as their centroid (channels 3..6), not one by one.
+    points: usize,
     /// The last m samples of c channels, newest first, as a doubled ring so the
     /// window is always one contiguous slice of m * c values.
     ring: Vec<f64>,
-    /// The regressor: the lags' samples of every channel (taps * c).
+    /// The regressor: the samples `cols` names.
     phi: Vec<f64>,
     head: usize,
     filled: usize,
@@ -60,18 +67,68 @@ impl VarxPredictor {
     /// Over `lags` (their span kept) of the POI and `aux` further channels.
     pub fn with_lags(aux: usize, lags: Lags, settings: RlsSettings, form: Form) -> Self {
         let c = 3 + aux;
-        let (m, taps) = (lags.span(), lags.taps());
+        let cols = lags
+            .as_slice()
+            .iter()
+            .flat_map(|&l| (0..c).map(move |ch| (l, ch)))
+            .collect();
+        Self::with_cols(c, lags, cols, 0, settings, form)
+    }
+
+    /// The POI over `poi_lags` and the centroid of `points` further points (their
+    /// channels x, y, z each, in order) over `centroid_lags` (`rls-surface`). Points on
+    /// the same surface move together with independent measurement noise, so their
+    /// centroid is a quieter view of the motion worth a long history, while the POI's
+    /// own noisy past is worth only a short one: on the phantom record the centroid's
+    /// 1 s and the POI's 0.16 s take 87 regressors where the VARX over every point's
+    /// 1.32 s takes 396. Without points it is the correlated VAR over `poi_lags`.
+    pub fn surface(
+        points: usize,
+        poi_lags: Lags,
+        centroid_lags: Lags,
+        settings: RlsSettings,
+        form: Form,
+    ) -> Self {
+        let c = if points > 0 { 6 } else { 3 };
+        let mut cols: Vec<(usize, usize)> = poi_lags
+            .as_slice()
+            .iter()
+            .flat_map(|&l| (0..3).map(move |ch| (l, ch)))
+            .collect();
+        if points > 0 {
+            cols.extend(
+                centroid_lags
+                    .as_slice()
+                    .iter()
+                    .flat_map(|&l| (3..6).map(move |ch| (l, ch))),
+            );
+        }
+        Self::with_cols(c, poi_lags, cols, points, settings, form)
+    }
+
+    fn with_cols(
+        c: usize,
+        lags: Lags,
+        cols: Vec<(usize, usize)>,
+        points: usize,
+        settings: RlsSettings,
+        form: Form,
+    ) -> Self {
+        let m = cols.iter().map(|&(l, _)| l).max().unwrap_or(1).max(1);
+        let n = cols.len();
         VarxPredictor {
             c,
             m,
             lags,
+            cols,
+            points,
             ring: vec![0.0; 2 * m * c],
-            phi: vec![0.0; taps * c],
+            phi: vec![0.0; n],
             head: 0,
             filled: 0,
-            rls: vec![Filter::new(form, c * taps, c, settings)],
+            rls: vec![Filter::new(form, n, c, settings)],
             gate: None,
-            phi_w: vec![0.0; taps * c],
+            phi_w: vec![0.0; n],
             sample_w: vec![0.0; c],
             sample: vec![0.0; c],
             err: vec![0.0; c],
@@ -94,7 +151,7 @@ impl VarxPredictor {
     /// bins of the samples).
     pub fn gated(mut self, bins: usize, rate: f64, settings: RlsSettings, form: Form) -> Self {
         let bins = bins.max(1);
-        let n = self.c * self.lags.taps();
+        let n = self.cols.len();
         let s = RlsSettings {
             lambda: settings.lambda.powf(0.5 * bins as f64).min(settings.lambda),
             ..settings
@@ -146,10 +203,11 @@ impl VarxPredictor {
         self.filled = (self.filled + 1).min(m);
     }
 
-    /// Gather the lags' samples of the window (newest first, m * c) into `phi`.
-    fn gather(lags: &[usize], w: &[f64], c: usize, phi: &mut [f64]) {
-        for (i, &l) in lags.iter().enumerate() {
-            phi[i * c..(i + 1) * c].copy_from_slice(&w[(l - 1) * c..l * c]);
+    /// Gather the samples `cols` names from the window (newest first, m * c) into
+    /// `phi`.
+    fn gather(cols: &[(usize, usize)], w: &[f64], c: usize, phi: &mut [f64]) {
+        for (p, &(l, ch)) in phi.iter_mut().zip(cols) {
+            *p = w[(l - 1) * c + ch];
         }
     }
 
@@ -167,7 +225,17 @@ impl VarxPredictor {
 
 impl Predictor for VarxPredictor {
     fn name(&self) -> String {
-        let base = if self.lags.is_dense() {
+        let base = if self.points > 0 {
+            let centroid = self.cols.len() / 3 - self.lags.taps();
+            format!(
+                "rls-surface-{}x{}+centroid{}x{}of{}",
+                self.lags.taps(),
+                self.lags.span(),
+                self.points,
+                centroid,
+                self.m
+            )
+        } else if self.lags.is_dense() {
             format!("rls-varx-{}x{}", self.c, self.m)
         } else {
             format!("rls-varx-{}x{}of{}", self.c, self.lags.taps(), self.m)
@@ -183,16 +251,48 @@ impl Predictor for VarxPredictor {
     }
 
     fn aux_channels(&self) -> usize {
-        self.c - 3
+        if self.points > 0 {
+            3 * self.points
+        } else {
+            self.c - 3
+        }
     }
 
     fn observe_aux(&mut self, y: Option<[f64; 3]>, aux: &[f64]) {
+        if self.points > 0 {
+            // The centroid, per axis; missing where any point's coordinate is (then
+            // imputed like a missing channel, not a jump to the others' mean).
+            let mut centroid = [0.0; 3];
+            for (a, v) in centroid.iter_mut().enumerate() {
+                let mut sum = 0.0;
+                for p in 0..self.points {
+                    sum += aux.get(3 * p + a).copied().unwrap_or(f64::NAN);
+                }
+                *v = sum / self.points as f64;
+            }
+            return self.observe_channels(y, &centroid);
+        }
+        self.observe_channels(y, aux)
+    }
+
+    fn predict(&mut self, out: &mut [[f64; 3]]) {
+        self.predict_horizon(out)
+    }
+
+    fn freeze(&mut self, frozen: bool) {
+        self.frozen = frozen;
+    }
+}
+
+impl VarxPredictor {
+    /// One sample of the POI and the channels the model keeps (3..c).
+    fn observe_channels(&mut self, y: Option<[f64; 3]>, aux: &[f64]) {
         let c = self.c;
         let full = self.filled == self.m;
         let mut sectors = [(0, 1.0), (0, 0.0)];
         if full {
             let w = &self.ring[self.head * c..(self.head + self.m) * c];
-            Self::gather(self.lags.as_slice(), w, c, &mut self.phi);
+            Self::gather(&self.cols, w, c, &mut self.phi);
             sectors = Self::sectors(&self.gate, w, c);
             Self::blended(
                 &self.phi,
@@ -265,7 +365,7 @@ impl Predictor for VarxPredictor {
         }
     }
 
-    fn predict(&mut self, out: &mut [[f64; 3]]) {
+    fn predict_horizon(&mut self, out: &mut [[f64; 3]]) {
         let (c, m) = (self.c, self.m);
         if self.filled < m {
             let last = if self.filled > 0 {
@@ -307,24 +407,18 @@ impl Predictor for VarxPredictor {
                     continue;
                 }
                 let weights = self.rls[b].weights();
-                for (i, &l) in self.lags.as_slice().iter().enumerate() {
-                    // Lag l of the sample being predicted.
-                    let x = &hist[(step + m - l) * c..(step + m - l + 1) * c];
-                    for (ch, xv) in x.iter().enumerate() {
-                        let row = &weights[(i * c + ch) * c..(i * c + ch + 1) * c];
-                        for (nv, wj) in next.iter_mut().zip(row) {
-                            *nv += wb * wj * xv;
-                        }
+                for (r, &(l, ch)) in self.cols.iter().enumerate() {
+                    // Lag l of channel ch of the sample being predicted.
+                    let xv = hist[(step + m - l) * c + ch];
+                    let row = &weights[r * c..(r + 1) * c];
+                    for (nv, wj) in next.iter_mut().zip(row) {
+                        *nv += wb * wj * xv;
                     }
                 }
             }
             *o = [next[0], next[1], next[2]];
         }
         self.scratch = s;
-    }
-
-    fn freeze(&mut self, frozen: bool) {
-        self.frozen = frozen;
     }
 }
 
