@@ -47,6 +47,7 @@ def test_predict_json(record):
     by = {p["predictor"]: p for p in r["predictors"]}
     assert set(by) == {
         "rls-correlated",
+        "rls-surface",
         "rls-gated",
         "rls-auto",
         "rls-varx",
@@ -60,6 +61,8 @@ def test_predict_json(record):
     rls, hold = by["rls-correlated"], by["last-value"]
     # The cycle-gated VARX beats the paper's model on this record at every lead.
     assert all(g < c for g, c in zip(by["rls-gated"]["rms_mm"], rls["rms_mm"]))
+    # Without further points rls-surface is the correlated VAR, figure for figure.
+    assert by["rls-surface"]["rms_mm"] == rls["rms_mm"]
     assert rls["lead_ms"] == pytest.approx([7.5 * k for k in range(1, 6)])
     for a, b in zip(rls["rms_mm"], hold["rms_mm"]):
         assert a < 0.5 * b

@@ -137,7 +137,7 @@ def test_the_fallback_keeps_a_lost_predictor_no_worse_than_no_prediction(tmp_pat
 
 
 #: Every predictor kind (`predict`'s default list and krls).
-ALL_PREDICTORS = ("rls-correlated,rls-gated,rls-auto,rls-varx,krls,rls-adaptive,"
+ALL_PREDICTORS = ("rls-correlated,rls-surface,rls-gated,rls-auto,rls-varx,krls,rls-adaptive,"
                   "rls-independent,fourier-ekf,nlms,previous-cycle,last-value")
 
 
@@ -154,13 +154,16 @@ def test_every_predictor_beats_holding_on_the_phantom_and_the_further_points_hel
     the three auxiliary points beats the POI alone."""
     _, by = predict_phantom("--predictor", ALL_PREDICTORS)
     hold = by.pop("last-value")["rms_mm"]
-    assert len(by) == 10
+    assert len(by) == 11
     for name, p in by.items():
         assert all(a < b for a, b in zip(p["rms_mm"], hold)), (name, p["rms_mm"], hold)
     assert by["rls-varx"]["rms_mm"][0] < 0.9 * by["rls-correlated"]["rms_mm"][0]
     # The issue's target figure, on line: below 0.20 mm at 40, 80 and 120 ms, by the
     # VARX split by where in the cycle a sample is (rls-gated); the VARX alone is not.
     assert all(e < 0.20 for e in by["rls-gated"]["rms_mm"]), by["rls-gated"]["rms_mm"]
+    # ... and within the 10 us budget (the bench: 87 regressors, not 396) by the gated
+    # VAR over the POI's short past and the further points' centroid.
+    assert all(e < 0.20 for e in by["rls-surface"]["rms_mm"]), by["rls-surface"]["rms_mm"]
     assert by["rls-varx"]["rms_mm"][0] > 0.20
     # Per axis: the stereo depth (z) carries most of the error.
     x, y, z = by["rls-correlated"]["rms_axes_mm"][0]

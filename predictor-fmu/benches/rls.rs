@@ -101,8 +101,10 @@ fn defaults(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let default = HeartData::read_csv(&root.join("models/heart_default.csv")).unwrap();
     let phantom = HeartData::read_csv(&root.join("models/phantom_25hz.csv")).unwrap();
-    let cases: [(&str, &HeartData, usize, Kind); 10] = [
+    let cases: [(&str, &HeartData, usize, Kind); 12] = [
         ("default record, 133 Hz", &default, 15, Kind::RlsCorrelated),
+        ("phantom, 25 Hz", &phantom, 1, Kind::RlsSurface),
+        ("default record, 133 Hz", &default, 15, Kind::RlsSurface),
         ("default record, 133 Hz", &default, 15, Kind::RlsGated),
         ("default record, 133 Hz", &default, 15, Kind::RlsVarx),
         ("phantom, 25 Hz", &phantom, 1, Kind::RlsGated),

@@ -315,8 +315,10 @@ impl Kind {
             }
             Kind::RlsSurface => {
                 // Further channels are points (x, y, z each) when there are three or
-                // more and their count is a multiple of three; otherwise it is
-                // rls-gated over the POI alone, with the given shape and delta.
+                // more and their count is a multiple of three; otherwise it is the
+                // correlated VAR over the POI with the given shape (rls-correlated:
+                // gating the POI alone costs a second update of 99 regressors, 11.3 us
+                // at 133 Hz, over the 10 us budget).
                 let points = if channels >= 3 && channels % 3 == 0 {
                     channels / 3
                 } else {
@@ -324,7 +326,6 @@ impl Kind {
                 };
                 let p = if points == 0 {
                     VarxPredictor::with_lags(0, shape.lags(), settings, form)
-                        .gated(GATED_BINS, rate, settings, form)
                 } else {
                     let lags = |s, taps| {
                         Shape::from_history(s, rate, taps)

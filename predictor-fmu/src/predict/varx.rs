@@ -455,6 +455,52 @@ mod tests {
     }
 
     #[test]
+    fn the_surface_regresses_on_the_points_centroid() {
+        // Two points whose centroid is a channel c: the surface model over the POI and
+        // the centroid is the VARX over the POI and c, with the same lags, to rounding.
+        let f = |k: usize| {
+            let t = k as f64 * 0.05;
+            let c = [t.sin(), (0.7 * t).cos(), 0.3 * (1.3 * t).sin()];
+            let d = [0.2 * (3.1 * t).sin(), 0.1 * (2.3 * t).cos(), 0.05 * t.cos()];
+            let poi = [c[0] * 0.8 + 0.1, c[1] - 0.2 * c[2], c[2] + 0.05];
+            let pts = [
+                c[0] + d[0],
+                c[1] + d[1],
+                c[2] + d[2],
+                c[0] - d[0],
+                c[1] - d[1],
+                c[2] - d[2],
+            ];
+            (poi, c, pts)
+        };
+        let lags = Lags::dense(3);
+        let mut surface =
+            VarxPredictor::surface(2, lags.clone(), lags.clone(), settings(), Form::Standard);
+        let mut varx = VarxPredictor::with_lags(3, lags, settings(), Form::Standard);
+        assert_eq!(surface.aux_channels(), 6);
+        assert_eq!(surface.cols.len(), 18);
+        for k in 0..400 {
+            let (poi, c, pts) = f(k);
+            surface.observe_aux(Some(poi), &pts);
+            varx.observe_aux(Some(poi), &c);
+        }
+        let (mut a, mut b) = (vec![[0.0; 3]; 4], vec![[0.0; 3]; 4]);
+        surface.predict(&mut a);
+        varx.predict(&mut b);
+        for (x, y) in a.iter().zip(&b) {
+            for j in 0..3 {
+                assert!((x[j] - y[j]).abs() < 1e-6, "{x:?} {y:?}");
+            }
+        }
+        // A missing coordinate of one point makes the centroid missing (imputed), not
+        // the other point's value.
+        let (poi, _, mut pts) = f(400);
+        pts[4] = f64::NAN;
+        surface.observe_aux(Some(poi), &pts);
+        assert!(surface.imputed > 0);
+    }
+
+    #[test]
     fn a_channel_that_leads_the_poi_is_used() {
         // The POI follows an auxiliary channel two samples late; alone, the POI is
         // white noise (unpredictable), with the channel it is known in advance.
