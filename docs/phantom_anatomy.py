@@ -4,6 +4,7 @@ the README's "Anatomy of the phantom's error" (section *Real heart motion*).
     .venv/bin/python docs/phantom_anatomy.py            # about 20 s
     .venv/bin/python docs/phantom_anatomy.py --gated    # also the cycle-gated prototypes, ~3 min
     .venv/bin/python docs/phantom_anatomy.py --frontier # also accuracy against cost, ~10 s
+    .venv/bin/python docs/phantom_anatomy.py --surface  # also rls-surface's choices, ~5 s
 
 numpy only, deterministic (no random source). It re-implements, outside armc, what it
 measures: a VARX over the four points as an exponentially weighted ridge regression
@@ -127,6 +128,7 @@ def spread(taps, span):
 # the number of P entries it touches, sectors updated x n^2, against the default
 # (rls-correlated: 99 regressors and a bias here, one update) = 1.
 POI, FURTHER, DEPTH = range(3), range(3, 12), [5, 8, 11]
+CENTROID = range(12, 15)  # the further points' centroid, x / y / z (added by frontier())
 FRONTIER = [
     ("POI, 33 taps (rls-correlated)", [(POI, range(1, 34))], 1),
     ("POI and further points, 33 taps (rls-varx)", [(range(12), range(1, 34))], 1),
@@ -138,20 +140,37 @@ FRONTIER = [
     ("POI 33 taps, further depths (z) 11 over 33, gated", [(POI, range(1, 34)), (DEPTH, spread(11, 33))], 8),
     ("POI 33 taps, further depths (z) 33 taps, gated", [(POI, range(1, 34)), (DEPTH, range(1, 34))], 8),
     ("POI and further points, 33 taps, gated (rls-gated)", [(range(12), range(1, 34))], 8),
+    ("POI 4 taps, further points' centroid 25 taps, gated (rls-surface)",
+     [(POI, range(1, 5)), (CENTROID, range(1, 26))], 8),
 ]
 
 
 def frontier(x):
     """Each structure's on-line 40 ms error (RLS, P(0) = I, the causal gate) and cost."""
+    x = np.column_stack([x] + [x[:, [3 + a, 6 + a, 9 + a]].mean(axis=1) for a in range(3)])
     print("accuracy against cost of an update (RLS, P(0) = I, 8 sectors where gated):")
-    print("  structure                                            n    updates  cost  40 ms, mm")
+    print("  structure                                                          n    updates  cost  40 ms, mm")
     for what, groups, bins in FRONTIER:
         n = sum(len(lags) * len(ch) for ch, lags in groups) + 1
         s = 1 if bins == 1 else 2
         e = gated_online(x, groups, bins, 1.0, "plane")
         ok = ~np.isnan(e[:, 0])
-        print(f"  {what:52s} {n:3d}  {s}        {s * n * n / 100 ** 2:4.1f}  "
+        print(f"  {what:66s} {n:3d}  {s}        {s * n * n / 100 ** 2:4.1f}  "
               f"{rms(np.sqrt(np.sum(e[ok] ** 2, axis=1))):.3f}")
+
+
+def surface(x):
+    """`rls-surface`'s choices: the POI's taps, the centroid's taps and the prior, each
+    around armc's (4, 25, P(0) = 3.3 I: delta 0.3 here), gated, on line at 40 ms."""
+    x = np.column_stack([x] + [x[:, [3 + a, 6 + a, 9 + a]].mean(axis=1) for a in range(3)])
+    print("rls-surface's choices (gated, on line, 40 ms, mm):")
+    for p, q, delta in [(3, 25, 0.3), (4, 25, 0.3), (5, 25, 0.3), (4, 20, 0.3), (4, 30, 0.3),
+                        (4, 25, 1.0), (4, 25, 0.1)]:
+        e = gated_online(x, [(POI, range(1, p + 1)), (CENTROID, range(1, q + 1))], 8, delta,
+                         "plane")
+        ok = ~np.isnan(e[:, 0])
+        print(f"  POI {p} taps, centroid {q} taps, P(0) = {1 / delta:4.1f} I: "
+              f"{rms(np.sqrt(np.sum(e[ok] ** 2, axis=1))):.4f}")
 
 
 def main():
@@ -159,6 +178,8 @@ def main():
     ap.add_argument("--gated", action="store_true", help="also the cycle-gated prototypes")
     ap.add_argument("--frontier", action="store_true",
                     help="also accuracy against cost over structures, ~10 s")
+    ap.add_argument("--surface", action="store_true",
+                    help="also rls-surface's taps and prior, ~5 s")
     args = ap.parse_args()
     x = load()
     e = varx_online(x)
@@ -191,6 +212,8 @@ def main():
 
     if args.frontier:
         frontier(x)
+    if args.surface:
+        surface(x)
 
 
 if __name__ == "__main__":
