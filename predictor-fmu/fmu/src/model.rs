@@ -70,7 +70,7 @@ macro_rules! aux_inputs {
             $t.push(Variable::real_input(
                 Box::leak(format!("aux[{}]", $k + 1).into_boxed_str()),
                 AUX_VR + $k,
-                "Further channel of the record at the instant of poi (auxiliary points, ECG, respiration: the heart FMU's aux[k]); the first aux_channels are regressed on by rls-varx, rls-gated, rls-auto and krls",
+                "Further channel of the record at the instant of poi (auxiliary points, ECG, respiration: the heart FMU's aux[k]); the first aux_channels are regressed on by rls-varx, rls-gated, rls-surface, rls-auto and krls",
                 f64::NAN,
                 |m: &ControllerFmu| m.aux[$k],
                 |m: &mut ControllerFmu, v| m.aux[$k] = v)
@@ -114,7 +114,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         V::integer_parameter(
             "aux_channels",
             105,
-            "How many of aux[1..16] the predictor regresses on (rls-varx, rls-gated, rls-auto, krls; the others ignore them)",
+            "How many of aux[1..16] the predictor regresses on (rls-varx, rls-gated, rls-surface, rls-auto, krls; the others ignore them)",
             0,
             |m| m.s.aux_channels as i32,
             |m, v| m.s.aux_channels = v as usize,
@@ -206,7 +206,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(V::string_parameter(
         "reference",
         0,
-        "Reference source: rls-correlated, rls-auto, rls-gated, rls-varx, krls, rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, exact, none",
+        "Reference source: rls-correlated, rls-auto, rls-surface, rls-gated, rls-varx, krls, rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, exact, none",
         "rls-correlated",
         |m| &m.reference,
         |m, v| m.reference = v.to_string(),
