@@ -35,6 +35,16 @@ pub const SURFACE_CENTROID_TAPS: usize = 25;
 /// `rls-surface`'s prior against the given delta: P(0) = I / (30 delta), 3.3 I at the
 /// default delta (the phantom: P(0) = I 0.200, 3.3 I 0.195, 10 I 0.195 mm at 40 ms).
 pub const SURFACE_DELTA_FACTOR: f64 = 30.0;
+/// `rls-surface` gates and takes the centroid only at rates up to this, Hz (a step of
+/// 20 ms or more); faster it is `rls-correlated`. The phantom at its 25 Hz: gated 0.197
+/// mm at 40 ms, ungated with the POI's 33 taps and the centroid's 25 0.235, the
+/// correlated VAR 0.253. A 2 kHz Lanczos copy of it predicted at 133 Hz (the loop's
+/// rate), 7.5 / 52.5 ms: gated 0.094 / 0.220 mm, the correlated VAR 0.0135 / 0.181;
+/// no gated variant tried there (POI taps 4 to 33, priors 3.3 I to 10^4 I, 4 or 8
+/// sectors) came within 0.003 mm of the ungated model at 7.5 ms, and the centroid
+/// added nothing to the correlated VAR there (0.1354 against 0.1352 at 52.5 ms, both
+/// with P(0) = 10^4 I). The bound lies between the two rates measured.
+pub const SURFACE_MAX_RATE: f64 = 50.0;
 
 /// The choices only some kinds take.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -315,18 +325,20 @@ impl Kind {
             }
             Kind::RlsSurface => {
                 // Further channels are points (x, y, z each) when there are three or
-                // more and their count is a multiple of three; otherwise it is the
-                // correlated VAR over the POI with the given shape (rls-correlated:
-                // gating the POI alone costs a second update of 99 regressors, 11.3 us
-                // at 133 Hz, over the 10 us budget).
-                let points = if channels >= 3 && channels % 3 == 0 {
+                // more and their count is a multiple of three; without points, or
+                // faster than SURFACE_MAX_RATE, it is the correlated VAR over the POI
+                // with the given shape (rls-correlated: gating the POI alone costs a
+                // second update of 99 regressors, 11.3 us at 133 Hz, over the 10 us
+                // budget).
+                let points = if channels >= 3 && channels % 3 == 0 && rate <= SURFACE_MAX_RATE {
                     channels / 3
                 } else {
                     0
                 };
-                let p = if points == 0 {
-                    VarxPredictor::with_lags(0, shape.lags(), settings, form)
-                } else {
+                if points == 0 {
+                    return rls(Structure::Correlated);
+                }
+                {
                     let lags = |s, taps| {
                         Shape::from_history(s, rate, taps)
                             .map(|sh| sh.lags())
@@ -336,16 +348,16 @@ impl Kind {
                         delta: settings.delta * SURFACE_DELTA_FACTOR,
                         ..settings
                     };
-                    VarxPredictor::surface(
+                    let p = VarxPredictor::surface(
                         points,
                         lags(SURFACE_POI_S, SURFACE_POI_TAPS),
                         lags(SURFACE_CENTROID_S, SURFACE_CENTROID_TAPS),
                         s,
                         form,
                     )
-                    .gated(GATED_BINS, rate, s, form)
-                };
-                AnyPredictor::Varx(p)
+                    .gated(GATED_BINS, rate, s, form);
+                    AnyPredictor::Varx(p)
+                }
             }
         }
     }
@@ -369,6 +381,47 @@ impl Kind {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_surface_gates_the_centroid_on_slow_records_with_points_only() {
+        let build = |rate: f64, channels: usize| {
+            Kind::RlsSurface
+                .build_with_channels(
+                    Shape::from_history(0.5, rate, 33).unwrap(),
+                    RlsSettings::default(),
+                    Form::Standard,
+                    Adaptation::default(),
+                    None,
+                    rate,
+                    Extras {
+                        channels,
+                        ..Extras::default()
+                    },
+                )
+                .name()
+        };
+        let correlated = |rate: f64| {
+            Kind::RlsCorrelated
+                .build(
+                    Shape::from_history(0.5, rate, 33).unwrap(),
+                    RlsSettings::default(),
+                    Form::Standard,
+                    Adaptation::default(),
+                    None,
+                    rate,
+                )
+                .name()
+        };
+        let slow = build(25.0, 9);
+        assert!(
+            slow.starts_with("rls-surface-4x4+centroid3x25of25"),
+            "{slow}"
+        );
+        assert!(slow.ends_with("-gated-8"), "{slow}");
+        assert_eq!(build(25.0, 0), correlated(25.0));
+        assert_eq!(build(25.0, 2), correlated(25.0), "not points");
+        assert_eq!(build(133.0, 9), correlated(133.0), "the loop's rate");
+    }
 
     #[test]
     fn a_saved_predictor_continues_bit_for_bit() {
