@@ -368,12 +368,12 @@ pub struct PredictArgs {
     /// record): synchronizes previous-cycle by beat marks instead of period estimation
     #[arg(long)]
     pub beats: Option<PathBuf>,
-    /// Predictors, comma separated: rls-correlated, rls-surface, rls-gated, rls-auto, rls-varx,
+    /// Predictors, comma separated: rls-surface (the default), rls-correlated, rls-gated, rls-auto, rls-varx,
     /// rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, and
     /// krls (not in the default list: 0.5 ms an update)
     #[arg(
         long,
-        default_value = "rls-correlated,rls-surface,rls-gated,rls-auto,rls-varx,rls-adaptive,rls-independent,fourier-ekf,nlms,previous-cycle,last-value"
+        default_value = "rls-surface,rls-correlated,rls-gated,rls-auto,rls-varx,rls-adaptive,rls-independent,fourier-ekf,nlms,previous-cycle,last-value"
     )]
     pub predictor: String,
     /// Horizon in samples of the decimated rate (1 to 500); lead times k D / rate

@@ -319,7 +319,7 @@ pub struct LatencyArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: i32,
     /// The controller's reference source
-    #[arg(long, default_value = "rls-correlated")]
+    #[arg(long, default_value = "rls-surface")]
     pub reference: String,
     /// Seconds at the start left out of the statistics
     #[arg(long, default_value_t = 4.0)]

@@ -218,6 +218,22 @@ def test_the_closed_loop_on_the_phantom_is_never_worse_than_none(tmp_path):
     assert rms["rls-correlated"] < 1.15 * rms["exact"], rms
 
 
+def test_the_default_predictor_is_the_correlated_var_at_the_loops_rate(tmp_path):
+    """rls-surface (the default) gates the further points' centroid only at 50 Hz and
+    below: in the loop (133 Hz) on the phantom it is rls-correlated, figure for figure,
+    and the controller FMU's default reference is it."""
+    out = subprocess.run(
+        [str(ARMC), "simulate", "--data", str(PHANTOM), "--json", "--out", str(tmp_path),
+         "--reference", "rls-surface,rls-correlated", "--duration", "12"],
+        check=True, capture_output=True, text=True).stdout
+    rms = {x["reference"]: x["rms_mm"] for x in json.loads(out)["results"]}
+    assert rms["rls-surface"] == rms["rls-correlated"], rms
+    md = subprocess.run([str(ARMC), "describe", "armc_controller"], check=True,
+                        capture_output=True, text=True).stdout
+    declared = md[md.index('name="reference"'):]
+    assert '<String start="rls-surface"/>' in declared[:declared.index("</ScalarVariable>")]
+
+
 def test_truth_scores_against_another_record_of_the_same_times(tmp_path):
     clean = tmp_path / "clean.csv"
     subprocess.run([str(ARMC), "generate", "--config", str(ROOT / "models" / "heart_default.json"),

@@ -160,7 +160,7 @@ fn default_crossfade() -> f64 {
 impl Default for ControllerSettings {
     fn default() -> Self {
         ControllerSettings {
-            reference: "rls-correlated".into(),
+            reference: "rls-surface".into(),
             order: shape::MAX_TAPS,
             history: shape::HISTORY_S,
             memory: shape::MEMORY_S,

@@ -206,8 +206,8 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(V::string_parameter(
         "reference",
         0,
-        "Reference source: rls-correlated, rls-auto, rls-surface, rls-gated, rls-varx, krls, rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, exact, none",
-        "rls-correlated",
+        "Reference source: rls-surface (the default: rls-correlated at the loop's rate), rls-correlated, rls-auto, rls-gated, rls-varx, krls, rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, exact, none",
+        "rls-surface",
         |m| &m.reference,
         |m, v| m.reference = v.to_string(),
     ));
