@@ -278,6 +278,7 @@ pub fn evaluate_kind(
                 rate,
                 Extras {
                     channels: data.channel_count(),
+                    points: Some(data.channels_are_points()),
                     ..Extras::default()
                 },
             ))
@@ -438,6 +439,24 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
     }
     let beats = load_beats(a.beats.as_deref())?;
     let low = data.sample_rate / f.factor as f64;
+    // rls-surface over points takes its own shape (the POI's and the centroid's).
+    let own_shape = predictor::predict::kinds::surface_points(
+        &Extras {
+            channels: data.channel_count(),
+            points: Some(data.channels_are_points()),
+            ..Extras::default()
+        },
+        low,
+    ) > 0;
+    let shaped = |k: &Kind| k.has_order() && !(*k == Kind::RlsSurface && own_shape);
+    if !kinds.iter().any(shaped) {
+        refuse_given(
+            m,
+            &["order", "history"],
+            "rls-surface takes its own shape over the record's points (the POI's 0.16 s, \
+             the centroid's 1 s), and no other predictor in --predictor has one",
+        )?;
+    }
     let leads: Vec<f64> = (1..=a.horizon).map(|k| k as f64 / low).collect();
     let mode = r.mode();
     let shape = f.shape(low)?;
@@ -515,8 +534,8 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
             .map(|(k, e)| {
                 serde_json::json!({
                     "predictor": k.name(),
-                    "taps": if k.has_order() { serde_json::json!(shape.taps) } else { serde_json::Value::Null },
-                    "span": if k.has_order() { serde_json::json!(shape.span) } else { serde_json::Value::Null },
+                    "taps": if shaped(k) { serde_json::json!(shape.taps) } else { serde_json::Value::Null },
+                    "span": if shaped(k) { serde_json::json!(shape.span) } else { serde_json::Value::Null },
                     "lead_ms": e.errors.iter().map(|x| x.lead * 1e3).collect::<Vec<_>>(),
                     "rms_mm": e.errors.iter().map(|x| x.rms).collect::<Vec<_>>(),
                     "mean_mm": e.errors.iter().map(|x| x.mean).collect::<Vec<_>>(),

@@ -218,6 +218,30 @@ def test_the_closed_loop_on_the_phantom_is_never_worse_than_none(tmp_path):
     assert rms["rls-correlated"] < 1.15 * rms["exact"], rms
 
 
+def test_the_surface_takes_only_channels_named_as_points(tmp_path):
+    """rls-surface averages the further channels only when they are points
+    (`<name>_x,_y,_z`): the phantom with its columns renamed c1..c9 gets the
+    correlated VAR from it."""
+    lines = PHANTOM.read_text().splitlines()
+    renamed = tmp_path / "renamed.csv"
+    renamed.write_text("\n".join(["t,x,y,z," + ",".join(f"c{i}" for i in range(1, 10))]
+                                 + lines[1:]) + "\n")
+    _, named = predict_phantom("--predictor", "rls-surface,rls-correlated")
+    out = json.loads(subprocess.run(
+        [str(ARMC), "predict", "--data", str(renamed), "--factor", "1", "--horizon", "3",
+         "--json", "--predictor", "rls-surface,rls-correlated"],
+        check=True, capture_output=True, text=True).stdout)
+    by = {p["predictor"]: p for p in out["predictors"]}
+    assert by["rls-surface"]["rms_mm"] == by["rls-correlated"]["rms_mm"]
+    assert named["rls-surface"]["rms_mm"][0] < 0.9 * named["rls-correlated"]["rms_mm"][0]
+    # Its own shape is reported as such (not the --order / --history of the others).
+    assert named["rls-surface"]["taps"] is None and by["rls-surface"]["taps"] == 33
+    bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--factor", "1",
+                          "--predictor", "rls-surface", "--order", "10"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and "rls-surface takes its own shape" in bad.stderr
+
+
 def test_the_default_predictor_is_the_correlated_var_at_the_loops_rate(tmp_path):
     """rls-surface (the default) gates the further points' centroid only at 50 Hz and
     below: in the loop (133 Hz) on the phantom it is rls-correlated, figure for figure,

@@ -274,6 +274,8 @@ impl Controller {
             Extras {
                 channels: settings.aux_channels,
                 nlms_step: settings.nlms_step,
+                // The FMU gets a count, not names: points when a multiple of three.
+                points: None,
             },
         );
         let mut nominal = NominalModel::phantom();

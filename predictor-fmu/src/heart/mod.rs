@@ -268,6 +268,18 @@ impl HeartData {
         self.channel_names.len()
     }
 
+    /// Whether the further channels are all tracked points, each as `<name>_x`,
+    /// `<name>_y`, `<name>_z` in that order (what `rls-surface` takes the centroid of).
+    pub fn channels_are_points(&self) -> bool {
+        let n = &self.channel_names;
+        !n.is_empty()
+            && n.len() % 3 == 0
+            && n.chunks_exact(3).all(|t| {
+                let p = t[0].strip_suffix("_x");
+                p.is_some() && t[1].strip_suffix("_y") == p && t[2].strip_suffix("_z") == p
+            })
+    }
+
     /// The further channels of sample `i`.
     pub fn channels_of(&self, i: usize) -> &[f64] {
         let n = self.channel_count();

@@ -46,11 +46,29 @@ pub const SURFACE_DELTA_FACTOR: f64 = 30.0;
 /// with P(0) = 10^4 I). The bound lies between the two rates measured.
 pub const SURFACE_MAX_RATE: f64 = 50.0;
 
+/// How many points `rls-surface` takes the centroid of at `rate` Hz with `extras`; 0
+/// when it is `rls-correlated` (no points, or faster than [`SURFACE_MAX_RATE`]).
+pub fn surface_points(extras: &Extras, rate: f64) -> usize {
+    let c = extras.channels;
+    let whole = c >= 3 && c % 3 == 0;
+    if whole && extras.points.unwrap_or(true) && rate <= SURFACE_MAX_RATE {
+        c / 3
+    } else {
+        0
+    }
+}
+
 /// The choices only some kinds take.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Extras {
-    /// Further channels of the record (rls-varx, rls-gated, rls-auto, krls). Default 0.
+    /// Further channels of the record (rls-varx, rls-gated, rls-surface, rls-auto,
+    /// krls). Default 0.
     pub channels: usize,
+    /// Whether the further channels are points (x, y, z each, in order), where the
+    /// caller knows their names (`predict`); None (the controller FMU, which gets a
+    /// count): points when there are three or more and their count is a multiple of
+    /// three. What rls-surface takes its centroid over. Default None.
+    pub points: Option<bool>,
     /// NLMS's normalized step, (0, 2). Default [`NLMS_STEP`].
     pub nlms_step: f64,
 }
@@ -60,6 +78,7 @@ impl Default for Extras {
         Extras {
             channels: 0,
             nlms_step: NLMS_STEP,
+            points: None,
         }
     }
 }
@@ -330,11 +349,7 @@ impl Kind {
                 // with the given shape (rls-correlated: gating the POI alone costs a
                 // second update of 99 regressors, 11.3 us at 133 Hz, over the 10 us
                 // budget).
-                let points = if channels >= 3 && channels % 3 == 0 && rate <= SURFACE_MAX_RATE {
-                    channels / 3
-                } else {
-                    0
-                };
+                let points = surface_points(&extras, rate);
                 if points == 0 {
                     return rls(Structure::Correlated);
                 }
@@ -412,6 +427,38 @@ mod tests {
                 )
                 .name()
         };
+        assert_eq!(
+            surface_points(
+                &Extras {
+                    channels: 9,
+                    points: Some(false),
+                    ..Extras::default()
+                },
+                25.0
+            ),
+            0,
+            "channels named as other than points"
+        );
+        assert_eq!(
+            surface_points(
+                &Extras {
+                    channels: 9,
+                    ..Extras::default()
+                },
+                50.0
+            ),
+            3
+        );
+        assert_eq!(
+            surface_points(
+                &Extras {
+                    channels: 9,
+                    ..Extras::default()
+                },
+                50.1
+            ),
+            0
+        );
         let slow = build(25.0, 9);
         assert!(
             slow.starts_with("rls-surface-4x4+centroid3x25of25"),
@@ -421,6 +468,46 @@ mod tests {
         assert_eq!(build(25.0, 0), correlated(25.0));
         assert_eq!(build(25.0, 2), correlated(25.0), "not points");
         assert_eq!(build(133.0, 9), correlated(133.0), "the loop's rate");
+    }
+
+    #[test]
+    fn a_saved_surface_model_continues_bit_for_bit() {
+        let f = |k: usize| {
+            let t = k as f64 * 0.04;
+            let y = [t.sin(), (0.7 * t).cos(), 0.3 * (2.1 * t).sin()];
+            let aux: Vec<f64> = (0..9)
+                .map(|i| y[i % 3] + 0.01 * (i as f64 * t).cos())
+                .collect();
+            (y, aux)
+        };
+        let mut p = Kind::RlsSurface.build_with_channels(
+            Shape::from_history(0.5, 25.0, 33).unwrap(),
+            RlsSettings::default(),
+            Form::Standard,
+            Adaptation::default(),
+            None,
+            25.0,
+            Extras {
+                channels: 9,
+                ..Extras::default()
+            },
+        );
+        assert!(p.name().starts_with("rls-surface"), "{}", p.name());
+        for k in 0..300 {
+            let (y, aux) = f(k);
+            p.observe_aux(Some(y), &aux);
+        }
+        let bytes = postcard::to_stdvec(&p).unwrap();
+        let mut q: AnyPredictor = postcard::from_bytes(&bytes).unwrap();
+        for k in 300..400 {
+            let (y, aux) = f(k);
+            p.observe_aux(Some(y), &aux);
+            q.observe_aux(Some(y), &aux);
+        }
+        let (mut a, mut b) = (vec![[0.0; 3]; 3], vec![[0.0; 3]; 3]);
+        p.predict(&mut a);
+        q.predict(&mut b);
+        assert_eq!(a, b);
     }
 
     #[test]
