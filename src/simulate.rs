@@ -642,6 +642,11 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         );
     }
     let params = parse_params(&a.params)?;
+    if let Some((_, v)) = params.iter().find(|(n, _)| n == "reference") {
+        // Each row's reference is the controller's `reference`: a --param would put one
+        // predictor's figures on every row under the others' names.
+        bail!("--param reference={v}: the references are --reference's list, one row each");
+    }
     let truth = match &a.truth {
         None => None,
         Some(path) => {

@@ -94,6 +94,10 @@ def test_sweep_tables_go_to_stdout_and_a_bad_param_names_its_range(tmp_path):
     r = armc("simulate", "--duration", 5, "--reference", "exact", "--param", "effort=-1",
              "--out", tmp_path, check=False)
     assert r.returncode != 0 and "outside the controller's range [0, 1]" in r.stderr, r.stderr
+    # The references are --reference's rows: a --param reference would relabel them.
+    r = armc("simulate", "--duration", 5, "--reference", "exact,none", "--param",
+             "reference=rls-gated", "--out", tmp_path, check=False)
+    assert r.returncode != 0 and "--param reference=rls-gated" in r.stderr, r.stderr
 
 
 def test_plant_sim_json_reports_both_runs_alike():

@@ -236,6 +236,21 @@ def test_the_surface_takes_only_channels_named_as_points(tmp_path):
     assert named["rls-surface"]["rms_mm"][0] < 0.9 * named["rls-correlated"]["rms_mm"][0]
     # Its own shape is reported as such (not the --order / --history of the others).
     assert named["rls-surface"]["taps"] is None and by["rls-surface"]["taps"] == 33
+    # A point missing from every sample: the models over the points hold (they cannot
+    # adapt), never predicting the origin (53 mm off before).
+    cols = lines[0].split(",")
+    gone = [i for i, c in enumerate(cols) if c.startswith("a2_")]
+    rows = [",".join("nan" if i in gone else v for i, v in enumerate(r.split(",")))
+            for r in lines[1:]]
+    absent = tmp_path / "absent.csv"
+    absent.write_text("\n".join([lines[0]] + rows) + "\n")
+    out = json.loads(subprocess.run(
+        [str(ARMC), "predict", "--data", str(absent), "--factor", "1", "--horizon", "3",
+         "--json", "--predictor", "rls-surface,rls-gated,rls-varx,last-value"],
+        check=True, capture_output=True, text=True).stdout)
+    ab = {p["predictor"]: p["rms_mm"] for p in out["predictors"]}
+    for name in ("rls-surface", "rls-gated", "rls-varx"):
+        assert ab[name] == ab["last-value"], (name, ab)
     bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--factor", "1",
                           "--predictor", "rls-surface", "--order", "10"],
                          capture_output=True, text=True)

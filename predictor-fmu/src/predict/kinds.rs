@@ -51,7 +51,8 @@ pub const SURFACE_MAX_RATE: f64 = 50.0;
 pub fn surface_points(extras: &Extras, rate: f64) -> usize {
     let c = extras.channels;
     let whole = c >= 3 && c % 3 == 0;
-    if whole && extras.points.unwrap_or(true) && rate <= SURFACE_MAX_RATE {
+    // A rate from time stamps carries rounding: 50.00000000000001 Hz is 50 Hz.
+    if whole && extras.points.unwrap_or(true) && rate <= SURFACE_MAX_RATE * (1.0 + 1e-9) {
         c / 3
     } else {
         0
@@ -459,6 +460,11 @@ mod tests {
             ),
             0
         );
+        let rounded = Extras {
+            channels: 9,
+            ..Extras::default()
+        };
+        assert_eq!(surface_points(&rounded, 50.00000000000001), 3);
         let slow = build(25.0, 9);
         assert!(
             slow.starts_with("rls-surface-4x4+centroid3x25of25"),

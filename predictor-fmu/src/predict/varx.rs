@@ -56,6 +56,10 @@ pub struct VarxPredictor {
     /// Guessed samples still in the window (no adaptation until they are gone).
     imputed: usize,
     frozen: bool,
+    /// Whether any filter has been updated: until then the horizon holds the last
+    /// sample (zero weights would predict the origin: a further channel missing from
+    /// every sample kept the VARX there, 53 mm off on the phantom).
+    adapted: bool,
 }
 
 impl VarxPredictor {
@@ -136,6 +140,7 @@ impl VarxPredictor {
             scratch: Vec::new(),
             imputed: 0,
             frozen: false,
+            adapted: false,
         }
     }
 
@@ -334,6 +339,7 @@ impl VarxPredictor {
             };
         }
         if full && !self.frozen && !guessed && self.imputed == 0 {
+            self.adapted = true;
             // phi holds this window's lags (gathered for the prediction above).
             if self.gate.is_none() {
                 self.rls[0].update(&self.phi, &self.sample, &mut self.err);
@@ -367,7 +373,7 @@ impl VarxPredictor {
 
     fn predict_horizon(&mut self, out: &mut [[f64; 3]]) {
         let (c, m) = (self.c, self.m);
-        if self.filled < m {
+        if self.filled < m || !self.adapted {
             let last = if self.filled > 0 {
                 let w = self.window();
                 [w[0], w[1], w[2]]
@@ -433,6 +439,18 @@ mod tests {
             delta: 1e-3,
             max_trace_factor: 1.0,
         }
+    }
+
+    #[test]
+    fn a_channel_missing_from_every_sample_holds_rather_than_predicting_the_origin() {
+        let mut p = VarxPredictor::new(3, 4, settings(), Form::Standard);
+        let y = |k: usize| [50.0 + (0.1 * k as f64).sin(), -9.0, 54.0];
+        for k in 0..200 {
+            p.observe_aux(Some(y(k)), &[1.0, f64::NAN, 2.0]);
+        }
+        let mut h = vec![[0.0; 3]; 3];
+        p.predict(&mut h);
+        assert!(h.iter().all(|v| *v == y(199)), "{h:?}");
     }
 
     #[test]
