@@ -25,7 +25,7 @@ pub struct FilterArgs {
     /// RLS forgetting factor per sample, (0, 1]; replaces --memory
     #[arg(long, conflicts_with = "memory")]
     pub lambda: Option<f64>,
-    /// RLS initialization P(0) = I / delta, > 0 (rls-varx: I / (100 delta))
+    /// RLS initialization P(0) = I / delta, in [1e-6, 1e6] (rls-varx: I / (100 delta))
     #[arg(long, default_value_t = predictor::rls::DEFAULT_DELTA)]
     pub delta: f64,
     /// Decimation factor D >= 1 (15: 2 kHz to 133 Hz)
@@ -55,6 +55,14 @@ impl FilterArgs {
             bail!(
                 "--memory {}: must be in [0.1, 1000] s (the controller's range)",
                 fmi2_export::variable::format_real(self.memory)
+            );
+        }
+        if !(1e-6..=1e6).contains(&self.delta) {
+            // P(0) = 1e12 I made the covariance form lose P's positive definiteness to
+            // rounding (NaN figures from 1e-11 on); the controller takes the same range.
+            bail!(
+                "--delta {}: must be in [1e-6, 1e6] (the controller's range)",
+                fmi2_export::variable::format_real(self.delta)
             );
         }
         let lambda = match (mode, self.lambda) {

@@ -295,6 +295,7 @@ def short_record(tmp_path, seconds=10.0):
     (["predict", "--boost-lambda", "1.5"], "--boost-lambda 1.5: must be in (0, 1]"),
     (["predict", "--detect-ratio", "nan"], "--detect-ratio NaN"),
     (["predict", "--memory", "0.05"], "--memory 0.05: must be in [0.1, 1000] s"),
+    (["predict", "--delta", "1e-12"], "--delta 1e-12: must be in [1e-6, 1e6]"),
     (["predict", "--factor", "0"], "--factor 0: must be in [1, 1000]"),
     (["predict", "--warmup", "nan"], "--warmup NaN"),
     (["simulate", "--duration", "nan"], "--duration NaN"),
