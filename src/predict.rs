@@ -284,15 +284,21 @@ pub fn evaluate_kind(
                 detect.adaptation(rate),
                 b,
                 rate,
-                Extras {
-                    channels: data.channel_count(),
-                    points: Some(data.channels_are_points()),
-                    ..Extras::default()
-                },
+                extras_of(data),
             ))
         },
         &spec,
     ))
+}
+
+/// The record's further channels as the predictors take them: how many, and whether
+/// their names make them points.
+fn extras_of(data: &HeartData) -> Extras {
+    Extras {
+        channels: data.channel_count(),
+        points: Some(data.channels_are_points()),
+        ..Extras::default()
+    }
 }
 
 /// Whether option `id` (a field name) was given on the command line.
@@ -448,14 +454,7 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
     let beats = load_beats(a.beats.as_deref())?;
     let low = data.sample_rate / f.factor as f64;
     // rls-surface over points takes its own shape (the POI's and the centroid's).
-    let own_shape = predictor::predict::kinds::surface_points(
-        &Extras {
-            channels: data.channel_count(),
-            points: Some(data.channels_are_points()),
-            ..Extras::default()
-        },
-        low,
-    ) > 0;
+    let own_shape = predictor::predict::kinds::surface_points(&extras_of(&data), low) > 0;
     let shaped = |k: &Kind| k.has_order() && !(*k == Kind::RlsSurface && own_shape);
     if !kinds.iter().any(shaped) {
         refuse_given(

@@ -365,10 +365,9 @@ sys.exit(pytest.main(["-q", "-p", "no:cacheprovider", {str(ROOT / 'tests' / 'tes
     assert "panicked" not in r.stderr and "backtrace" not in r.stderr, r.stderr
 
 
-HUGE_COUNT = r"""
-import ctypes as C, mmap, sys, zipfile, tempfile, pathlib
-from fmpy import read_model_description
-path, model, fn = sys.argv[1:4]
+# The FMU's binary unpacked and loaded with ctypes, fmi2Instantiate typed: the start of
+# the raw-call scripts below (they need `path` and `model`).
+LOAD_SO = r"""
 d = pathlib.Path(tempfile.mkdtemp())
 zipfile.ZipFile(path).extractall(d)
 md = read_model_description(path)
@@ -376,7 +375,13 @@ so = C.CDLL(str(d / "binaries" / "linux64" / f"{model}.so"))
 so.fmi2Instantiate.restype = C.c_void_p
 so.fmi2Instantiate.argtypes = [C.c_char_p, C.c_int, C.c_char_p, C.c_char_p, C.c_void_p,
                                C.c_int, C.c_int]
-LOG = C.CFUNCTYPE(None, C.c_void_p, C.c_char_p, C.c_int, C.c_char_p, C.c_char_p)(
+"""
+
+HUGE_COUNT = r"""
+import ctypes as C, mmap, sys, zipfile, tempfile, pathlib
+from fmpy import read_model_description
+path, model, fn = sys.argv[1:4]
+""" + LOAD_SO + r"""LOG = C.CFUNCTYPE(None, C.c_void_p, C.c_char_p, C.c_int, C.c_char_p, C.c_char_p)(
     lambda *a: None)
 class CB(C.Structure):
     _fields_ = [("logger", C.c_void_p), ("alloc", C.c_void_p), ("free", C.c_void_p),
@@ -467,14 +472,7 @@ REENTRY = r"""
 import ctypes as C, sys, zipfile, tempfile, pathlib
 from fmpy import read_model_description
 path, model, mode = sys.argv[1:4]
-d = pathlib.Path(tempfile.mkdtemp())
-zipfile.ZipFile(path).extractall(d)
-md = read_model_description(path)
-so = C.CDLL(str(d / "binaries" / "linux64" / f"{model}.so"))
-so.fmi2Instantiate.restype = C.c_void_p
-so.fmi2Instantiate.argtypes = [C.c_char_p, C.c_int, C.c_char_p, C.c_char_p, C.c_void_p,
-                               C.c_int, C.c_int]
-for f in ("fmi2FreeInstance", "fmi2Terminate", "fmi2EnterInitializationMode",
+""" + LOAD_SO + r"""for f in ("fmi2FreeInstance", "fmi2Terminate", "fmi2EnterInitializationMode",
           "fmi2ExitInitializationMode"):
     getattr(so, f).argtypes = [C.c_void_p]
 so.fmi2SetupExperiment.argtypes = [C.c_void_p, C.c_int, C.c_double, C.c_double, C.c_int,

@@ -400,34 +400,23 @@ mod tests {
 
     #[test]
     fn the_surface_gates_the_centroid_on_slow_records_with_points_only() {
-        let build = |rate: f64, channels: usize| {
-            Kind::RlsSurface
-                .build_with_channels(
-                    Shape::from_history(0.5, rate, 33).unwrap(),
-                    RlsSettings::default(),
-                    Form::Standard,
-                    Adaptation::default(),
-                    None,
-                    rate,
-                    Extras {
-                        channels,
-                        ..Extras::default()
-                    },
-                )
-                .name()
+        let name = |kind: Kind, rate: f64, channels: usize| {
+            kind.build_with_channels(
+                Shape::from_history(0.5, rate, 33).unwrap(),
+                RlsSettings::default(),
+                Form::Standard,
+                Adaptation::default(),
+                None,
+                rate,
+                Extras {
+                    channels,
+                    ..Extras::default()
+                },
+            )
+            .name()
         };
-        let correlated = |rate: f64| {
-            Kind::RlsCorrelated
-                .build(
-                    Shape::from_history(0.5, rate, 33).unwrap(),
-                    RlsSettings::default(),
-                    Form::Standard,
-                    Adaptation::default(),
-                    None,
-                    rate,
-                )
-                .name()
-        };
+        let build = |rate, channels| name(Kind::RlsSurface, rate, channels);
+        let correlated = |rate| name(Kind::RlsCorrelated, rate, 0);
         assert_eq!(
             surface_points(
                 &Extras {
