@@ -23,12 +23,25 @@ pub struct Snapshot<M> {
     start_time: f64,
     stop_time: Option<f64>,
     terminated: bool,
+    /// Whether fmi2ExitInitializationMode succeeded since the last reset: a restore
+    /// rebuilds the model from its settings up to the same point.
+    initialized: bool,
 }
 
-/// Serialized states: `ARMCFMU3`, the record's length (u32, all of it), the GUID's
+impl<M> Snapshot<M> {
+    /// For the tamper harness: a state with another call state, as a forger writes it.
+    pub(crate) fn set_call_state(&mut self, s: State) {
+        self.state = s;
+    }
+}
+
+/// Templates an instance keeps for restoring states (the one of the run and one other).
+const TEMPLATES: usize = 2;
+
+/// Serialized states: `ARMCFMU4`, the record's length (u32, all of it), the GUID's
 /// length (u32) and the GUID, the postcard encoding of the [`Snapshot`], and a CRC-32 of
 /// everything before it. A buffer longer than the record is accepted both ways.
-const SERIAL_MAGIC: &[u8; 8] = b"ARMCFMU3";
+const SERIAL_MAGIC: &[u8; 8] = b"ARMCFMU4";
 
 /// An instance of model `M`.
 pub struct Instance<M: Model> {
@@ -40,6 +53,7 @@ pub struct Instance<M: Model> {
     start_time: f64,
     stop_time: Option<f64>,
     terminated: bool,
+    initialized: bool,
     dirty: bool,
     index: VrIndex,
     /// Positions in the table of the Real outputs, checked after every step.
@@ -47,6 +61,10 @@ pub struct Instance<M: Model> {
     guid: String,
     /// Keeps the strings returned by fmi2GetString alive until the next call.
     strings: Vec<CString>,
+    /// The models deserialized states were last held to (newest first, at most
+    /// [`TEMPLATES`]), by the settings they were built from: restoring many states of
+    /// one run builds its template once.
+    templates: std::cell::RefCell<Vec<(Vec<u8>, serde_content::Value<'static>)>>,
 }
 
 impl<M: Model> Instance<M> {
@@ -70,10 +88,12 @@ impl<M: Model> Instance<M> {
             start_time: 0.0,
             stop_time: None,
             terminated: false,
+            initialized: false,
             dirty: true,
             index,
             guid,
             strings: Vec::new(),
+            templates: Default::default(),
         })
     }
 
@@ -145,6 +165,7 @@ impl<M: Model> Instance<M> {
             Ok(()) => {
                 self.model.calculate();
                 self.dirty = false;
+                self.initialized = true;
                 self.state = State::StepComplete;
                 crate::model::Log::event(
                     &self.log,
@@ -174,6 +195,7 @@ impl<M: Model> Instance<M> {
         self.start_time = 0.0;
         self.stop_time = None;
         self.terminated = false;
+        self.initialized = false;
         self.dirty = true;
         crate::model::Log::event(&self.log, "reset to start values");
         Ok(())
@@ -343,9 +365,13 @@ impl<M: Model> Instance<M> {
     /// Every Real output finite (or NaN where the table says what NaN means): no step
     /// reports fmi2OK with an output the model cannot vouch for.
     fn check_outputs(&self) -> CallResult {
+        self.outputs_ok(&self.model)
+    }
+
+    fn outputs_ok(&self, model: &M) -> CallResult {
         for &i in &self.real_outputs {
             let v = &M::variables()[i];
-            let x = f64::getter(&v.access)(&self.model);
+            let x = f64::getter(&v.access)(model);
             let allowed = x.is_finite() || (x.is_nan() && v.nan_meaning().is_some());
             if !allowed {
                 return Err(format!(
@@ -370,6 +396,7 @@ impl<M: Model> Instance<M> {
             start_time: self.start_time,
             stop_time: self.stop_time,
             terminated: self.terminated,
+            initialized: self.initialized,
         }
     }
 
@@ -380,6 +407,7 @@ impl<M: Model> Instance<M> {
         self.start_time = s.start_time;
         self.stop_time = s.stop_time;
         self.terminated = s.terminated;
+        self.initialized = s.initialized;
         self.dirty = true;
     }
 
@@ -387,6 +415,12 @@ impl<M: Model> Instance<M> {
     pub fn serialize(&self, s: &Snapshot<M>) -> CallResult<Vec<u8>> {
         let body =
             postcard::to_stdvec(s).map_err(|e| format!("cannot serialize the state: {e}"))?;
+        self.seal(&body)
+    }
+
+    /// A serialized state around `body` (a snapshot's postcard encoding): the header
+    /// and the checksum, as anyone can write them.
+    pub fn seal(&self, body: &[u8]) -> CallResult<Vec<u8>> {
         let len = 8 + 4 + 4 + self.guid.len() + body.len() + 4;
         let len32 = u32::try_from(len).map_err(|_| "the state is over 4 GiB".to_string())?;
         let mut out = Vec::with_capacity(len);
@@ -394,7 +428,7 @@ impl<M: Model> Instance<M> {
         out.extend_from_slice(&len32.to_le_bytes());
         out.extend_from_slice(&(self.guid.len() as u32).to_le_bytes());
         out.extend_from_slice(self.guid.as_bytes());
-        out.extend_from_slice(&body);
+        out.extend_from_slice(body);
         let crc = crc32fast::hash(&out);
         out.extend_from_slice(&crc.to_le_bytes());
         Ok(out)
@@ -441,42 +475,151 @@ impl<M: Model> Instance<M> {
         if !rest.is_empty() {
             return Err(err("trailing bytes inside the record"));
         }
-        check_snapshot(&s).map_err(|e| err(&format!("refused: {e}")))?;
+        self.checked(s).map_err(|e| err(&format!("refused: {e}")))
+    }
+
+    /// A decoded snapshot made to hold what a real one holds: a call state that
+    /// fmi2GetFMUstate can be called in, finite times in order, every settable
+    /// variable at a value its set would take, and the model itself rebuilt from those
+    /// settings with only its run-time state taken from the bytes (see [`crate::restore`]).
+    fn checked(&self, mut s: Snapshot<M>) -> Result<Snapshot<M>, String> {
+        if !Call::FmuState.is_allowed_in(s.state) {
+            return Err(format!(
+                "its call state is {}: no fmi2GetFMUstate is allowed there, so no state holds it",
+                s.state.name()
+            ));
+        }
+        let before_init = matches!(s.state, State::Instantiated | State::InitializationMode);
+        let stepping = matches!(
+            s.state,
+            State::StepComplete | State::StepFailed | State::StepCanceled | State::Terminated
+        );
+        if (before_init && s.initialized) || (stepping && !s.initialized) {
+            return Err(format!(
+                "its call state {} says {}initialized, its flag the opposite",
+                s.state.name(),
+                if before_init { "not " } else { "" }
+            ));
+        }
+        if s.terminated
+            && !matches!(
+                s.state,
+                State::StepFailed | State::Terminated | State::Error
+            )
+        {
+            return Err(format!(
+                "it is terminated in call state {}, where no model is",
+                s.state.name()
+            ));
+        }
+        let finite = |what: &str, t: f64| {
+            if t.is_finite() {
+                Ok(())
+            } else {
+                Err(format!("its {what} is {t}"))
+            }
+        };
+        finite("time", s.time)?;
+        finite("start time", s.start_time)?;
+        if s.time < s.start_time {
+            return Err(format!(
+                "its time {} is before its start time {}",
+                s.time, s.start_time
+            ));
+        }
+        if let Some(stop) = s.stop_time {
+            finite("stop time", stop)?;
+            if stop < s.start_time {
+                return Err(format!(
+                    "its stop time {stop} is before its start time {}",
+                    s.start_time
+                ));
+            }
+        }
+        let key = settings_key(&s);
+        let mut cache = self.templates.borrow_mut();
+        match cache.iter().position(|(k, _)| *k == key) {
+            Some(i) => cache[..=i].rotate_right(1),
+            None => {
+                let t = crate::restore::template_of(&self.template(&s)?)?;
+                cache.truncate(TEMPLATES - 1);
+                cache.insert(0, (key, t));
+            }
+        }
+        s.model = crate::restore::rebuild_from(&s.model, &cache[0].1)?;
+        s.model.check_restored()?;
+        if s.initialized && s.state != State::Error {
+            self.outputs_ok(&s.model)?;
+        }
         Ok(s)
+    }
+
+    /// A fresh model with the snapshot's settable values applied through the table's
+    /// checks, initialized if the snapshot's was: what the saved settings give.
+    fn template(&self, s: &Snapshot<M>) -> Result<M, String> {
+        let mut m = fresh_model::<M>(&self.ctx)?;
+        for v in M::variables() {
+            let r = match &v.access {
+                a @ Access::Real { set: Some(f), .. } => {
+                    let x = <f64 as Scalar>::getter(a)(&s.model);
+                    <f64 as Scalar>::validate(a, x).map(|()| f(&mut m, x))
+                }
+                a @ Access::Integer { set: Some(f), .. } => {
+                    let x = <i32 as Scalar>::getter(a)(&s.model);
+                    <i32 as Scalar>::validate(a, x).map(|()| f(&mut m, x))
+                }
+                Access::Boolean {
+                    get, set: Some(f), ..
+                } => {
+                    f(&mut m, get(&s.model));
+                    Ok(())
+                }
+                Access::String {
+                    get, set: Some(f), ..
+                } => {
+                    f(&mut m, get(&s.model));
+                    Ok(())
+                }
+                _ => Ok(()),
+            };
+            r.map_err(|e| format!("{}: {e}", v.name))?;
+        }
+        if s.initialized {
+            m.initialize(s.start_time, &crate::model::NoLog)
+                .map_err(|e| format!("its settings do not initialize: {e}"))?;
+            m.calculate();
+        }
+        Ok(m)
     }
 }
 
-/// What a set would have refused, refused in a decoded state too: the checksum only
-/// shows the bytes were not damaged, not that whoever wrote them kept the ranges (a
-/// re-signed state could carry substeps = 0 or a NaN time). Every Real and Integer
-/// variable that can be set must hold a value its set would take, and the times must
-/// be finite.
-fn check_snapshot<M: Model>(s: &Snapshot<M>) -> Result<(), String> {
-    let finite = |what: &str, t: f64| {
-        if t.is_finite() {
-            Ok(())
-        } else {
-            Err(format!("its {what} is {t}"))
-        }
-    };
-    finite("time", s.time)?;
-    finite("start time", s.start_time)?;
-    if let Some(stop) = s.stop_time {
-        finite("stop time", stop)?;
-    }
+/// What a template is built from: the initialization flag, the start time and every
+/// settable variable's value, as bytes.
+fn settings_key<M: Model>(s: &Snapshot<M>) -> Vec<u8> {
+    let mut k = vec![s.initialized as u8];
+    k.extend_from_slice(&s.start_time.to_bits().to_le_bytes());
     for v in M::variables() {
-        let r = match &v.access {
-            a @ Access::Real { set: Some(_), .. } => {
-                <f64 as Scalar>::validate(a, <f64 as Scalar>::getter(a)(&s.model))
+        match &v.access {
+            Access::Real {
+                get, set: Some(_), ..
+            } => k.extend_from_slice(&get(&s.model).to_bits().to_le_bytes()),
+            Access::Integer {
+                get, set: Some(_), ..
+            } => k.extend_from_slice(&get(&s.model).to_le_bytes()),
+            Access::Boolean {
+                get, set: Some(_), ..
+            } => k.push(get(&s.model) as u8),
+            Access::String {
+                get, set: Some(_), ..
+            } => {
+                let text = get(&s.model);
+                k.extend_from_slice(&(text.len() as u64).to_le_bytes());
+                k.extend_from_slice(text.as_bytes());
             }
-            a @ Access::Integer { set: Some(_), .. } => {
-                <i32 as Scalar>::validate(a, <i32 as Scalar>::getter(a)(&s.model))
-            }
-            _ => Ok(()),
-        };
-        r.map_err(|e| format!("{}: {e}", v.name))?;
+            _ => {}
+        }
     }
-    Ok(())
+    k
 }
 
 /// A model with its defaults and then every start value of the table applied.

@@ -21,7 +21,9 @@ pub mod instance;
 pub mod logger;
 pub mod model;
 pub mod registry;
+pub mod restore;
 pub mod state;
+pub mod tamper;
 pub mod units;
 pub mod variable;
 

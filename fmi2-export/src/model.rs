@@ -132,6 +132,14 @@ pub trait Model: Clone + Serialize + DeserializeOwned + Send + 'static {
     /// Advance from `t` to `t + h` with the current inputs.
     fn do_step(&mut self, t: f64, h: f64, log: &dyn Log) -> Result<StepOutcome, String>;
 
+    /// Check a model restored from a serialized state where the marks of `fmu_state`
+    /// cannot: the range of each run-time counter (`fmu_state::count`), such as a
+    /// ring's head below its length. Everything else was held to a model rebuilt from
+    /// the same settings already. Default: no counters.
+    fn check_restored(&self) -> Result<(), String> {
+        Ok(())
+    }
+
     /// Files to ship in the FMU's `resources/` folder (name, bytes).
     fn resources() -> Vec<(String, Vec<u8>)> {
         Vec::new()

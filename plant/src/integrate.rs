@@ -18,6 +18,7 @@ pub struct JointState {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Phantom {
     pub params: PhantomParams,
+    #[serde(with = "fmu_state::live")]
     pub state: JointState,
 }
 

@@ -94,6 +94,7 @@ pub struct ControllerSettings {
     /// Position of the robot frame's origin in the data frame, mm. Default 0.
     pub base: [f64; 3],
     /// The record for the exact reference.
+    #[serde(with = "fmu_state::local")]
     pub data_file: PathBuf,
     /// Round-trip delay to compensate, s (a controller behind a network): plan from
     /// the state the moves in flight will have brought the arm to, for a reference
@@ -195,34 +196,42 @@ pub struct Controller {
     #[serde(skip)]
     data: Option<Arc<HeartData>>,
     // Outputs of the last step.
+    #[serde(with = "fmu_state::live")]
     pub tau: [f64; 3],
     /// The torques of the MPC's whole plan, one per interval of `mpc.dt`, from the
     /// torque map at this state; `plan[0]` is `tau`. For a plant behind a delayed link.
+    #[serde(with = "fmu_state::live")]
     pub plan: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::live")]
     pub poi_pred: [f64; 3],
+    #[serde(with = "fmu_state::live")]
     pub tip: [f64; 3],
+    #[serde(with = "fmu_state::count")]
     pub status: i32,
     /// Whether this step's reference is the held measurement because the predictor
     /// was worse than holding it.
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     pub in_fallback: bool,
     /// How much of the predicted horizon the reference takes (1 all, 0 the held
     /// measurement): it moves towards 0 in the fallback and back to 1 after it over
     /// [`SWITCH_S`], so switching does not step the reference.
-    #[serde(default = "one")]
+    #[serde(default = "one", with = "fmu_state::live")]
     follow: f64,
     /// The newest complete POI measurement (data frame, mm), if any yet: what the
     /// reference holds through a dropout before the predictor has output.
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     last_poi: Option<[f64; 3]>,
     leads: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     horizon: Vec<[f64; 3]>,
     /// The MPC reference per axis in the robot frame, m (reused every step).
+    #[serde(with = "fmu_state::live")]
     refs: [Vec<f64>; 3],
     /// Control period, s.
     h: f64,
     /// Tip accelerations commanded in the last `latency` (oldest first): what the arm
     /// will still do before this step's command acts.
+    #[serde(with = "fmu_state::grows")]
     inflight: std::collections::VecDeque<[f64; 3]>,
 }
 
@@ -328,6 +337,12 @@ impl Controller {
             c.load_data()?;
         }
         Ok(c)
+    }
+
+    /// Whether the run-time counters are in range, after a saved FMU state was restored
+    /// (everything else was held to a controller rebuilt from the same settings).
+    pub fn check_restored(&self) -> Result<(), String> {
+        self.predictor.check_restored()
     }
 
     pub fn reference(&self) -> Reference {

@@ -9,8 +9,11 @@
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     m: usize,
+    #[serde(with = "fmu_state::live")]
     buf: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::count")]
     head: usize,
+    #[serde(with = "fmu_state::count")]
     filled: usize,
 }
 
@@ -57,6 +60,12 @@ impl Window {
     /// The newest observation, if any.
     pub fn newest(&self) -> Option<[f64; 3]> {
         (self.filled > 0).then(|| self.buf[self.head])
+    }
+
+    /// Its counters in range after a restore (see [`crate::predict::Predictor::check_restored`]).
+    pub fn check_restored(&self) -> Result<(), String> {
+        fmu_state::below("window head", self.head, self.m)?;
+        fmu_state::at_most("window filled", self.filled, self.m)
     }
 }
 

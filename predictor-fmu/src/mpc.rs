@@ -138,11 +138,12 @@ pub struct Mpc {
     gain: Vec<f64>,
     g0: Vec<f64>,
     /// The last first move per axis, for the smoothing term.
+    #[serde(with = "fmu_state::live")]
     last: Vector3<f64>,
     /// The last solve's whole move sequence per axis (the unconstrained optimum, its
     /// first move replaced by the one commanded): the plan a networked plant side
     /// follows while a newer one is on its way (Bemporad 1998).
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     moves: Vec<[f64; 3]>,
     /// Per-solve work space (gradients and moves per axis, steps long), made once.
     #[serde(skip)]

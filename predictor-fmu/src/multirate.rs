@@ -45,14 +45,17 @@ impl Default for MultirateSettings {
 pub struct Decimator {
     factor: usize,
     taps: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     ring: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::count")]
     pos: usize,
+    #[serde(with = "fmu_state::count")]
     count: usize,
     /// Further channels (a record's auxiliary points, ECG, ...), filtered alike:
     /// `aux_n` of them per tap, in a ring beside the POI's.
     #[serde(default)]
     aux_n: usize,
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     aux_ring: Vec<f64>,
 }
 
@@ -117,6 +120,11 @@ impl Decimator {
             }
         }
         out
+    }
+
+    /// Its counters in range after a restore.
+    pub fn check_restored(&self) -> Result<(), String> {
+        fmu_state::below("decimator position", self.pos, self.ring.len())
     }
 
     /// Delay of the filter, in input samples.
@@ -204,21 +212,25 @@ pub struct Multirate<P = Box<dyn Predictor>> {
     /// Input sample period, s.
     dt: f64,
     /// Time of the newest input sample, s.
+    #[serde(with = "fmu_state::live")]
     now: f64,
     /// Time the newest decimated sample stands for, s.
+    #[serde(with = "fmu_state::live")]
     t_low: f64,
     /// The last decimated samples (oldest first): enough to interpolate back over the
     /// filter delay.
+    #[serde(with = "fmu_state::grows")]
     recent: Vec<[f64; 3]>,
     keep: usize,
     /// The predicted low-rate sequence, valid until the next decimated sample (the
     /// predictor does not change between them, so a 2 kHz caller asks it once per
     /// decimated sample, not every step).
+    #[serde(with = "fmu_state::grows")]
     seq: Vec<[f64; 3]>,
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     seq_valid: bool,
     /// The further channels of the newest decimated sample.
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     aux_low: Vec<f64>,
     /// The skill watch: how the predictor's predictions over the next `watch_leads`
     /// low-rate samples compared with holding, as each of those samples came.
@@ -232,10 +244,14 @@ pub struct Multirate<P = Box<dyn Predictor>> {
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 struct Watch {
     leads: usize,
+    #[serde(with = "fmu_state::count")]
     n: usize,
     /// Sequence made at sample m: `preds[(m % (leads + 1)) * leads ..][..leads]`.
+    #[serde(with = "fmu_state::live")]
     preds: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::live")]
     made: Vec<bool>,
+    #[serde(with = "fmu_state::live")]
     real: Vec<Option<[f64; 3]>>,
 }
 
@@ -280,6 +296,16 @@ impl<P: Predictor> Multirate<P> {
             watch: Watch::default(),
             aux_low: vec![f64::NAN; aux],
         }
+    }
+
+    /// The counters of the decimator, the skill watch and the predictor in range, after
+    /// a saved FMU state was restored.
+    pub fn check_restored(&self) -> Result<(), String> {
+        self.dec.check_restored()?;
+        if let Some(s) = &self.skill {
+            s.check_restored()?;
+        }
+        self.inner.check_restored()
     }
 
     /// Watch the predictor's error over the leads up to `horizon` seconds against
@@ -383,7 +409,10 @@ impl<P: Predictor> Multirate<P> {
         }
         let t_low = self.low_rate_period();
         let max_lead = leads.iter().cloned().fold(0.0, f64::max);
-        let ahead = self.now + max_lead - self.t_low;
+        // The newest input is at most a filter delay and a factor of samples after the
+        // newest decimated one: bounded so, a restored state's times never size `pred`.
+        let since = (self.dec.delay() + self.dec.factor() as f64) * self.dt;
+        let ahead = (self.now - self.t_low).clamp(0.0, since) + max_lead;
         let k = (ahead / t_low).ceil().max(0.0) as usize + 2;
         let mut pred = std::mem::take(&mut self.seq);
         if !self.seq_valid || pred.len() < k {

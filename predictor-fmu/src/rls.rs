@@ -61,13 +61,18 @@ pub struct Rls {
     n: usize,
     outputs: usize,
     /// Weights, n x outputs, row-major.
+    #[serde(with = "fmu_state::live")]
     w: Vec<f64>,
     /// Inverse correlation matrix, symmetric, packed: the upper triangle row by row
     /// (row i holds P[i][i..n]); half the memory, so it stays in L1 for M = 25.
+    #[serde(with = "fmu_state::live")]
     p: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     u: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     settings: RlsSettings,
     max_trace: f64,
+    #[serde(with = "fmu_state::live")]
     trace: f64,
 }
 
@@ -377,13 +382,19 @@ pub enum Form {
 pub struct InverseQrRls {
     n: usize,
     outputs: usize,
+    #[serde(with = "fmu_state::live")]
     w: Vec<f64>,
     /// S, column-major: column j is s[j * n .. (j + 1) * n].
+    #[serde(with = "fmu_state::live")]
     s: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     a: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     col0: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     settings: RlsSettings,
     max_trace: f64,
+    #[serde(with = "fmu_state::live")]
     trace: f64,
 }
 

@@ -18,13 +18,21 @@ pub const LEAVE_RATIO: f64 = 0.6;
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Skill {
     /// The window's squared errors, predictor and hold, as a ring.
+    #[serde(with = "fmu_state::live")]
     window: Vec<(f64, f64)>,
+    #[serde(with = "fmu_state::count")]
     next: usize,
+    #[serde(with = "fmu_state::count")]
     seen: u64,
+    #[serde(with = "fmu_state::live")]
     sum_pred: f64,
+    #[serde(with = "fmu_state::live")]
     sum_hold: f64,
+    #[serde(with = "fmu_state::live")]
     pub mse_pred: f64,
+    #[serde(with = "fmu_state::live")]
     pub mse_hold: f64,
+    #[serde(with = "fmu_state::live")]
     pub fallback: bool,
 }
 
@@ -42,6 +50,11 @@ impl Skill {
             mse_hold: 0.0,
             fallback: false,
         }
+    }
+
+    /// Its counters in range after a restore.
+    pub fn check_restored(&self) -> Result<(), String> {
+        fmu_state::below("skill window position", self.next, self.window.len())
     }
 
     /// One low-rate sample `y`: the predictor had said `pred`, holding gives `last`.

@@ -18,9 +18,9 @@ pub struct PhantomFmu {
     pub tau: [f64; 3],
     /// The outputs that depend on the state alone, computed once per step (each is
     /// read, and checked, several times a step).
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     pub q_enc: [f64; 3],
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     pub tip_mm: [f64; 3],
 }
 
@@ -359,6 +359,37 @@ impl Model for PhantomFmu {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fmi2_export::instance::Instance;
+    use fmi2_export::tamper::{self, Scenario};
+
+    /// Torques that swing the arm (a PD about a moving target would be a controller).
+    fn torques(inst: &mut Instance<PhantomFmu>, k: usize) -> Result<(), String> {
+        let t = k as f64 * 5e-4;
+        let s = (2.0 * PI * 1.2 * t).sin();
+        inst.set(
+            &[vr::TAU, vr::TAU + 1, vr::TAU + 2],
+            &[0.05 * s, 0.1 + 0.05 * s, 0.02],
+        )
+    }
+
+    #[test]
+    fn tampered_states_are_refused_or_keep_working() {
+        tamper::in_child(
+            module_path!(),
+            "tampered_states_are_refused_or_keep_working",
+            600,
+            || {
+                tamper::run(&Scenario {
+                    resource_dir: None,
+                    setup: |i| i.set(&[vr::QUANTIZE], &[true]),
+                    inputs: torques,
+                    step: 5e-4,
+                    steps_before: 1000,
+                    steps_after: 40,
+                })
+            },
+        );
+    }
 
     #[test]
     fn table_passes_the_fmi_rules() {

@@ -33,6 +33,7 @@ pub struct ControllerFmu {
     pub aux: [f64; MAX_AUX],
     pub q: [f64; 3],
     pub qd: [f64; 3],
+    #[serde(with = "fmu_state::local")]
     resource_dir: Option<PathBuf>,
     ctrl: Option<Controller>,
 }
@@ -532,6 +533,12 @@ impl Model for ControllerFmu {
         Ok(StepOutcome::Complete)
     }
 
+    fn check_restored(&self) -> Result<(), String> {
+        self.ctrl
+            .as_ref()
+            .map_or(Ok(()), Controller::check_restored)
+    }
+
     fn resources() -> Vec<(String, Vec<u8>)> {
         predictor::heart::default_record_resource()
     }
@@ -540,11 +547,90 @@ impl Model for ControllerFmu {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use fmi2_export::instance::Instance;
+    use fmi2_export::tamper::{self, Scenario};
 
     #[test]
     fn table_passes_the_fmi_rules() {
         if let Err(p) = fmi2_export::description::check::<ControllerFmu>() {
             panic!("{p:#?}");
         }
+    }
+
+    fn vr(name: &str) -> u32 {
+        ControllerFmu::variables()
+            .iter()
+            .find(|v| v.name == name)
+            .map(|v| v.vr)
+            .unwrap()
+    }
+
+    /// A POI on a 1.5 Hz circle and further points beside it; the arm at rest.
+    fn inputs(inst: &mut Instance<ControllerFmu>, k: usize) -> Result<(), String> {
+        let t = k as f64 * 5e-4;
+        let (s, c) = (2.0 * PI * 1.5 * t).sin_cos();
+        let mut v = vec![s, c, 0.5 * s];
+        let mut vrs = vec![vr("poi[1]"), vr("poi[2]"), vr("poi[3]")];
+        for a in 0..6 {
+            vrs.push(vr(&format!("aux[{}]", a + 1)));
+            v.push(v[a % 3] + a as f64);
+        }
+        inst.set(&vrs, &v)
+    }
+
+    fn scenario(
+        setup: fn(&mut Instance<ControllerFmu>) -> Result<(), String>,
+    ) -> Scenario<ControllerFmu> {
+        Scenario {
+            resource_dir: Some(
+                std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models"),
+            ),
+            setup,
+            inputs,
+            step: 5e-4,
+            steps_before: 1000,
+            steps_after: 40,
+        }
+    }
+
+    fn reference(inst: &mut Instance<ControllerFmu>, name: &str, aux: i32) -> Result<(), String> {
+        inst.set_string(&[vr("reference")], &[name.to_string()])?;
+        inst.set(&[vr("aux_channels")], &[aux])
+    }
+
+    #[test]
+    fn tampered_states_of_the_default_controller_are_refused_or_keep_working() {
+        tamper::in_child(
+            module_path!(),
+            "tampered_states_of_the_default_controller_are_refused_or_keep_working",
+            600,
+            || tamper::run(&scenario(|_| Ok(()))),
+        );
+    }
+
+    /// One test per reference kind: each holds its own run-time state.
+    macro_rules! tampered {
+        ($($test:ident: $name:literal, $aux:literal;)*) => {$(
+            #[test]
+            fn $test() {
+                tamper::in_child(module_path!(), stringify!($test), 600, || {
+                    tamper::run(&Scenario {
+                        steps_after: 10,
+                        ..scenario(|i| reference(i, $name, $aux))
+                    })
+                });
+            }
+        )*};
+    }
+
+    tampered! {
+        tampered_rls_auto_states_are_refused_or_keep_working: "rls-auto", 6;
+        tampered_rls_gated_states_are_refused_or_keep_working: "rls-gated", 3;
+        tampered_rls_adaptive_states_are_refused_or_keep_working: "rls-adaptive", 0;
+        tampered_fourier_ekf_states_are_refused_or_keep_working: "fourier-ekf", 0;
+        tampered_previous_cycle_states_are_refused_or_keep_working: "previous-cycle", 0;
+        tampered_nlms_states_are_refused_or_keep_working: "nlms", 0;
+        tampered_krls_states_are_refused_or_keep_working: "krls", 3;
+        tampered_exact_states_are_refused_or_keep_working: "exact", 0;
     }
 }

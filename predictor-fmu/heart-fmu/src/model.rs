@@ -24,13 +24,17 @@ pub struct HeartSourceFmu {
     /// Past the record's end: 0 hold, 1 loop, 2 stop (see [`AtEnd`]).
     pub at_end: i32,
     pub crossfade: f64,
+    #[serde(with = "fmu_state::live")]
     pub poi: [f64; 3],
+    #[serde(with = "fmu_state::live")]
     pub aux: [f64; MAX_AUX],
     pub aux_names: String,
+    #[serde(with = "fmu_state::local")]
     resource_dir: Option<PathBuf>,
+    #[serde(with = "fmu_state::local")]
     path: PathBuf,
     /// Whether playing past the record's last sample was logged (once per run).
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     past_end_logged: bool,
     /// One immutable copy per record and rate, shared by every instance that plays it.
     #[serde(skip)]
@@ -240,10 +244,49 @@ impl Model for HeartSourceFmu {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+    use fmi2_export::instance::Instance;
+    use fmi2_export::tamper::{self, Scenario};
+
+    fn vr(name: &str) -> u32 {
+        HeartSourceFmu::variables()
+            .iter()
+            .find(|v| v.name == name)
+            .map(|v| v.vr)
+            .unwrap()
+    }
+
     #[test]
     fn table_passes_the_fmi_rules() {
         if let Err(p) = fmi2_export::description::check::<super::HeartSourceFmu>() {
             panic!("{p:#?}");
         }
+    }
+
+    #[test]
+    fn tampered_states_are_refused_or_keep_working() {
+        tamper::in_child(
+            module_path!(),
+            "tampered_states_are_refused_or_keep_working",
+            600,
+            || {
+                let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
+                tamper::run(&Scenario {
+                    resource_dir: Some(models),
+                    // The phantom record: further channels, and its end inside the run.
+                    setup: |i: &mut Instance<HeartSourceFmu>| {
+                        let f = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                            .join("../../models/phantom_25hz.csv");
+                        i.set_string(&[vr("data_file")], &[f.display().to_string()])?;
+                        i.set(&[vr("crossfade")], &[1.0])?;
+                        i.set(&[vr("at_end")], &[1])
+                    },
+                    inputs: |_, _| Ok(()),
+                    step: 0.01,
+                    steps_before: 2990,
+                    steps_after: 40,
+                })
+            },
+        );
     }
 }

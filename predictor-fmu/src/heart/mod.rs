@@ -357,6 +357,13 @@ impl HeartData {
     }
 
     fn shared_at(path: &Path, rate: Option<f64>) -> Result<Arc<Self>, DataError> {
+        /// The record used last stays in memory while no instance holds it, so a reset
+        /// and a new start (or a restored state) do not read and resample it again.
+        fn keep_recent(d: Arc<HeartData>) -> Arc<HeartData> {
+            static RECENT: Mutex<Option<Arc<HeartData>>> = Mutex::new(None);
+            *RECENT.lock().unwrap_or_else(|p| p.into_inner()) = Some(d.clone());
+            d
+        }
         type Key = (
             PathBuf,
             u64,
@@ -389,7 +396,7 @@ impl HeartData {
                 .insert(k, Arc::downgrade(d));
         };
         if let Some(d) = lookup(&key(rate)) {
-            return Ok(d);
+            return Ok(keep_recent(d));
         }
         let original = match lookup(&key(None)) {
             Some(d) => d,
@@ -400,10 +407,10 @@ impl HeartData {
             }
         };
         let Some(r) = rate else {
-            return Ok(original);
+            return Ok(keep_recent(original));
         };
         if (original.sample_rate - r).abs() <= 1e-9 * r {
-            return Ok(original);
+            return Ok(keep_recent(original));
         }
         let d = Arc::new(original.resampled(r).map_err(|m| DataError {
             file: path.to_path_buf(),
@@ -412,7 +419,7 @@ impl HeartData {
             message: format!("resampling to {r} Hz: {m}"),
         })?);
         store(key(rate), &d);
-        Ok(d)
+        Ok(keep_recent(d))
     }
 
     /// Refuse what must not be read: a missing path, anything but a regular file, or a

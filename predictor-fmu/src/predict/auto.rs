@@ -34,8 +34,11 @@ pub struct AutoPredictor {
     /// Each member's predictions `lead` samples ahead, made at each of the last `lead`
     /// samples (a ring per member), and its recent mean squared error there.
     lead: usize,
+    #[serde(with = "fmu_state::live")]
     ring: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::count")]
     n: usize,
+    #[serde(with = "fmu_state::live")]
     mse: Vec<f64>,
     /// Weight of a new error in the averages (1 / (averaging time x rate)).
     alpha: f64,
@@ -43,6 +46,7 @@ pub struct AutoPredictor {
     /// Work space of the blended horizon.
     #[serde(skip)]
     seq: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::live")]
     started: bool,
 }
 
@@ -127,6 +131,13 @@ impl AutoPredictor {
 }
 
 impl Predictor for AutoPredictor {
+    fn check_restored(&self) -> Result<(), String> {
+        self.members.iter().try_for_each(|m| match m {
+            Member::Var(p) => p.check_restored(),
+            Member::Varx(p) => p.check_restored(),
+        })
+    }
+
     fn name(&self) -> String {
         format!("rls-auto-{}", self.members.len())
     }

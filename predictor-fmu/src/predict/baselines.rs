@@ -10,6 +10,7 @@ use crate::horizon::{iterate, Lags, VarModel, Window};
 /// tracks.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct LastValue {
+    #[serde(with = "fmu_state::live")]
     last: Option<[f64; 3]>,
 }
 
@@ -38,10 +39,14 @@ pub struct Nlms {
     /// The last M increments (newest first).
     window: Window,
     lags: Lags,
+    #[serde(with = "fmu_state::live")]
     w: [Vec<f64>; 3],
     mu: f64,
+    #[serde(with = "fmu_state::live")]
     last: Option<[f64; 3]>,
+    #[serde(with = "fmu_state::grows")]
     scratch: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::live")]
     frozen: bool,
 }
 
@@ -65,6 +70,10 @@ impl Nlms {
 }
 
 impl Predictor for Nlms {
+    fn check_restored(&self) -> Result<(), String> {
+        self.window.check_restored()
+    }
+
     fn name(&self) -> String {
         format!("nlms-{}", self.window.order())
     }
@@ -134,17 +143,21 @@ impl Predictor for Nlms {
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct PreviousCycle {
     rate: f64,
+    #[serde(with = "fmu_state::grows")]
     hist: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::count")]
     period: usize,
     /// The period to a fraction of a sample (the autocorrelation's refined peak; the
     /// beat marks' interval), samples: the shape of the previous cycle is read between
     /// samples, so a beat of 16.7 samples is not rounded to 17.
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     period_f: f64,
+    #[serde(with = "fmu_state::count")]
     since_estimate: usize,
     /// Beat onsets (s), when known (ECG R-waves; the generator's beat marks).
     beats: Vec<f64>,
     /// Time of the newest sample, s.
+    #[serde(with = "fmu_state::live")]
     t: f64,
     /// The sliding autocorrelation of the differenced signal (see [`Autocorrelation`]).
     acf: Autocorrelation,

@@ -72,25 +72,28 @@ impl Default for FourierSettings {
 pub struct FourierEkf {
     s: FourierSettings,
     dt: f64,
+    #[serde(with = "fmu_state::live")]
     x: DVector<f64>,
+    #[serde(with = "fmu_state::live")]
     p: DMatrix<f64>,
     q: DVector<f64>,
+    #[serde(with = "fmu_state::live")]
     started: bool,
     /// Samples seen, the heart period's autocorrelation, the last sample, the errors
     /// compared for re-acquiring (EW mean squares, one-step, EKF and hold), and how
     /// often it restarted.
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::count")]
     seen: usize,
     acf: Option<super::period::Autocorrelation>,
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     last: Option<[f64; 3]>,
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     err_ekf: f64,
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     err_hold: f64,
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::count")]
     bad: usize,
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::count")]
     pub restarts: usize,
     /// Work space of the measurement update (H, H P, the gain), made once.
     #[serde(skip)]

@@ -21,14 +21,20 @@ pub struct CycleGate {
     bins: usize,
     a_mean: f64,
     a_spread: f64,
+    #[serde(with = "fmu_state::live")]
     mean: [f64; 3],
     /// Running covariance of the position about the mean (row-major 3x3).
+    #[serde(with = "fmu_state::live")]
     cov: [f64; 9],
     /// The dominant axis (unit), kept by one power-iteration step a sample.
+    #[serde(with = "fmu_state::live")]
     dir: [f64; 3],
     /// Running mean squares of the position and the velocity along the axis.
+    #[serde(with = "fmu_state::live")]
     s2: f64,
+    #[serde(with = "fmu_state::live")]
     v2: f64,
+    #[serde(with = "fmu_state::count")]
     seen: usize,
 }
 

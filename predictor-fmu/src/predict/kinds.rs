@@ -146,6 +146,18 @@ impl Predictor for AnyPredictor {
     fn freeze(&mut self, frozen: bool) {
         self.inner().freeze(frozen)
     }
+    fn check_restored(&self) -> Result<(), String> {
+        match self {
+            AnyPredictor::Rls(p) => p.check_restored(),
+            AnyPredictor::LastValue(p) => p.check_restored(),
+            AnyPredictor::Nlms(p) => p.check_restored(),
+            AnyPredictor::PreviousCycle(p) => p.check_restored(),
+            AnyPredictor::Fourier(p) => p.check_restored(),
+            AnyPredictor::Varx(p) => p.check_restored(),
+            AnyPredictor::Auto(p) => p.check_restored(),
+            AnyPredictor::Krls(p) => p.check_restored(),
+        }
+    }
 }
 
 impl Predictor for Box<dyn Predictor> {

@@ -92,33 +92,55 @@ pub struct KrlsPredictor {
     dim: usize,
     gamma: f64,
     /// The last m samples, newest first, as a doubled ring (one contiguous window).
+    #[serde(with = "fmu_state::live")]
     ring: Vec<f64>,
+    #[serde(with = "fmu_state::count")]
     head: usize,
+    #[serde(with = "fmu_state::count")]
     filled: usize,
+    #[serde(with = "fmu_state::live")]
     sample: Vec<f64>,
     /// Samples until the scale is fixed (of scale_count), and its running sums.
+    #[serde(with = "fmu_state::count")]
     scale_left: usize,
     scale_count: usize,
+    #[serde(with = "fmu_state::live")]
     sum: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     sum2: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     mean: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     inv_scale: Vec<f64>,
     /// The dictionary (D rows of dim), K^-1 and P (D x D, stride max), alpha (D x c).
+    #[serde(with = "fmu_state::count")]
     n: usize,
+    #[serde(with = "fmu_state::live")]
     dict: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     kinv: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     p: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     alpha: Vec<f64>,
     /// Work space: the feature, k(D, f), K^-1 k, P a, the error, a prediction.
+    #[serde(with = "fmu_state::live")]
     f: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     kv: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     a: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     pa: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     err: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     pred: Vec<f64>,
     #[serde(skip)]
     scratch: Vec<f64>,
+    #[serde(with = "fmu_state::count")]
     imputed: usize,
+    #[serde(with = "fmu_state::live")]
     frozen: bool,
 }
 
@@ -302,6 +324,12 @@ impl KrlsPredictor {
 }
 
 impl Predictor for KrlsPredictor {
+    fn check_restored(&self) -> Result<(), String> {
+        fmu_state::below("head", self.head, self.m)?;
+        fmu_state::at_most("filled", self.filled, self.m)?;
+        fmu_state::at_most("dictionary size", self.n, self.settings.max_dictionary)
+    }
+
     fn name(&self) -> String {
         format!("krls-{}x{}of{}", self.c, self.lags.taps(), self.m)
     }

@@ -54,4 +54,9 @@ pub trait Predictor: Send {
     fn predict(&mut self, out: &mut [[f64; 3]]);
     /// Stop adapting (for the batch evaluation: fit once, then predict).
     fn freeze(&mut self, _frozen: bool) {}
+    /// After a saved FMU state was restored into it: whether its run-time counters
+    /// (`fmu_state::count` fields: a ring's head, a dictionary's size) are in range.
+    fn check_restored(&self) -> Result<(), String> {
+        Ok(())
+    }
 }

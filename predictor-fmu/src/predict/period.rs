@@ -12,12 +12,17 @@ pub struct Autocorrelation {
     /// Window length in differences.
     k: usize,
     /// The last k + hi + 1 differences, a ring; `n` counts differences pushed.
+    #[serde(with = "fmu_state::live")]
     ring: Vec<f64>,
+    #[serde(with = "fmu_state::count")]
     n: usize,
     /// Per lag l (index l - lo): sum d[j] d[j-l], sum d[j]^2, sum d[j-l]^2 over the
     /// pairs (j - l, j) inside the window.
+    #[serde(with = "fmu_state::live")]
     pub s: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     e1: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     e2: Vec<f64>,
 }
 

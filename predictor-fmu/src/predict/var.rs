@@ -73,12 +73,18 @@ impl Adaptation {
 struct Detector {
     a: Adaptation,
     lambda: f64,
+    #[serde(with = "fmu_state::live")]
     short: f64,
+    #[serde(with = "fmu_state::live")]
     long: f64,
+    #[serde(with = "fmu_state::count")]
     seen: usize,
+    #[serde(with = "fmu_state::count")]
     left: usize,
+    #[serde(with = "fmu_state::count")]
     triggers: usize,
     /// Forecasts for `lead` samples ahead, oldest first.
+    #[serde(with = "fmu_state::grows")]
     pending: std::collections::VecDeque<[f64; 3]>,
 }
 
@@ -113,18 +119,23 @@ pub struct RlsPredictor {
     lags: Lags,
     window: Window,
     rls: Vec<Filter>,
+    #[serde(with = "fmu_state::live")]
     phi: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     err: [f64; 3],
+    #[serde(with = "fmu_state::grows")]
     scratch: Vec<[f64; 3]>,
+    #[serde(with = "fmu_state::live")]
     frozen: bool,
     detector: Option<Detector>,
+    #[serde(with = "fmu_state::grows")]
     lead_buf: Vec<[f64; 3]>,
     /// Coasted (imputed) samples still in the window: the weights adapt only on a
     /// window of real samples, so a dropout's guesses never enter the regression.
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::count")]
     imputed: usize,
     /// Consecutive coasted samples at the newest end of the window (the current gap).
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::count")]
     gap: usize,
 }
 
@@ -403,6 +414,10 @@ impl Predictor for RlsPredictor {
 
     fn freeze(&mut self, frozen: bool) {
         self.frozen = frozen;
+    }
+
+    fn check_restored(&self) -> Result<(), String> {
+        self.window.check_restored()
     }
 }
 

@@ -32,10 +32,14 @@ pub struct VarxPredictor {
     points: usize,
     /// The last m samples of c channels, newest first, as a doubled ring so the
     /// window is always one contiguous slice of m * c values.
+    #[serde(with = "fmu_state::live")]
     ring: Vec<f64>,
     /// The regressor: the samples `cols` names.
+    #[serde(with = "fmu_state::live")]
     phi: Vec<f64>,
+    #[serde(with = "fmu_state::count")]
     head: usize,
+    #[serde(with = "fmu_state::count")]
     filled: usize,
     /// One filter, or with a [`CycleGate`] one per sector of the cycle.
     rls: Vec<Filter>,
@@ -43,22 +47,28 @@ pub struct VarxPredictor {
     gate: Option<CycleGate>,
     /// The regressor and sample scaled by the square root of a sector's weight (a
     /// weighted least-squares update).
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     phi_w: Vec<f64>,
-    #[serde(default)]
+    #[serde(default, with = "fmu_state::live")]
     sample_w: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     sample: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     err: Vec<f64>,
+    #[serde(with = "fmu_state::live")]
     pred: Vec<f64>,
     /// Work space of the iterated horizon: (m + K) samples of c channels.
     #[serde(skip)]
     scratch: Vec<f64>,
     /// Guessed samples still in the window (no adaptation until they are gone).
+    #[serde(with = "fmu_state::count")]
     imputed: usize,
+    #[serde(with = "fmu_state::live")]
     frozen: bool,
     /// Whether any filter has been updated: until then the horizon holds the last
     /// sample (zero weights would predict the origin: a further channel missing from
     /// every sample kept the VARX there, 53 mm off on the phantom).
+    #[serde(with = "fmu_state::live")]
     adapted: bool,
 }
 
@@ -229,6 +239,11 @@ impl VarxPredictor {
 }
 
 impl Predictor for VarxPredictor {
+    fn check_restored(&self) -> Result<(), String> {
+        fmu_state::below("head", self.head, self.m)?;
+        fmu_state::at_most("filled", self.filled, self.m)
+    }
+
     fn name(&self) -> String {
         let base = if self.points > 0 {
             let centroid = self.cols.len() / 3 - self.lags.taps();
