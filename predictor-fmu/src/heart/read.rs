@@ -304,7 +304,7 @@ fn find_columns(names: &[&str], layout: &Layout) -> Result<Found, String> {
             (time, poi)
         }
     };
-    let mut used = vec![time, poi[0], poi[1], poi[2]];
+    let mut used = [time, poi[0], poi[1], poi[2]];
     used.sort_unstable();
     if used.windows(2).any(|w| w[0] == w[1]) {
         return Err("the time and the POI's x, y, z must be four different columns".into());
