@@ -85,12 +85,12 @@ fn settle(roll: &[(f64, f64)], at: f64, until: f64, limit: f64) -> f64 {
 pub fn run(a: &AdaptArgs) -> Result<()> {
     let c = &a.filter;
     crate::figures::check_lead_ms(a.lead_ms)?;
-    c.multirate(c.factor)?;
+    c.multirate(c.factor_for(2000.0))?;
     a.detect.validate()?;
     let form = c.form();
     let lead = a.lead_ms * 1e-3;
-    let ms = c.multirate(c.factor)?;
-    let low = 2000.0 / c.factor as f64;
+    let ms = c.multirate(c.factor_for(2000.0))?;
+    let low = 2000.0 / c.factor_for(2000.0) as f64;
     let settings = c.settings(predictor::eval::Mode::Online, low)?;
     let shape = c.shape(low)?;
     let make = |k: Kind| {
@@ -115,7 +115,7 @@ pub fn run(a: &AdaptArgs) -> Result<()> {
     let mut t1 = Table::new(
         &format!(
             "Recovery after a 120 -> 90 bpm step at {step_at} s: error norm at {} ms, rolling 1 s RMS (mm), D = {}",
-            a.lead_ms, c.factor
+            a.lead_ms, c.factor_for(2000.0)
         ),
         &["predictor", "before", "after", "peak", "recovery_s"],
     );

@@ -73,6 +73,7 @@ fn run_all(
                     j.factor,
                     &leads(j),
                     j.mode,
+                    false,
                 );
                 results.lock().expect("no poisoned lock")[i] = Some(r);
                 bar.inc(1);
@@ -112,7 +113,7 @@ fn series(t: &Table, x: &str, y: &str, name: &str) -> Series {
 /// (correlated order x 3 = independent order), both fits.
 fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let c = &a.filter;
-    let low = data.sample_rate / c.factor as f64;
+    let low = data.sample_rate / c.factor_for(data.sample_rate) as f64;
     let (lead, one) = (a.lead_ms * 1e-3, 1.0 / low);
     let complexities: Vec<usize> = (1..=25).map(|k| 3 * k).collect();
     let mut jobs = Vec::new();
@@ -121,13 +122,13 @@ fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
             jobs.push(Job {
                 kind: Kind::RlsCorrelated,
                 order: cx / 3,
-                factor: c.factor,
+                factor: c.factor_for(data.sample_rate),
                 mode,
             });
             jobs.push(Job {
                 kind: Kind::RlsIndependent,
                 order: cx,
-                factor: c.factor,
+                factor: c.factor_for(data.sample_rate),
                 mode,
             });
         }
@@ -138,7 +139,7 @@ fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
             "Figure 5: RMS error (mm) against complexity, lead {:.1} ms and one step ({:.1} ms), D = {}",
             a.lead_ms,
             one * 1e3,
-            c.factor
+            c.factor_for(data.sample_rate)
         ),
         &[
             "complexity",
@@ -188,7 +189,7 @@ fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
 /// Figure 6: error against lead time for several complexities (correlated).
 fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let c = &a.filter;
-    let low = data.sample_rate / c.factor as f64;
+    let low = data.sample_rate / c.factor_for(data.sample_rate) as f64;
     let leads: Vec<f64> = (1..=20).map(|k| k as f64 / low).collect();
     let orders = [2usize, 5, 10, 15, 25];
     let mut jobs = Vec::new();
@@ -196,7 +197,7 @@ fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
         jobs.push(Job {
             kind: Kind::RlsCorrelated,
             order: o,
-            factor: c.factor,
+            factor: c.factor_for(data.sample_rate),
             mode: a.record.mode(),
         });
     }
@@ -207,7 +208,7 @@ fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let mut t = Table::new(
         &format!(
             "Figure 6: RMS error (mm) of the correlated predictor against lead time, D = {}, {} fit",
-            c.factor,
+            c.factor_for(data.sample_rate),
             a.record.mode().name()
         ),
         &colrefs,
@@ -285,12 +286,12 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     if data.t[data.len() - 1] < t1 {
         bail!(
             "Figure 1 shows t = {t0} to {t1} s: {} ends at {:.3} s",
-            a.record.data.display(),
+            a.record.data[0].display(),
             data.t[data.len() - 1]
         );
     }
     let order = 12;
-    let low = fs / c.factor as f64;
+    let low = fs / c.factor_for(data.sample_rate) as f64;
     let settings = c.settings(Mode::Online, low)?;
     let p = Kind::RlsCorrelated.build(
         order,
@@ -303,7 +304,7 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
     let mut m = Multirate::new(
         Box::new(p) as Box<dyn predictor::predict::Predictor>,
         fs,
-        &c.multirate(c.factor)?,
+        &c.multirate(c.factor_for(data.sample_rate))?,
     );
     let horizon: Vec<f64> = (0..=40).map(|k| k as f64 * 0.0025).collect(); // 0 to 100 ms
     let mut out = vec![[0.0; 3]; horizon.len()];
@@ -382,7 +383,9 @@ pub fn check_lead_ms(ms: f64) -> Result<()> {
 pub fn run(a: &FigureArgs, m: &clap::ArgMatches) -> Result<()> {
     use crate::predict::refuse_given;
     check_lead_ms(a.lead_ms)?;
-    a.filter.multirate(a.filter.factor)?;
+    if let Some(d) = a.filter.factor {
+        a.filter.multirate(d)?;
+    }
     refuse_given(
         m,
         &["order", "history"],

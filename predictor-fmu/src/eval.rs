@@ -45,6 +45,11 @@ pub struct EvalSpec {
     pub mode: Mode,
     /// [`Mode::Split`]: the fraction of the record adapted on, (0, 1). Default 0.8.
     pub split: f64,
+    /// The controller's skill watch (see [`crate::skill`]) over this many seconds:
+    /// while the predictor does worse than holding the last sample over the leads
+    /// scored, the prediction is the held sample, as the controller's reference is.
+    /// None: the predictor as it is. Default Some(2 s), the controller's `fallback_s`.
+    pub watch: Option<f64>,
 }
 
 impl EvalSpec {
@@ -56,6 +61,7 @@ impl EvalSpec {
             multirate,
             mode: Mode::Online,
             split: 0.8,
+            watch: Some(crate::controller::ControllerSettings::default().fallback_s),
         }
     }
 }
@@ -81,6 +87,9 @@ pub struct Evaluation {
     pub name: String,
     pub mode: Mode,
     pub errors: Vec<LeadError>,
+    /// The fraction of the scored instants the skill watch held the last sample
+    /// instead ([`EvalSpec::watch`]); 0 without a watch.
+    pub fallback: f64,
 }
 
 impl Evaluation {
@@ -98,7 +107,7 @@ fn pass(
     score: bool,
     from: usize,
     freeze_at_start: bool,
-) -> Vec<LeadError> {
+) -> (Vec<LeadError>, f64) {
     let fs = data.sample_rate;
     let n = data.len();
     let offsets: Vec<usize> = spec
@@ -112,15 +121,29 @@ fn pass(
     let mut count = vec![0usize; spec.leads.len()];
     let mut out = vec![[0.0; 3]; spec.leads.len()];
     let warm = ((spec.warmup * fs) as usize).max(from);
+    if let Some(s) = spec.watch {
+        let horizon = spec.leads.iter().copied().fold(0.0, f64::max);
+        m.watch_skill(s, horizon);
+    }
+    let mut held: Option<[f64; 3]> = None;
+    let (mut scored, mut fell_back) = (0usize, 0usize);
     for i in 0..n {
         if freeze_at_start && i == from {
             m.inner.freeze(true);
+        }
+        if data.p[i][0].is_finite() {
+            held = Some(data.p[i]);
         }
         if !m.observe_with(data.t[i], data.p[i], data.channels_of(i)) || !score || i < warm {
             continue;
         }
         if !m.horizon_at(&spec.leads, &mut out) {
             continue;
+        }
+        scored += 1;
+        if let (Some(h), true) = (held, m.skill().is_some_and(|s| s.fallback)) {
+            fell_back += 1;
+            out.iter_mut().for_each(|o| *o = h);
         }
         for (k, o) in out.iter().enumerate() {
             let j = i + offsets[k];
@@ -140,7 +163,8 @@ fn pass(
             count[k] += 1;
         }
     }
-    spec.leads
+    let errors = spec
+        .leads
         .iter()
         .enumerate()
         .map(|(k, &lead)| LeadError {
@@ -150,7 +174,8 @@ fn pass(
             axes: sq_axes[k].map(|v| (v / count[k].max(1) as f64).sqrt()),
             count: count[k],
         })
-        .collect()
+        .collect();
+    (errors, fell_back as f64 / scored.max(1) as f64)
 }
 
 /// Evaluate the predictor `make(low_rate)` on `data`.
@@ -162,7 +187,7 @@ pub fn evaluate(
     let low_rate = data.sample_rate / spec.multirate.factor as f64;
     let mut m = Multirate::new(make(low_rate), data.sample_rate, &spec.multirate);
     let name = m.inner.name();
-    let errors = match spec.mode {
+    let (errors, fallback) = match spec.mode {
         Mode::Online => pass(data, &mut m, spec, true, 0, false),
         Mode::Split => {
             let from = ((spec.split.clamp(0.0, 1.0) * data.len() as f64) as usize).min(data.len());
@@ -181,6 +206,7 @@ pub fn evaluate(
         name,
         mode: spec.mode,
         errors,
+        fallback,
     }
 }
 
@@ -231,11 +257,14 @@ mod tests {
             ..Default::default()
         })
         .unwrap();
-        let spec = EvalSpec::online(
-            vec![0.0075, 0.0225, 0.0525],
-            5.0,
-            MultirateSettings::default(),
-        );
+        let spec = EvalSpec {
+            watch: None,
+            ..EvalSpec::online(
+                vec![0.0075, 0.0225, 0.0525],
+                5.0,
+                MultirateSettings::default(),
+            )
+        };
         let rls = evaluate(
             &g.data,
             &|_| {

@@ -8,6 +8,7 @@ pub mod end;
 pub mod generate;
 pub mod read;
 pub mod resample;
+pub mod stats;
 
 pub use read::{Columns, Layout, Record, TimeUnit, MAX_LINE_BYTES};
 
@@ -223,6 +224,19 @@ impl HeartData {
                 let p = t[0].strip_suffix("_x");
                 p.is_some() && t[1].strip_suffix("_y") == p && t[2].strip_suffix("_z") == p
             })
+    }
+
+    /// The names of the tracked points among the further channels: each `NAME` of a
+    /// `NAME_x`, `NAME_y`, `NAME_z` run (what `--poi` takes).
+    pub fn point_names(&self) -> Vec<String> {
+        let n = &self.channel_names;
+        (0..n.len().saturating_sub(2))
+            .filter_map(|i| {
+                let p = n[i].strip_suffix("_x")?;
+                (n[i + 1].strip_suffix("_y") == Some(p) && n[i + 2].strip_suffix("_z") == Some(p))
+                    .then(|| p.to_string())
+            })
+            .collect()
     }
 
     /// The further channels of sample `i`.

@@ -207,6 +207,23 @@ pub enum Kind {
 }
 
 impl Kind {
+    /// The default predictor of every tool and FMU (`predict`'s first row, the
+    /// controller FMU's `reference`, `simulate` and `latency`): one name everywhere.
+    pub const DEFAULT: Kind = Kind::RlsSurface;
+
+    /// What `predict` compares when not told: the default, the paper's two VARs, the
+    /// VAR over the record's further channels, and the baselines.
+    pub const COMPARED: [Kind; 8] = [
+        Kind::DEFAULT,
+        Kind::RlsCorrelated,
+        Kind::RlsIndependent,
+        Kind::RlsVarx,
+        Kind::FourierEkf,
+        Kind::PreviousCycle,
+        Kind::Nlms,
+        Kind::LastValue,
+    ];
+
     pub const ALL: [Kind; 12] = [
         Kind::RlsAuto,
         Kind::RlsSurface,

@@ -1,10 +1,10 @@
-//! `armc predict`: evaluate predictors on a `t,x,y,z` record, error per lead time.
+//! The options every predictor command shares: the RLS filter and the decimation, the
+//! change detection of rls-adaptive, and the records and how they are scored.
 
 use anyhow::{bail, Context as _, Result};
 use predictor::eval::{evaluate, EvalSpec, Evaluation, Mode};
-use predictor::heart::HeartData;
+use predictor::heart::{Columns, HeartData, Layout, TimeUnit};
 use predictor::multirate::MultirateSettings;
-use predictor::predict::concurrent::{evaluate_concurrent, ConcurrentEstimator};
 use predictor::predict::kinds::Extras;
 use predictor::predict::{shape, Adaptation, Kind, Shape};
 use predictor::rls::{Form, RlsSettings};
@@ -28,9 +28,9 @@ pub struct FilterArgs {
     /// RLS initialization P(0) = I / delta, in [1e-6, 1e6] (rls-varx: I / (100 delta))
     #[arg(long, default_value_t = predictor::rls::DEFAULT_DELTA)]
     pub delta: f64,
-    /// Decimation factor D >= 1 (15: 2 kHz to 133 Hz)
-    #[arg(long, default_value_t = 15)]
-    pub factor: usize,
+    /// Decimation factor D in [1, 1000] (default: the loop's 133 Hz where the record is faster, the record's own rate where it is slower: 15 for 2 kHz, 1 for 25 Hz)
+    #[arg(long)]
+    pub factor: Option<usize>,
     /// Anti-aliasing FIR length in multiples of D (taps = k D + 1), 1 to 16
     #[arg(long, default_value_t = predictor::multirate::DEFAULT_AA_TAPS)]
     pub aa_taps: usize,
@@ -86,6 +86,12 @@ impl FilterArgs {
             .map_err(|e| anyhow::anyhow!("--history/--order: {e}"))
     }
 
+    /// `--factor`, or the factor that brings a record at `rate` Hz nearest the loop's
+    /// 133 Hz without going above its own rate.
+    pub fn factor_for(&self, rate: f64) -> usize {
+        self.factor.unwrap_or_else(|| auto_factor(rate))
+    }
+
     pub fn multirate(&self, factor: usize) -> Result<MultirateSettings> {
         if factor == 0 || factor > 1000 {
             bail!("--factor {factor}: must be in [1, 1000]");
@@ -99,6 +105,15 @@ impl FilterArgs {
             ..MultirateSettings::default()
         })
     }
+}
+
+/// The predictors' rate where none is asked for: the loop's (2 kHz / 15) where the
+/// record is faster, the record's own where it is slower.
+pub const PREDICTOR_RATE: f64 = 2000.0 / 15.0;
+
+/// The decimation factor that brings `rate` Hz nearest [`PREDICTOR_RATE`], at least 1.
+pub fn auto_factor(rate: f64) -> usize {
+    ((rate / PREDICTOR_RATE).round() as usize).max(1)
 }
 
 /// Change detection with variable forgetting: acts on rls-adaptive.
@@ -180,12 +195,18 @@ impl DetectArgs {
     }
 }
 
-/// The record a predictor is evaluated on, and how.
+/// The records a predictor is evaluated on, and how.
 #[derive(clap::Args, Debug, Clone)]
 pub struct RecordArgs {
-    /// Heart-motion record, CSV t,x,y,z (s, mm), any constant rate
-    #[arg(long, default_value = "models/heart_default.csv")]
-    pub data: PathBuf,
+    /// Heart-motion records: t, x, y, z (s, mm) at any rate, comma, tab, semicolon or space separated; the usual names of time (t, time, time_s, timestamp, t_ms, time_ms, t_us, ...) and of the POI (x,y,z; px,py,pz; the first NAME_x,NAME_y,NAME_z) are known
+    #[arg(long, num_args = 1.., default_value = "models/heart_default.csv")]
+    pub data: Vec<PathBuf>,
+    /// The columns by header name, for a header of other names: time=NAME,x=NAME,y=NAME,z=NAME
+    #[arg(long, value_name = "MAP")]
+    pub columns: Option<String>,
+    /// The time column's unit where its name does not say it: s, ms, us
+    #[arg(long, value_name = "UNIT")]
+    pub time_unit: Option<String>,
     /// Seconds at the start left out of the statistics
     #[arg(long, default_value_t = 5.0)]
     pub warmup: f64,
@@ -196,9 +217,29 @@ pub struct RecordArgs {
     /// Adapt on line over the first fraction F of the record, (0, 1), then freeze the weights and score the rest only (the learning literature's train/test protocol)
     #[arg(long, conflicts_with = "batch")]
     pub split: Option<f64>,
-    /// Predict the point NAME of a multi-point record as the POI (its columns NAME_x, NAME_y, NAME_z; the POI becomes the channels poi_x, poi_y, poi_z)
+    /// Predict the point NAME of a multi-point record as the POI (its columns NAME_x, NAME_y, NAME_z; the POI becomes the channels poi_x, poi_y, poi_z); `all`: the POI and every point in turn
     #[arg(long, value_name = "NAME")]
     pub poi: Option<String>,
+}
+
+/// One record and point to score: the file, which point is the POI (None: the
+/// record's own), the record with that point as its POI, and what reading it took.
+#[derive(Debug, Clone)]
+pub struct Case {
+    pub file: PathBuf,
+    pub point: Option<String>,
+    pub data: HeartData,
+    pub notes: Vec<String>,
+}
+
+impl Case {
+    /// `file` or `file (point a1)`, for tables and messages.
+    pub fn label(&self) -> String {
+        match &self.point {
+            Some(p) => format!("{} (point {p})", self.file.display()),
+            None => self.file.display().to_string(),
+        }
+    }
 }
 
 impl RecordArgs {
@@ -212,7 +253,21 @@ impl RecordArgs {
         }
     }
 
-    pub fn load(&self) -> Result<HeartData> {
+    /// The reading options of `--columns` and `--time-unit`.
+    pub fn layout(&self) -> Result<Layout> {
+        Ok(Layout {
+            columns: match &self.columns {
+                Some(c) => Some(Columns::parse(c).map_err(|e| anyhow::anyhow!("--columns: {e}"))?),
+                None => None,
+            },
+            time_unit: match &self.time_unit {
+                Some(u) => Some(TimeUnit::parse(u).map_err(|e| anyhow::anyhow!("--time-unit: {e}"))?),
+                None => None,
+            },
+        })
+    }
+
+    fn check(&self) -> Result<()> {
         if let Some(f) = self.split {
             if !(f > 0.0 && f < 1.0) {
                 bail!("--split {f}: must be in (0, 1)");
@@ -224,27 +279,69 @@ impl RecordArgs {
                 fmi2_export::variable::format_real(self.warmup)
             );
         }
-        let mut d = HeartData::read_csv(&self.data)?;
-        if let Some(name) = &self.poi {
-            d = d
-                .with_poi(name)
-                .map_err(|e| anyhow::anyhow!("--poi {name}: {}: {e}", self.data.display()))?;
+        Ok(())
+    }
+
+    /// Every record and point asked for (`--poi all`: the POI and each point of the
+    /// record in turn), each checked to be longer than the warm-up.
+    pub fn cases(&self) -> Result<Vec<Case>> {
+        self.check()?;
+        let layout = self.layout()?;
+        let mut out = Vec::new();
+        for file in &self.data {
+            let r = predictor::heart::read::read_record(file, &layout)?;
+            let points: Vec<Option<String>> = match self.poi.as_deref() {
+                None => vec![None],
+                Some("all") => std::iter::once(None)
+                    .chain(r.data.point_names().into_iter().map(Some))
+                    .collect(),
+                Some(name) => vec![Some(name.to_string())],
+            };
+            for point in points {
+                let data = match &point {
+                    Some(name) => r.data.with_poi(name).map_err(|e| {
+                        anyhow::anyhow!("--poi {name}: {}: {e}", file.display())
+                    })?,
+                    None => r.data.clone(),
+                };
+                if data.duration() <= self.warmup {
+                    bail!(
+                        "{}: {} s of data, not more than the {} s warm-up",
+                        file.display(),
+                        data.duration(),
+                        self.warmup
+                    );
+                }
+                out.push(Case {
+                    file: file.clone(),
+                    point,
+                    data,
+                    notes: r.notes.clone(),
+                });
+            }
         }
-        if d.duration() <= self.warmup {
-            bail!(
-                "{}: {} s of data, not more than the {} s warm-up",
-                self.data.display(),
-                d.duration(),
-                self.warmup
-            );
+        Ok(out)
+    }
+
+    /// The one record of a command that takes one (`figure`): refused with several,
+    /// or with `--poi all`; what reading it took goes to stderr.
+    pub fn load(&self) -> Result<HeartData> {
+        if self.data.len() != 1 || self.poi.as_deref() == Some("all") {
+            bail!("--data: this command takes one record and one point (predict takes several)");
         }
-        Ok(d)
+        let mut cases = self.cases()?;
+        let c = cases.remove(0);
+        for n in &c.notes {
+            eprintln!("{}: {n}", c.file.display());
+        }
+        Ok(c.data)
     }
 }
 
 /// One predictor evaluation: `kind` of `shape` (None: the filter options' at the
-/// decimated rate) at decimation `factor` on `data`, scored
-/// at `leads` (s) after the record's warm-up.
+/// decimated rate) at decimation `factor` on `data`, scored at `leads` (s) after the
+/// record's warm-up; with `watch`, through the controller's skill watch (a predictor
+/// worse than holding the last sample holds it instead).
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate_kind(
     filter: &FilterArgs,
@@ -257,6 +354,7 @@ pub fn evaluate_kind(
     factor: usize,
     leads: &[f64],
     mode: Mode,
+    watch: bool,
 ) -> Result<Evaluation> {
     let rate = data.sample_rate / factor.max(1) as f64;
     let settings = filter.settings(mode, rate)?;
@@ -270,6 +368,11 @@ pub fn evaluate_kind(
         multirate: filter.multirate(factor)?,
         mode,
         split: record.split.unwrap_or(0.8),
+        watch: if watch {
+            EvalSpec::online(Vec::new(), 0.0, MultirateSettings::default()).watch
+        } else {
+            None
+        },
     };
     let form = filter.form();
     let t0 = data.t[0];
@@ -293,7 +396,7 @@ pub fn evaluate_kind(
 
 /// The record's further channels as the predictors take them: how many, and whether
 /// their names make them points.
-fn extras_of(data: &HeartData) -> Extras {
+pub fn extras_of(data: &HeartData) -> Extras {
     Extras {
         channels: data.channel_count(),
         points: Some(data.channels_are_points()),
@@ -371,253 +474,3 @@ pub fn load_beats(beats: Option<&std::path::Path>) -> Result<Option<Vec<f64>>> {
     Ok(Some(out))
 }
 
-#[derive(clap::Args, Debug)]
-pub struct PredictArgs {
-    #[command(flatten)]
-    pub filter: FilterArgs,
-    #[command(flatten)]
-    pub detect: DetectArgs,
-    #[command(flatten)]
-    pub record: RecordArgs,
-    /// Beat onsets (CSV whose first column is t in s, as `generate` writes beside its
-    /// record): synchronizes previous-cycle by beat marks instead of period estimation
-    #[arg(long)]
-    pub beats: Option<PathBuf>,
-    /// Predictors, comma separated: rls-surface (the default), rls-correlated, rls-gated, rls-auto, rls-varx,
-    /// rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, and
-    /// krls (not in the default list: 0.5 ms an update)
-    #[arg(
-        long,
-        default_value = "rls-surface,rls-correlated,rls-gated,rls-auto,rls-varx,rls-adaptive,rls-independent,fourier-ekf,nlms,previous-cycle,last-value"
-    )]
-    pub predictor: String,
-    /// Horizon in samples of the decimated rate (1 to 500); lead times k D / rate
-    #[arg(long, default_value_t = 7)]
-    pub horizon: usize,
-    /// Also score the published spatio-temporal protocol: the POI one sample ahead from the record's further channels measured at that instant and every channel's past (an estimate from neighbours, not a forecast; needs further channels and --factor 1)
-    #[arg(long)]
-    pub given_channels: bool,
-    /// Print JSON instead of a table
-    #[arg(long)]
-    pub json: bool,
-}
-
-pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
-    let (f, r) = (&a.filter, &a.record);
-    if !(1..=500).contains(&a.horizon) {
-        bail!("--horizon {}: must be in [1, 500]", a.horizon);
-    }
-    // The ranges before anything derived from them (--factor 0 read as "inf Hz").
-    f.multirate(f.factor)?;
-    a.detect.validate()?;
-    let kinds: Vec<Kind> = a
-        .predictor
-        .split(',')
-        .map(|s| Kind::parse(s.trim()))
-        .collect::<Result<_, _>>()
-        .map_err(anyhow::Error::msg)
-        .context("--predictor")?;
-    if !kinds.contains(&Kind::PreviousCycle) {
-        refuse_given(
-            m,
-            &["beats"],
-            "beat marks act on previous-cycle only, not in --predictor",
-        )?;
-    }
-    if !kinds.contains(&Kind::RlsAdaptive) {
-        refuse_given(
-            m,
-            &DETECT_OPTIONS,
-            "change detection acts on rls-adaptive only, not in --predictor",
-        )?;
-    }
-    if !kinds.iter().any(|k| k.has_order()) {
-        refuse_given(
-            m,
-            &["order", "history", "memory", "lambda", "delta", "form"],
-            "acts on the RLS and NLMS predictors only, none in --predictor",
-        )?;
-    }
-    let data = r.load()?;
-    // The predictors that regress on further channels hold (3 + N) x taps regressors
-    // per filter: as many channels as the controller FMU takes, no more (5000 columns
-    // asked for 109 GB and aborted).
-    let max = predictor::controller::MAX_AUX_CHANNELS;
-    if data.channel_count() > max {
-        bail!(
-            "{}: {} further channels; the predictors take at most {max} (the controller \
-             FMU's aux inputs): cut the columns to those to regress on",
-            r.data.display(),
-            data.channel_count()
-        );
-    }
-    let beats = load_beats(a.beats.as_deref())?;
-    let low = data.sample_rate / f.factor as f64;
-    // rls-surface over points takes its own shape (the POI's and the centroid's).
-    let own_shape = predictor::predict::kinds::surface_points(&extras_of(&data), low) > 0;
-    let shaped = |k: &Kind| k.has_order() && !(*k == Kind::RlsSurface && own_shape);
-    if !kinds.iter().any(shaped) {
-        refuse_given(
-            m,
-            &["order", "history"],
-            "rls-surface takes its own shape over the record's points (the POI's 0.16 s, \
-             the centroid's 1 s), and no other predictor in --predictor has one",
-        )?;
-    }
-    let leads: Vec<f64> = (1..=a.horizon).map(|k| k as f64 / low).collect();
-    let mode = r.mode();
-    let shape = f.shape(low)?;
-    let settings = f.settings(mode, low)?;
-    let given = if a.given_channels {
-        if f.factor != 1 || data.channel_count() == 0 {
-            bail!(
-                "--given-channels: needs a record with further channels at --factor 1 ({} has {} at D = {})",
-                r.data.display(),
-                data.channel_count(),
-                f.factor
-            );
-        }
-        let s = RlsSettings {
-            delta: settings.delta * predictor::predict::auto::VARX_DELTA_FACTOR,
-            ..settings
-        };
-        let mut est = ConcurrentEstimator::new(data.channel_count(), shape.lags(), s);
-        let warm = (r.warmup * data.sample_rate) as usize;
-        let (from, freeze) = match r.split {
-            Some(sp) => {
-                let at = (sp * data.len() as f64) as usize;
-                (at.max(warm), Some(at))
-            }
-            None => (warm, None),
-        };
-        if mode == Mode::Batch {
-            bail!("--given-channels: on line or with --split, not --batch");
-        }
-        Some(evaluate_concurrent(&data, &mut est, from, freeze))
-    } else {
-        None
-    };
-    let mut results = Vec::new();
-    for k in &kinds {
-        results.push((
-            k,
-            evaluate_kind(
-                f,
-                &a.detect,
-                r,
-                beats.as_deref(),
-                &data,
-                *k,
-                Some(shape),
-                f.factor,
-                &leads,
-                mode,
-            )?,
-        ));
-    }
-    // A score of nothing is not a score of 0 mm: every lead must have samples.
-    if let Some((k, e)) = results
-        .iter()
-        .find(|(_, e)| e.errors.iter().any(|x| x.count == 0))
-    {
-        let lead = e
-            .errors
-            .iter()
-            .find(|x| x.count == 0)
-            .map_or(0.0, |x| x.lead);
-        bail!(
-            "{}: nothing to score for {} at {:.1} ms (after the warm-up and --split no \
-             sample of the POI is there to compare: dropouts, a record too short for \
-             --factor {}, or a split at its end)",
-            r.data.display(),
-            k.name(),
-            lead * 1e3,
-            f.factor
-        );
-    }
-    if a.json {
-        let preds: Vec<serde_json::Value> = results
-            .iter()
-            .map(|(k, e)| {
-                serde_json::json!({
-                    "predictor": k.name(),
-                    "taps": if shaped(k) { serde_json::json!(shape.taps) } else { serde_json::Value::Null },
-                    "span": if shaped(k) { serde_json::json!(shape.span) } else { serde_json::Value::Null },
-                    "lead_ms": e.errors.iter().map(|x| x.lead * 1e3).collect::<Vec<_>>(),
-                    "rms_mm": e.errors.iter().map(|x| x.rms).collect::<Vec<_>>(),
-                    "mean_mm": e.errors.iter().map(|x| x.mean).collect::<Vec<_>>(),
-                    "rms_axes_mm": e.errors.iter().map(|x| x.axes).collect::<Vec<_>>(),
-                    "count": e.errors.iter().map(|x| x.count).collect::<Vec<_>>(),
-                })
-            })
-            .collect();
-        let out = serde_json::json!({
-            "data": r.data.display().to_string(),
-            "sample_rate_hz": data.sample_rate,
-            "factor": f.factor,
-            "predictor_rate_hz": low,
-            "mode": mode.name(),
-            "lambda": settings.lambda,
-            "memory_s": shape::memory_of(settings.lambda, low),
-            "history_s": shape.span as f64 / low,
-            "warmup_s": r.warmup,
-            "split": r.split,
-            "predictors": preds,
-            "given_channels": given.map(|(rms, axes, count)| serde_json::json!({
-                "lead_ms": 1e3 / data.sample_rate,
-                "rms_mm": rms,
-                "rms_axes_mm": axes,
-                "count": count,
-            })),
-        });
-        println!("{}", serde_json::to_string_pretty(&out)?);
-        return Ok(());
-    }
-    println!(
-        "{}: {:.0} Hz, predictors at {:.1} Hz (D = {}), {} weights{}, {} taps over {} samples ({:.3} s), lambda {:.6} ({:.1} s); error norm, mm (RMS / mean)",
-        r.data.display(),
-        data.sample_rate,
-        low,
-        f.factor,
-        mode.name(),
-        r.split
-            .map(|s| format!(" (adapted on the first {:.0}%, scored on the rest)", s * 100.0))
-            .unwrap_or_default(),
-        shape.taps,
-        shape.span,
-        shape.span as f64 / low,
-        settings.lambda,
-        shape::memory_of(settings.lambda, low),
-    );
-    print!("{:>9}", "lead ms");
-    for (k, _) in &results {
-        print!(" {:>21}", k.name());
-    }
-    println!();
-    for (i, lead) in leads.iter().enumerate() {
-        print!("{:>9.2}", lead * 1e3);
-        for (_, e) in &results {
-            print!(" {:>10.4} / {:<8.4}", e.errors[i].rms, e.errors[i].mean);
-        }
-        println!();
-    }
-    if let Some((rms, axes, count)) = given {
-        println!(
-            "given channels (the further channels measured at the instant predicted, {:.2} ms ahead): {rms:.4} mm RMS (x/y/z {:.3}/{:.3}/{:.3}), {count} samples",
-            1e3 / data.sample_rate,
-            axes[0],
-            axes[1],
-            axes[2]
-        );
-    }
-    println!("RMS per axis, mm (x / y / z)");
-    for (i, lead) in leads.iter().enumerate() {
-        print!("{:>9.2}", lead * 1e3);
-        for (_, e) in &results {
-            let a = e.errors[i].axes;
-            print!(" {:>21}", format!("{:.3}/{:.3}/{:.3}", a[0], a[1], a[2]));
-        }
-        println!();
-    }
-    Ok(())
-}
