@@ -261,7 +261,9 @@ impl RecordArgs {
                 None => None,
             },
             time_unit: match &self.time_unit {
-                Some(u) => Some(TimeUnit::parse(u).map_err(|e| anyhow::anyhow!("--time-unit: {e}"))?),
+                Some(u) => {
+                    Some(TimeUnit::parse(u).map_err(|e| anyhow::anyhow!("--time-unit: {e}"))?)
+                }
                 None => None,
             },
         })
@@ -299,9 +301,10 @@ impl RecordArgs {
             };
             for point in points {
                 let data = match &point {
-                    Some(name) => r.data.with_poi(name).map_err(|e| {
-                        anyhow::anyhow!("--poi {name}: {}: {e}", file.display())
-                    })?,
+                    Some(name) => r
+                        .data
+                        .with_poi(name)
+                        .map_err(|e| anyhow::anyhow!("--poi {name}: {}: {e}", file.display()))?,
                     None => r.data.clone(),
                 };
                 if data.duration() <= self.warmup {
@@ -473,4 +476,3 @@ pub fn load_beats(beats: Option<&std::path::Path>) -> Result<Option<Vec<f64>>> {
     }
     Ok(Some(out))
 }
-

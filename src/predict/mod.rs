@@ -152,7 +152,10 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
         scored.push(score(a, &kinds, beats.as_deref(), case)?);
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&table::json(a, &scored))?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&table::json(a, &scored))?
+        );
         return Ok(());
     }
     print!("{}", table::text(a, &scored));

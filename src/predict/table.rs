@@ -149,7 +149,11 @@ fn case_table(a: &PredictArgs, s: &Scored) -> String {
             ""
         },
         if cols.len() < leads.len() {
-            format!("; {} of {} leads shown (--wide for all)", cols.len(), leads.len())
+            format!(
+                "; {} of {} leads shown (--wide for all)",
+                cols.len(),
+                leads.len()
+            )
         } else {
             String::new()
         }
@@ -199,20 +203,23 @@ fn pooled(all: &[Scored]) -> Vec<(Kind, Vec<f64>, Option<Vec<f64>>)> {
                     (sq / c.max(1) as f64).sqrt()
                 })
                 .collect();
-            let ratio = all.iter().all(|s| s.rms(Kind::LastValue).is_some()).then(|| {
-                (0..n)
-                    .map(|i| {
-                        let logs: f64 = all
-                            .iter()
-                            .map(|s| {
-                                let hold = s.rms(Kind::LastValue).expect("checked")[i];
-                                (s.rms(k).expect("every case ran every kind")[i] / hold).ln()
-                            })
-                            .sum();
-                        (logs / all.len() as f64).exp()
-                    })
-                    .collect()
-            });
+            let ratio = all
+                .iter()
+                .all(|s| s.rms(Kind::LastValue).is_some())
+                .then(|| {
+                    (0..n)
+                        .map(|i| {
+                            let logs: f64 = all
+                                .iter()
+                                .map(|s| {
+                                    let hold = s.rms(Kind::LastValue).expect("checked")[i];
+                                    (s.rms(k).expect("every case ran every kind")[i] / hold).ln()
+                                })
+                                .sum();
+                            (logs / all.len() as f64).exp()
+                        })
+                        .collect()
+                });
             (k, rms, ratio)
         })
         .collect()
@@ -232,7 +239,15 @@ fn pooled_table(all: &[Scored]) -> String {
         "pooled over {} records and points (RMS of every squared error; x hold: the geometric mean of the ratio to holding the last sample)\n",
         all.len()
     );
-    let _ = write!(out, "  {:<26}", if same_leads { "at (ms)" } else { "at lead (samples)" });
+    let _ = write!(
+        out,
+        "  {:<26}",
+        if same_leads {
+            "at (ms)"
+        } else {
+            "at lead (samples)"
+        }
+    );
     for &i in &cols {
         if same_leads {
             let _ = write!(out, "{:>9.1}", all[0].results[0].1.errors[i].lead * 1e3);
@@ -311,9 +326,9 @@ pub fn json(a: &PredictArgs, all: &[Scored]) -> Value {
         .collect();
     let pooled: Vec<Value> = pooled(all)
         .into_iter()
-        .map(|(k, rms, ratio)| {
-            json!({"predictor": k.name(), "rms_mm": rms, "ratio_to_hold": ratio})
-        })
+        .map(
+            |(k, rms, ratio)| json!({"predictor": k.name(), "rms_mm": rms, "ratio_to_hold": ratio}),
+        )
         .collect();
     json!({"default": Kind::DEFAULT.name(), "cases": cases, "pooled": pooled})
 }

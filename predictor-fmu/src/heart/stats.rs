@@ -114,7 +114,10 @@ pub fn heart_rate_bpm(data: &HeartData) -> Option<f64> {
             }
         })
         .collect();
-    let (lo, hi) = (((0.25 * rate) as usize).max(1), ((2.0 * rate) as usize).max(2));
+    let (lo, hi) = (
+        ((0.25 * rate) as usize).max(1),
+        ((2.0 * rate) as usize).max(2),
+    );
     if n < 2 * hi + 2 {
         return None;
     }
@@ -147,7 +150,10 @@ mod tests {
             .unwrap();
             let sd = noise_sd(&g.data).unwrap();
             for s in sd {
-                assert!(s > 0.9 * noise && s < 1.5 * noise, "{rate} Hz, {noise}: {sd:?}");
+                assert!(
+                    s > 0.9 * noise && s < 1.5 * noise,
+                    "{rate} Hz, {noise}: {sd:?}"
+                );
             }
             assert!((floor(sd) - 3f64.sqrt() * noise).abs() < 0.5 * noise);
         }

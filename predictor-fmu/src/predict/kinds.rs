@@ -1,6 +1,7 @@
 //! Every predictor by name, and as one serializable value.
 
 use super::auto::AutoPredictor;
+use super::bank::BankPredictor;
 use super::baselines::{LastValue, Nlms, PreviousCycle};
 use super::fourier::{FourierEkf, FourierSettings};
 use super::krls::{KrlsPredictor, KrlsSettings};
@@ -96,6 +97,7 @@ pub enum AnyPredictor {
     Varx(VarxPredictor),
     Auto(AutoPredictor),
     Krls(KrlsPredictor),
+    Bank(BankPredictor),
 }
 
 impl AnyPredictor {
@@ -109,6 +111,7 @@ impl AnyPredictor {
             AnyPredictor::Varx(p) => p,
             AnyPredictor::Auto(p) => p,
             AnyPredictor::Krls(p) => p,
+            AnyPredictor::Bank(p) => p,
         }
     }
 }
@@ -124,6 +127,7 @@ impl Predictor for AnyPredictor {
             AnyPredictor::Varx(p) => p.name(),
             AnyPredictor::Auto(p) => p.name(),
             AnyPredictor::Krls(p) => p.name(),
+            AnyPredictor::Bank(p) => p.name(),
         }
     }
     fn observe(&mut self, y: Option<[f64; 3]>) {
@@ -137,6 +141,7 @@ impl Predictor for AnyPredictor {
             AnyPredictor::Varx(p) => p.aux_channels(),
             AnyPredictor::Auto(p) => p.aux_channels(),
             AnyPredictor::Krls(p) => p.aux_channels(),
+            AnyPredictor::Bank(p) => p.aux_channels(),
             _ => 0,
         }
     }
@@ -156,6 +161,7 @@ impl Predictor for AnyPredictor {
             AnyPredictor::Varx(p) => p.check_restored(),
             AnyPredictor::Auto(p) => p.check_restored(),
             AnyPredictor::Krls(p) => p.check_restored(),
+            AnyPredictor::Bank(p) => p.check_restored(),
         }
     }
 }
@@ -204,12 +210,14 @@ pub enum Kind {
     /// Gated like `rls-gated`, over the POI's short past and the further points'
     /// centroid's long one.
     RlsSurface,
+    /// The default: a bank of RLS models blended by their recent error at each lead.
+    RlsBank,
 }
 
 impl Kind {
     /// The default predictor of every tool and FMU (`predict`'s first row, the
     /// controller FMU's `reference`, `simulate` and `latency`): one name everywhere.
-    pub const DEFAULT: Kind = Kind::RlsSurface;
+    pub const DEFAULT: Kind = Kind::RlsBank;
 
     /// What `predict` compares when not told: the default, the paper's two VARs, the
     /// VAR over the record's further channels, and the baselines.
@@ -224,7 +232,8 @@ impl Kind {
         Kind::LastValue,
     ];
 
-    pub const ALL: [Kind; 12] = [
+    pub const ALL: [Kind; 13] = [
+        Kind::RlsBank,
         Kind::RlsAuto,
         Kind::RlsSurface,
         Kind::RlsGated,
@@ -253,6 +262,7 @@ impl Kind {
             Kind::Krls => "krls",
             Kind::RlsGated => "rls-gated",
             Kind::RlsSurface => "rls-surface",
+            Kind::RlsBank => "rls-bank",
         }
     }
 
@@ -371,6 +381,15 @@ impl Kind {
                     VarxPredictor::with_lags(channels, shape.lags(), s, form)
                         .gated(GATED_BINS, rate, s, form),
                 )
+            }
+            Kind::RlsBank => {
+                let c = extras.channels;
+                let points = if c >= 3 && c % 3 == 0 && extras.points.unwrap_or(true) {
+                    c / 3
+                } else {
+                    0
+                };
+                AnyPredictor::Bank(BankPredictor::new(rate, points))
             }
             Kind::RlsSurface => {
                 // Further channels are points (x, y, z each) when there are three or

@@ -7,7 +7,9 @@
 //!   change detector;
 //! - [`varx`]: the correlated VAR over the POI and a record's further channels, and
 //!   `rls-gated`, the same split by where in the cycle a sample is ([`gate`]);
-//! - [`auto`]: `rls-auto`, a bank of RLS predictors blended by their recent error;
+//! - [`bank`]: `rls-bank`, the default: a bank of RLS models of different structure
+//!   blended at each lead by their recent error there;
+//! - [`auto`]: `rls-auto`, an earlier bank (a fixed history, orders and channel sets);
 //! - [`baselines`]: last value, NLMS, previous cycle;
 //! - [`fourier`]: the adaptive Fourier series tracked by an EKF;
 //! - [`krls`]: kernel RLS with a bounded dictionary (nonlinear);
@@ -19,6 +21,7 @@
 //!   ([`AnyPredictor`], what an FMU's state holds).
 
 pub mod auto;
+pub mod bank;
 pub mod baselines;
 pub mod concurrent;
 pub mod fourier;
