@@ -30,7 +30,7 @@ pub struct AdaptArgs {
 }
 
 /// Every predictor, in the order of the tables.
-const KINDS: [Kind; 13] = Kind::ALL;
+const KINDS: [Kind; 11] = Kind::ALL;
 
 /// RMS of the values with t in [a, b).
 fn rms_between(tr: &[(f64, f64)], a: f64, b: f64) -> f64 {

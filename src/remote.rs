@@ -318,8 +318,8 @@ pub struct LatencyArgs {
     /// Seed of jitter and loss
     #[arg(long, default_value_t = 1)]
     pub seed: i32,
-    /// The controller's reference source
-    #[arg(long, default_value = "rls-surface")]
+    /// The controller's reference source (default: the default predictor)
+    #[arg(long, default_value = predictor::predict::Kind::DEFAULT.name())]
     pub reference: String,
     /// Seconds at the start left out of the statistics
     #[arg(long, default_value_t = 4.0)]

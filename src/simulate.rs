@@ -31,12 +31,9 @@ pub struct SimulateArgs {
     /// the last sample, or loop the record (crossfaded)
     #[arg(long, default_value = "stop", value_parser = ["stop", "hold", "loop"])]
     pub at_end: String,
-    /// Reference sources, comma separated: exact, none, and the predictors of `predict`
-    #[arg(
-        long,
-        default_value = "exact,rls-correlated,rls-independent,fourier-ekf,previous-cycle,nlms,none"
-    )]
-    pub reference: String,
+    /// Reference sources, comma separated: exact, none, and the predictors of `predict` (default: exact, the default predictor, the paper's two VARs, the baselines, none)
+    #[arg(long)]
+    pub reference: Option<String>,
     /// Seconds at the start left out of the error statistics (the arm's approach)
     #[arg(long, default_value_t = 4.0)]
     pub warmup: f64,
@@ -559,6 +556,26 @@ pub(crate) fn loop_record(path: &Path) -> Result<Record> {
     })
 }
 
+/// Table I's rows where `--reference` is not given: the exact future, the default
+/// predictor, the paper's two VARs, the baselines, and no prediction.
+pub fn table_i_rows() -> String {
+    use predictor::predict::Kind;
+    let mut rows = vec!["exact", Kind::DEFAULT.name()];
+    for k in [
+        Kind::RlsCorrelated,
+        Kind::RlsIndependent,
+        Kind::FourierEkf,
+        Kind::PreviousCycle,
+        Kind::Nlms,
+    ] {
+        if k != Kind::DEFAULT {
+            rows.push(k.name());
+        }
+    }
+    rows.push("none");
+    rows.join(",")
+}
+
 /// Table I as the paper reports it: a closing mark at its simulated exact-reference
 /// figure and the clinical target.
 fn table1_plot(path: &Path, title: &str, bars: Vec<crate::report::Bar>) -> Result<()> {
@@ -665,7 +682,8 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             Some(tr)
         }
     };
-    let refs: Vec<&str> = a.reference.split(',').map(str::trim).collect();
+    let rows = a.reference.clone().unwrap_or_else(table_i_rows);
+    let refs: Vec<&str> = rows.split(',').map(str::trim).collect();
     for r in &refs {
         predictor::controller::Reference::parse(r)
             .map_err(anyhow::Error::msg)

@@ -336,7 +336,7 @@ def test_a_missing_coordinate_is_a_dropout_and_nothing_scored_is_refused(tmp_pat
     f.write_text("\n".join(rows) + "\n")
     r = armc("predict", "--data", f, "--factor", 1, "--horizon", 1, "--json",
              "--predictor", "rls-correlated,last-value")
-    for p in json.loads(r.stdout)["predictors"]:
+    for p in json.loads(r.stdout)["cases"][0]["predictors"]:
         assert all(x == x and 0 < x < 2 for x in p["rms_mm"]), p  # finite, not NaN
     # A record of dropouts after its warm-up scores nothing: refused, not 0.000.
     mostly = tmp_path / "mostly_nan.csv"

@@ -40,43 +40,55 @@ def test_seed_decides_the_record(tmp_path, record):
     assert lines[0] == "t,x,y,z" and len(lines) == 40_002
 
 
+def case(r):
+    """The one record-and-point case of a `predict --json` run."""
+    cases = json.loads(r.stdout)["cases"]
+    assert len(cases) == 1
+    return cases[0]
+
+
 def test_predict_json(record):
-    r = json.loads(armc("predict", "--data", record, "--json", "--horizon", 5).stdout)
+    out = json.loads(armc("predict", "--data", record, "--json", "--horizon", 5).stdout)
+    assert out["default"] == "rls-bank"
+    [r] = out["cases"]
     assert r["factor"] == 15 and r["mode"] == "online"
     assert r["predictor_rate_hz"] == pytest.approx(2000 / 15)
-    by = {p["predictor"]: p for p in r["predictors"]}
-    assert set(by) == {
+    names = [p["predictor"] for p in r["predictors"]]
+    # The default first, then the paper's VARs, the VARX, the baselines; nothing else.
+    assert names == [
+        "rls-bank",
         "rls-correlated",
-        "rls-surface",
-        "rls-gated",
-        "rls-auto",
-        "rls-varx",
-        "rls-adaptive",
         "rls-independent",
+        "rls-varx",
         "fourier-ekf",
-        "nlms",
         "previous-cycle",
+        "nlms",
         "last-value",
-    }
-    rls, hold = by["rls-correlated"], by["last-value"]
-    # The cycle-gated VARX beats the paper's model on this record at every lead.
-    assert all(g < c for g, c in zip(by["rls-gated"]["rms_mm"], rls["rms_mm"]))
-    # Without further points rls-surface is the correlated VAR, figure for figure.
-    assert by["rls-surface"]["rms_mm"] == rls["rms_mm"]
+    ]
+    by = {p["predictor"]: p for p in r["predictors"]}
+    assert by["rls-bank"]["default"] and not by["rls-correlated"]["default"]
+    bank, rls, hold = by["rls-bank"], by["rls-correlated"], by["last-value"]
     assert rls["lead_ms"] == pytest.approx([7.5 * k for k in range(1, 6)])
-    for a, b in zip(rls["rms_mm"], hold["rms_mm"]):
-        assert a < 0.5 * b
+    assert r["lead_ms"] == pytest.approx([7.5 * k for k in range(1, 6)])
+    for b, c, h in zip(bank["rms_mm"], rls["rms_mm"], hold["rms_mm"]):
+        assert c < 0.5 * h
+        # The bank holds the paper's model among its members: within 10% of it here.
+        assert b < 1.1 * c
     assert all(x < y for x, y in zip(rls["rms_mm"], rls["rms_mm"][1:]))
     assert all(m <= s for m, s in zip(rls["mean_mm"], rls["rms_mm"]))
     assert rls["count"][0] > 1900
+    # The pooled row: one per predictor, hold's ratio to itself 1.
+    pooled = {p["predictor"]: p for p in out["pooled"]}
+    assert pooled["last-value"]["ratio_to_hold"] == pytest.approx([1.0] * 5)
+    assert all(x < 0.5 for x in pooled["rls-bank"]["ratio_to_hold"])
 
 
 def test_predict_any_rate_and_batch(tmp_path):
     """A 500 Hz record with dropouts, no decimation, batch fit."""
     f = tmp_path / "slow.csv"
     armc("generate", "--out", f, "--duration", 15, "--rate", 500, "--dropouts", 20)
-    r = json.loads(
-        armc("predict", "--data", f, "--json", "--factor", 1, "--batch", "--predictor", "rls-correlated").stdout
+    r = case(
+        armc("predict", "--data", f, "--json", "--factor", 1, "--batch", "--predictor", "rls-correlated")
     )
     assert r["sample_rate_hz"] == pytest.approx(500) and r["mode"] == "batch" and r["lambda"] == 1.0
     assert r["predictors"][0]["lead_ms"][0] == pytest.approx(2.0)
@@ -87,7 +99,7 @@ def test_predict_any_rate_and_batch(tmp_path):
     [
         ("t,x,y,z\n0,1,2,3\n0.1,1,oops,3\n", ":3: field y"),
         ("t,x,z\n0,1,2\n", ":1:"),
-        ("t,x,y,z\n0,1,2,3\n0.1,1,2,3\n0.5,1,2,3\n", ":4: field t"),
+        ("t,x,y,z\n0,1,2,3\n0.1,1,2,3\n0.05,1,2,3\n", ":4: field t"),
     ],
 )
 def test_bad_files_name_line_and_field(tmp_path, text, where):
@@ -123,8 +135,8 @@ def test_beat_marks_synchronize_the_previous_cycle(record):
     beats = record.with_suffix(".beats.csv")
     assert beats.exists()
     args = ["predict", "--data", record, "--json", "--predictor", "previous-cycle"]
-    plain = json.loads(armc(*args).stdout)["predictors"][0]["rms_mm"]
-    synced = json.loads(armc(*args, "--beats", beats).stdout)["predictors"][0]["rms_mm"]
+    plain = case(armc(*args))["predictors"][0]["rms_mm"]
+    synced = case(armc(*args, "--beats", beats))["predictors"][0]["rms_mm"]
     assert synced[-1] < plain[-1]
     bad = record.parent / "bad.beats.csv"
     bad.write_text("t,premature\n0.5,0\nx,0\n")

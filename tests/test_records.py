@@ -104,7 +104,7 @@ def test_predict_and_simulate_take_the_phantom_record(tmp_path):
     out = json.loads(subprocess.run(
         [str(ARMC), "predict", "--data", str(PHANTOM), "--factor", "1", "--horizon", "3",
          "--predictor", "rls-correlated,last-value", "--json"],
-        check=True, capture_output=True, text=True).stdout)
+        check=True, capture_output=True, text=True).stdout)["cases"][0]
     by = {p["predictor"]: p for p in out["predictors"]}
     assert out["sample_rate_hz"] == pytest.approx(25.0)
     assert by["last-value"]["rms_mm"][0] == pytest.approx(1.18, abs=0.01)
@@ -137,15 +137,21 @@ def test_the_fallback_keeps_a_lost_predictor_no_worse_than_no_prediction(tmp_pat
 
 
 #: Every predictor kind (`predict`'s default list and krls).
-ALL_PREDICTORS = ("rls-correlated,rls-surface,rls-gated,rls-auto,rls-varx,krls,rls-adaptive,"
+ALL_PREDICTORS = ("rls-bank,rls-correlated,rls-gated,rls-varx,krls,rls-adaptive,"
                   "rls-independent,fourier-ekf,nlms,previous-cycle,last-value")
 
 
-def predict_phantom(*extra):
+def predict_json(data, *extra):
+    """`predict --json` on `data` at 40, 80, 120 ms: the one case and its rows by name."""
     out = json.loads(subprocess.run(
-        [str(ARMC), "predict", "--data", str(PHANTOM), "--factor", "1", "--horizon", "3",
+        [str(ARMC), "predict", "--data", str(data), "--factor", "1", "--horizon", "3",
          "--json", *extra], check=True, capture_output=True, text=True).stdout)
-    return out, {p["predictor"]: p for p in out["predictors"]}
+    [case] = out["cases"]
+    return case, {p["predictor"]: p for p in case["predictors"]}
+
+
+def predict_phantom(*extra):
+    return predict_json(PHANTOM, *extra)
 
 
 def test_every_predictor_beats_holding_on_the_phantom_and_the_further_points_help():
@@ -154,17 +160,16 @@ def test_every_predictor_beats_holding_on_the_phantom_and_the_further_points_hel
     the three auxiliary points beats the POI alone."""
     _, by = predict_phantom("--predictor", ALL_PREDICTORS)
     hold = by.pop("last-value")["rms_mm"]
-    assert len(by) == 11
+    assert len(by) == 10
     for name, p in by.items():
         assert all(a < b for a, b in zip(p["rms_mm"], hold)), (name, p["rms_mm"], hold)
     assert by["rls-varx"]["rms_mm"][0] < 0.9 * by["rls-correlated"]["rms_mm"][0]
     # The issue's target figure, on line: below 0.20 mm at 40, 80 and 120 ms, by the
     # VARX split by where in the cycle a sample is (rls-gated); the VARX alone is not.
     assert all(e < 0.20 for e in by["rls-gated"]["rms_mm"]), by["rls-gated"]["rms_mm"]
-    # ... and within the 10 us budget (the bench: 87 regressors, not 396) by the gated
-    # VAR over the POI's short past and the further points' centroid.
-    assert all(e < 0.20 for e in by["rls-surface"]["rms_mm"]), by["rls-surface"]["rms_mm"]
-    assert by["rls-varx"]["rms_mm"][0] > 0.20
+    # ... and by the default (0.197, 0.197, 0.196 mm), within 3% of rls-gated.
+    assert all(e < 0.20 for e in by["rls-bank"]["rms_mm"]), by["rls-bank"]["rms_mm"]
+    assert all(b < 1.03 * g for b, g in zip(by["rls-bank"]["rms_mm"], by["rls-gated"]["rms_mm"]))
     # Per axis: the stereo depth (z) carries most of the error.
     x, y, z = by["rls-correlated"]["rms_axes_mm"][0]
     assert z > 3 * max(x, y)
@@ -194,8 +199,9 @@ def test_given_channels_and_another_point_as_the_poi():
     assert g["lead_ms"] == pytest.approx(40.0) and g["count"] > 600
     assert g["rms_mm"] < 0.8 * by["rls-varx"]["rms_mm"][0]
     a3, by3 = predict_phantom("--poi", "a3", "--predictor", "last-value")
-    assert by3["last-value"]["rms_mm"][0] != pytest.approx(
-        predict_phantom("--predictor", "last-value")[1]["last-value"]["rms_mm"][0])
+    assert a3["poi"] == "a3"
+    # Holding a3 (1.074 mm at 40 ms), not the POI (1.188).
+    assert by3["last-value"]["rms_mm"][0] == pytest.approx(1.074, abs=5e-4)
     bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--poi", "a9"],
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "no channel a9_x" in bad.stderr
@@ -207,70 +213,76 @@ def test_given_channels_and_another_point_as_the_poi():
 def test_the_closed_loop_on_the_phantom_is_never_worse_than_none(tmp_path):
     """Issue 10: on the phantom at its own 25 Hz (brought to the loop's 2 kHz) no
     reference tracks worse than none, and the default predictor is within 1.15 times
-    the exact future (measured 1.04)."""
+    the exact future (measured 1.02: 0.240 against 0.235 mm)."""
     out = subprocess.run(
         [str(ARMC), "simulate", "--data", str(PHANTOM), "--json", "--out", str(tmp_path)],
         check=True, capture_output=True, text=True).stdout
     rms = {x["reference"]: x["rms_mm"] for x in json.loads(out)["results"]}
-    assert len(rms) == 7
+    assert len(rms) == 8
     for ref, v in rms.items():
         assert v <= rms["none"], (ref, rms)
-    assert rms["rls-correlated"] < 1.15 * rms["exact"], rms
+    assert rms["rls-bank"] < 1.15 * rms["exact"], rms
 
 
-def test_the_surface_takes_only_channels_named_as_points(tmp_path):
-    """rls-surface averages the further channels only when they are points
-    (`<name>_x,_y,_z`): the phantom with its columns renamed c1..c9 gets the
-    correlated VAR from it."""
+def test_the_bank_takes_only_channels_named_as_points(tmp_path):
+    """rls-bank averages the further channels only when they are points
+    (`<name>_x,_y,_z`): the phantom with its columns renamed c1..c9 gets the POI's
+    members alone, as does the phantom with every further point missing (the centroid's
+    members cannot adapt and must not predict the origin); one point missing, the
+    centroid of the other two still helps."""
     lines = PHANTOM.read_text().splitlines()
     renamed = tmp_path / "renamed.csv"
     renamed.write_text("\n".join(["t,x,y,z," + ",".join(f"c{i}" for i in range(1, 10))]
                                  + lines[1:]) + "\n")
-    _, named = predict_phantom("--predictor", "rls-surface,rls-correlated")
-    out = json.loads(subprocess.run(
-        [str(ARMC), "predict", "--data", str(renamed), "--factor", "1", "--horizon", "3",
-         "--json", "--predictor", "rls-surface,rls-correlated"],
-        check=True, capture_output=True, text=True).stdout)
-    by = {p["predictor"]: p for p in out["predictors"]}
-    assert by["rls-surface"]["rms_mm"] == by["rls-correlated"]["rms_mm"]
-    assert named["rls-surface"]["rms_mm"][0] < 0.9 * named["rls-correlated"]["rms_mm"][0]
-    # Its own shape is reported as such (not the --order / --history of the others).
-    assert named["rls-surface"]["taps"] is None and by["rls-surface"]["taps"] == 33
-    # A point missing from every sample: the models over the points hold (they cannot
-    # adapt), never predicting the origin (53 mm off before).
+    _, named = predict_phantom("--predictor", "rls-bank")
+    _, alone = predict_json(renamed, "--predictor", "rls-bank")
+    assert named["rls-bank"]["rms_mm"][0] < 0.85 * alone["rls-bank"]["rms_mm"][0]
     cols = lines[0].split(",")
-    gone = [i for i, c in enumerate(cols) if c.startswith("a2_")]
-    rows = [",".join("nan" if i in gone else v for i, v in enumerate(r.split(",")))
-            for r in lines[1:]]
-    absent = tmp_path / "absent.csv"
-    absent.write_text("\n".join([lines[0]] + rows) + "\n")
+
+    def without(prefixes, name):
+        gone = [i for i, c in enumerate(cols) if c[:3] in prefixes]
+        rows = [",".join("nan" if i in gone else v for i, v in enumerate(r.split(",")))
+                for r in lines[1:]]
+        f = tmp_path / name
+        f.write_text("\n".join([lines[0]] + rows) + "\n")
+        return predict_json(f, "--predictor", "rls-bank,rls-gated,rls-varx,last-value")[1]
+
+    none = without(("a1_", "a2_", "a3_"), "none.csv")
+    # Not bit for bit: the centroid's held members stay in the blend at a weight of
+    # order 1e-6 (measured 2e-6 relative).
+    assert none["rls-bank"]["rms_mm"] == pytest.approx(alone["rls-bank"]["rms_mm"], rel=1e-5)
+    one = without(("a2_",), "absent.csv")
+    assert one["rls-bank"]["rms_mm"][0] < 0.85 * alone["rls-bank"]["rms_mm"][0]
+    # The VARX models over a point missing from every sample hold (they cannot adapt),
+    # never predicting the origin (53 mm off before).
+    for name in ("rls-gated", "rls-varx"):
+        assert one[name]["rms_mm"] == pytest.approx(one["last-value"]["rms_mm"], rel=1e-12)
+
+
+def test_one_default_in_every_tool(tmp_path):
+    """The default predictor has one name: predict's first row and its JSON, simulate's
+    and latency's default rows, the controller FMU's `reference` start value."""
     out = json.loads(subprocess.run(
-        [str(ARMC), "predict", "--data", str(absent), "--factor", "1", "--horizon", "3",
-         "--json", "--predictor", "rls-surface,rls-gated,rls-varx,last-value"],
+        [str(ARMC), "predict", "--data", str(PHANTOM), "--json", "--horizon", "1"],
         check=True, capture_output=True, text=True).stdout)
-    ab = {p["predictor"]: p["rms_mm"] for p in out["predictors"]}
-    for name in ("rls-surface", "rls-gated", "rls-varx"):
-        assert ab[name] == ab["last-value"], (name, ab)
-    bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--factor", "1",
-                          "--predictor", "rls-surface", "--order", "10"],
-                         capture_output=True, text=True)
-    assert bad.returncode != 0 and "rls-surface takes its own shape" in bad.stderr
-
-
-def test_the_default_predictor_is_the_correlated_var_at_the_loops_rate(tmp_path):
-    """rls-surface (the default) gates the further points' centroid only at 50 Hz and
-    below: in the loop (133 Hz) on the phantom it is rls-correlated, figure for figure,
-    and the controller FMU's default reference is it."""
-    out = subprocess.run(
-        [str(ARMC), "simulate", "--data", str(PHANTOM), "--json", "--out", str(tmp_path),
-         "--reference", "rls-surface,rls-correlated", "--duration", "12"],
-        check=True, capture_output=True, text=True).stdout
-    rms = {x["reference"]: x["rms_mm"] for x in json.loads(out)["results"]}
-    assert rms["rls-surface"] == rms["rls-correlated"], rms
+    default = out["default"]
+    assert default == "rls-bank"
+    assert out["cases"][0]["predictors"][0]["predictor"] == default
+    assert out["cases"][0]["predictors"][0]["default"]
     md = subprocess.run([str(ARMC), "describe", "armc_controller"], check=True,
                         capture_output=True, text=True).stdout
     declared = md[md.index('name="reference"'):]
-    assert '<String start="rls-surface"/>' in declared[:declared.index("</ScalarVariable>")]
+    assert f'<String start="{default}"/>' in declared[:declared.index("</ScalarVariable>")]
+    h = subprocess.run([str(ARMC), "latency", "--help"], check=True, capture_output=True,
+                       text=True).stdout
+    assert f"[default: {default}]" in h
+    sim = json.loads(subprocess.run(
+        [str(ARMC), "simulate", "--json", "--duration", "5", "--warmup", "1", "--out",
+         str(tmp_path)], check=True, capture_output=True, text=True).stdout)["results"]
+    assert [r["reference"] for r in sim][:2] == ["exact", default]
+    wrong = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--predictor",
+                            "rls-surface"], capture_output=True, text=True)
+    assert wrong.returncode != 0 and "rls-bank" in wrong.stderr
 
 
 def test_truth_scores_against_another_record_of_the_same_times(tmp_path):

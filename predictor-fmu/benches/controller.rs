@@ -21,7 +21,8 @@ fn main() {
         "{:<16} {:>10} {:>10} {:>10} {:>14}",
         "reference", "p50 us", "p99 us", "max us", "share of 500 us"
     );
-    for reference in ["rls-correlated", "fourier-ekf", "exact", "none"] {
+    let default = predictor::predict::Kind::DEFAULT.name();
+    for reference in [default, "rls-correlated", "fourier-ekf", "exact", "none"] {
         let settings = ControllerSettings {
             reference: reference.into(),
             data_file: std::path::Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -101,19 +101,17 @@ fn defaults(c: &mut Criterion) {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let default = HeartData::read_csv(&root.join("models/heart_default.csv")).unwrap();
     let phantom = HeartData::read_csv(&root.join("models/phantom_25hz.csv")).unwrap();
-    let cases: [(&str, &HeartData, usize, Kind); 12] = [
+    let cases: [(&str, &HeartData, usize, Kind); 10] = [
         ("default record, 133 Hz", &default, 15, Kind::RlsCorrelated),
-        ("phantom, 25 Hz", &phantom, 1, Kind::RlsSurface),
-        ("default record, 133 Hz", &default, 15, Kind::RlsSurface),
+        ("phantom, 25 Hz", &phantom, 1, Kind::RlsBank),
+        ("default record, 133 Hz", &default, 15, Kind::RlsBank),
         ("default record, 133 Hz", &default, 15, Kind::RlsGated),
         ("default record, 133 Hz", &default, 15, Kind::RlsVarx),
         ("phantom, 25 Hz", &phantom, 1, Kind::RlsGated),
-        ("default record, 133 Hz", &default, 15, Kind::RlsAuto),
         ("default record, 133 Hz", &default, 15, Kind::Krls),
         ("phantom, 25 Hz", &phantom, 1, Kind::Krls),
         ("phantom, 25 Hz", &phantom, 1, Kind::RlsCorrelated),
         ("phantom, 25 Hz", &phantom, 1, Kind::RlsVarx),
-        ("phantom, 25 Hz", &phantom, 1, Kind::RlsAuto),
     ];
     for (what, data, factor, kind) in cases {
         let rate = data.sample_rate / factor as f64;

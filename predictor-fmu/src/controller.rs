@@ -79,8 +79,8 @@ pub struct ControllerSettings {
     #[serde(default = "default_delta")]
     pub delta: f64,
     /// How many further channels of the record (auxiliary points, ECG, respiration)
-    /// come with each sample for the predictor (rls-varx and rls-auto regress on
-    /// them). Default 0, range [0, 16].
+    /// come with each sample for the predictor (rls-bank takes the centroid of
+    /// points, rls-varx, rls-gated and krls regress on them). Default 0, range [0, 16].
     #[serde(default)]
     pub aux_channels: usize,
     /// Decimation factor of the predictor. Default 15.
@@ -161,7 +161,7 @@ fn default_crossfade() -> f64 {
 impl Default for ControllerSettings {
     fn default() -> Self {
         ControllerSettings {
-            reference: "rls-surface".into(),
+            reference: crate::predict::Kind::DEFAULT.name().into(),
             order: shape::MAX_TAPS,
             history: shape::HISTORY_S,
             memory: shape::MEMORY_S,

@@ -7,6 +7,7 @@ use nalgebra::Vector3;
 use plant::{Phantom, PhantomParams};
 use predictor::controller::{Controller, ControllerSettings};
 use predictor::heart::generate::{generate, HeartParams};
+use predictor::predict::Kind;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
@@ -35,8 +36,10 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static A: Counting = Counting;
 
-/// Allocations in `steps` closed-loop steps after `warm` steps (seconds at 2 kHz).
-fn allocations(reference: &str, tau_max: f64, dropouts: bool) -> usize {
+/// What the counted steps (8 to 10 s of a closed loop at 2 kHz) allocated, and how many
+/// of them the torque limits shaped (MPC status 1). `points` further points beside the
+/// POI (its position plus an offset each, with noise) reach the predictor.
+fn allocations(reference: &str, tau_max: f64, dropouts: bool, points: usize) -> (usize, usize) {
     let rate = 2000.0;
     let hs = HeartParams {
         duration: 12.0,
@@ -52,47 +55,63 @@ fn allocations(reference: &str, tau_max: f64, dropouts: bool) -> usize {
     let mut s = ControllerSettings {
         reference: reference.into(),
         data_file: path.clone(),
+        aux_channels: 3 * points,
         ..ControllerSettings::default()
     };
     s.mpc.tau_max = [tau_max; 3];
     let mut c = Controller::new(s, rate).unwrap();
     let mut robot = Phantom::new(PhantomParams::DEFAULT, Vector3::zeros(), Vector3::zeros());
-    let mut total = 0;
+    let (mut total, mut limited) = (0, 0);
+    let mut aux = vec![0.0; 3 * points];
     for k in 0..(10.0 * rate) as usize {
         let t = k as f64 / rate;
         let q = robot.encoder_angles();
         let qd = robot.state.qd;
-        COUNTING.store(k >= (8.0 * rate) as usize, Ordering::Relaxed);
+        let y = rec.data.p[k];
+        for (i, a) in aux.iter_mut().enumerate() {
+            *a = y[i % 3] + (i / 3) as f64 + 0.05 * ((k * 7 + i * 13) % 11) as f64;
+        }
+        let counting = k >= (8.0 * rate) as usize;
+        COUNTING.store(counting, Ordering::Relaxed);
         let before = ALLOCS.load(Ordering::Relaxed);
-        c.step(t, rec.data.p[k], q.into(), qd.into()).unwrap();
+        c.step_with(t, y, &aux, q.into(), qd.into()).unwrap();
         total += ALLOCS.load(Ordering::Relaxed) - before;
         COUNTING.store(false, Ordering::Relaxed);
+        if counting && c.status == 1 {
+            limited += 1;
+        }
         robot.step(1.0 / rate, &Vector3::from(c.tau));
     }
     let _ = std::fs::remove_file(&path);
-    total
+    (total, limited)
 }
 
 #[test]
 fn a_control_step_allocates_nothing() {
-    for reference in [
-        "rls-correlated",
-        "rls-adaptive",
-        "rls-independent",
-        "fourier-ekf",
-        "krls",
-        "rls-varx",
-        "rls-gated",
-        "rls-auto",
-        "nlms",
-        "previous-cycle",
-        "last-value",
-        "exact",
-        "none",
-    ] {
-        assert_eq!(allocations(reference, 0.32, false), 0, "{reference}");
+    // Every predictor (the default among them) and the two other sources.
+    let sources = Kind::ALL.iter().map(|k| k.name()).chain(["exact", "none"]);
+    for reference in sources {
+        assert_eq!(allocations(reference, 0.32, false, 0).0, 0, "{reference}");
+    }
+    // The predictors that take further channels, with three further points.
+    for k in [Kind::RlsBank, Kind::RlsVarx, Kind::RlsGated, Kind::Krls] {
+        assert_eq!(
+            allocations(k.name(), 0.32, false, 3).0,
+            0,
+            "{} with points",
+            k.name()
+        );
     }
     // Tight torque limits: the constrained path (the projection) runs too.
-    assert_eq!(allocations("rls-correlated", 0.02, false), 0, "constrained");
-    assert_eq!(allocations("rls-correlated", 0.32, true), 0, "dropouts");
+    let (allocs, limited) = allocations(Kind::DEFAULT.name(), 0.02, false, 0);
+    assert_eq!(allocs, 0, "constrained");
+    assert!(
+        limited > 1000,
+        "the torque limits shaped only {limited} of 4000 steps"
+    );
+    assert_eq!(
+        allocations(Kind::DEFAULT.name(), 0.32, true, 3).0,
+        0,
+        "dropouts"
+    );
 }

@@ -28,7 +28,7 @@ pub struct PredictArgs {
     /// record): synchronizes previous-cycle by beat marks instead of period estimation
     #[arg(long)]
     pub beats: Option<PathBuf>,
-    /// Predictors, comma separated (default: the default predictor first, the paper's VARs, the VAR over the record's further points, the baselines); known: rls-surface, rls-correlated, rls-independent, rls-varx, rls-gated, rls-auto, rls-adaptive, krls, fourier-ekf, nlms, previous-cycle, last-value
+    /// Predictors, comma separated (default: the default predictor first, the paper's VARs, the VAR over the record's further points, the baselines); known: rls-bank, rls-correlated, rls-independent, rls-varx, rls-gated, rls-adaptive, krls, fourier-ekf, nlms, previous-cycle, last-value
     #[arg(long)]
     pub predictor: Option<String>,
     /// Lead times in samples of the predictors' rate, 1 to K (1 to 500; default: every sample up to 120 ms, at least one)
@@ -212,7 +212,7 @@ fn score(a: &PredictArgs, kinds: &[Kind], beats: Option<&[f64]>, case: Case) -> 
         }
         let settings = f.settings(mode, low)?;
         let s = RlsSettings {
-            delta: settings.delta * predictor::predict::auto::VARX_DELTA_FACTOR,
+            delta: settings.delta * predictor::predict::varx::VARX_DELTA_FACTOR,
             ..settings
         };
         let mut est = ConcurrentEstimator::new(data.channel_count(), shape.lags(), s);

@@ -298,6 +298,8 @@ pub fn json(a: &PredictArgs, all: &[Scored]) -> Value {
                 "factor": s.factor,
                 "predictor_rate_hz": s.predictor_rate,
                 "mode": a.record.mode().name(),
+                // The VARs' forgetting factor at the predictor rate (the bank has its own).
+                "lambda": a.filter.settings(a.record.mode(), s.predictor_rate).ok().map(|r| r.lambda),
                 "warmup_s": a.record.warmup,
                 "split": a.record.split,
                 "heart_rate_bpm": s.heart_bpm,
@@ -309,6 +311,7 @@ pub fn json(a: &PredictArgs, all: &[Scored]) -> Value {
                     "predictor": k.name(),
                     "model": e.name,
                     "default": *k == Kind::DEFAULT,
+                    "lead_ms": leads,
                     "rms_mm": e.errors.iter().map(|x| x.rms).collect::<Vec<_>>(),
                     "mean_mm": e.errors.iter().map(|x| x.mean).collect::<Vec<_>>(),
                     "rms_axes_mm": e.errors.iter().map(|x| x.axes).collect::<Vec<_>>(),

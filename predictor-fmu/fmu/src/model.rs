@@ -7,6 +7,7 @@ use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable}
 use predictor::controller::{Controller, ControllerSettings, Reference};
 use predictor::heart::end::AtEnd;
 use predictor::mpc::Weights;
+use predictor::predict::Kind;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 use std::path::PathBuf;
@@ -71,7 +72,7 @@ macro_rules! aux_inputs {
             $t.push(Variable::real_input(
                 Box::leak(format!("aux[{}]", $k + 1).into_boxed_str()),
                 AUX_VR + $k,
-                "Further channel of the record at the instant of poi (auxiliary points, ECG, respiration: the heart FMU's aux[k]); the first aux_channels are regressed on by rls-varx, rls-gated, rls-surface, rls-auto and krls",
+                "Further channel of the record at the instant of poi (auxiliary points, ECG, respiration: the heart FMU's aux[k]); the first aux_channels reach the predictor (rls-bank: the centroid of points; rls-varx, rls-gated, krls: each channel)",
                 f64::NAN,
                 |m: &ControllerFmu| m.aux[$k],
                 |m: &mut ControllerFmu, v| m.aux[$k] = v)
@@ -102,6 +103,20 @@ macro_rules! plan_outputs {
     };
 }
 
+/// The `reference` parameter's description: every source, the default first.
+fn reference_description() -> &'static str {
+    let mut names: Vec<&str> = Kind::ALL.iter().map(|k| k.name()).collect();
+    names.retain(|n| *n != Kind::DEFAULT.name());
+    Box::leak(
+        format!(
+            "Reference source: {} (the default: a bank of RLS models blended by their recent error), {}, exact (the recorded future), none (the measurement held)",
+            Kind::DEFAULT.name(),
+            names.join(", ")
+        )
+        .into_boxed_str(),
+    )
+}
+
 fn table() -> Vec<Variable<ControllerFmu>> {
     type V = Variable<ControllerFmu>;
     let d = ControllerSettings::default();
@@ -115,7 +130,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         V::integer_parameter(
             "aux_channels",
             105,
-            "How many of aux[1..16] the predictor regresses on (rls-varx, rls-gated, rls-surface, rls-auto, krls; the others ignore them)",
+            "How many of aux[1..16] reach the predictor (rls-bank takes the centroid of points when a multiple of three; rls-varx, rls-gated and krls regress on each; the others ignore them)",
             0,
             |m| m.s.aux_channels as i32,
             |m, v| m.s.aux_channels = v as usize,
@@ -207,8 +222,8 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(V::string_parameter(
         "reference",
         0,
-        "Reference source: rls-surface (the default: rls-correlated at the loop's rate), rls-correlated, rls-auto, rls-gated, rls-varx, krls, rls-adaptive, rls-independent, fourier-ekf, nlms, previous-cycle, last-value, exact, none",
-        "rls-surface",
+        reference_description(),
+        Kind::DEFAULT.name(),
         |m| &m.reference,
         |m, v| m.reference = v.to_string(),
     ));
@@ -624,7 +639,7 @@ mod tests {
     }
 
     tampered! {
-        tampered_rls_auto_states_are_refused_or_keep_working: "rls-auto", 6;
+        tampered_rls_bank_states_with_points_are_refused_or_keep_working: "rls-bank", 6;
         tampered_rls_gated_states_are_refused_or_keep_working: "rls-gated", 3;
         tampered_rls_adaptive_states_are_refused_or_keep_working: "rls-adaptive", 0;
         tampered_fourier_ekf_states_are_refused_or_keep_working: "fourier-ekf", 0;

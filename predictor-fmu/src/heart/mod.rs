@@ -215,7 +215,7 @@ impl HeartData {
     }
 
     /// Whether the further channels are all tracked points, each as `<name>_x`,
-    /// `<name>_y`, `<name>_z` in that order (what `rls-surface` takes the centroid of).
+    /// `<name>_y`, `<name>_z` in that order (what `rls-bank` takes the centroid of).
     pub fn channels_are_points(&self) -> bool {
         let n = &self.channel_names;
         !n.is_empty()

@@ -177,18 +177,23 @@ pub fn lags_for(history_s: f64, rate: f64, taps: usize) -> Vec<usize> {
     v
 }
 
-/// One regressor entry: channel `ch` between lags `a` and `b` (positions: lag `b`).
+/// One regressor entry: channel `ch` between lags `a` and `b` (positions: lag `b`),
+/// and what turns the samples into it once the scales are known: (x - off) mult for a
+/// position, (x_a - x_b) mult for a mean increment (no division on the hot path).
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Term {
     ch: usize,
     a: usize,
     b: usize,
+    off: f64,
+    mult: f64,
 }
 
 /// A member running: its regressor terms, filters (one per gate sector), and work space.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct Member {
     name: String,
+    #[serde(with = "fmu_state::live")]
     terms: Vec<Term>,
     basis: Basis,
     target: Target,
@@ -308,6 +313,8 @@ impl BankPredictor {
                             ch: c,
                             a: prev,
                             b: l,
+                            off: 0.0,
+                            mult: 1.0,
                         });
                     }
                     prev = l;
@@ -427,25 +434,40 @@ impl BankPredictor {
         self.real_poi > m.span + 1 && (m.outputs == 3 || self.real_centroid > m.span + 1)
     }
 
-    /// Fill `phi` with member `i`'s regressor from samples `at(lag, channel)`.
-    fn regressor(
-        terms: &[Term],
-        basis: Basis,
-        origin: &[f64],
-        s_inc: &[f64],
-        s_pos: &[f64],
-        phi: &mut [f64],
-        at: impl Fn(usize, usize) -> f64,
-    ) {
-        for (p, t) in phi.iter_mut().zip(terms) {
-            *p = match basis {
-                Basis::Position => (at(t.b, t.ch) - origin[t.ch]) / s_pos[t.ch],
-                Basis::Increment => {
-                    (at(t.a + 1, t.ch) - at(t.b + 1, t.ch)) / ((t.b - t.a) as f64 * s_inc[t.ch])
+    /// Fill `phi` with a member's regressor from samples `at(lag, channel)`.
+    #[inline(always)]
+    fn regressor(terms: &[Term], basis: Basis, phi: &mut [f64], at: impl Fn(usize, usize) -> f64) {
+        match basis {
+            Basis::Position => {
+                for (p, t) in phi.iter_mut().zip(terms) {
+                    *p = (at(t.b, t.ch) - t.off) * t.mult;
                 }
-            };
+            }
+            Basis::Increment => {
+                for (p, t) in phi.iter_mut().zip(terms) {
+                    *p = (at(t.a + 1, t.ch) - at(t.b + 1, t.ch)) * t.mult;
+                }
+            }
         }
         *phi.last_mut().expect("the bias") = 1.0;
+    }
+
+    /// The terms' offsets and multipliers from the scales (once they are frozen).
+    fn scale_terms(&mut self) {
+        for m in &mut self.members {
+            for t in &mut m.terms {
+                match m.basis {
+                    Basis::Position => {
+                        t.off = self.origin[t.ch];
+                        t.mult = 1.0 / self.s_pos[t.ch];
+                    }
+                    Basis::Increment => {
+                        t.off = 0.0;
+                        t.mult = 1.0 / ((t.b - t.a) as f64 * self.s_inc[t.ch]);
+                    }
+                }
+            }
+        }
     }
 
     /// Adapt every member that may to the newest sample `y` (`sample`), from the
@@ -466,15 +488,7 @@ impl BankPredictor {
             let mut m = std::mem::take(&mut self.members[i].phi);
             {
                 let me = &self.members[i];
-                Self::regressor(
-                    &me.terms,
-                    me.basis,
-                    &self.origin,
-                    &self.s_inc,
-                    &self.s_pos,
-                    &mut m,
-                    |l, c| self.past(l, c),
-                );
+                Self::regressor(&me.terms, me.basis, &mut m, |l, c| self.past(l, c));
             }
             let mut prev = [0.0; 6];
             for (c, v) in prev.iter_mut().enumerate().take(self.channels) {
@@ -531,15 +545,7 @@ impl BankPredictor {
             for step in 0..h {
                 let pos = span + step; // the newest row so far
                 let at = |lag: usize, ch: usize| work[(pos + 1 - lag) * c + ch];
-                Self::regressor(
-                    &me.terms,
-                    me.basis,
-                    &self.origin,
-                    &self.s_inc,
-                    &self.s_pos,
-                    &mut phi,
-                    at,
-                );
+                Self::regressor(&me.terms, me.basis, &mut phi, at);
                 if me.gated {
                     let g = self.gate.as_ref().expect("a gated member has the gate");
                     let row = |r: usize| [work[r * c], work[r * c + 1], work[r * c + 2]];
@@ -657,19 +663,18 @@ impl BankPredictor {
             }
             if count > 0 {
                 self.real_centroid += 1;
-                for a in 0..3 {
-                    self.sample[3 + a] = acc[a] / count as f64;
+                for (s, a) in self.sample[3..6].iter_mut().zip(acc) {
+                    *s = a / count as f64;
                 }
             } else {
                 // No further point this sample: the centroid held.
                 self.real_centroid = 0;
-                for a in 0..3 {
-                    self.sample[3 + a] = if self.seen > 0 {
-                        self.past(1, 3 + a)
-                    } else {
-                        poi[a]
-                    };
-                }
+                let held: [f64; 3] = if self.seen > 0 {
+                    [3, 4, 5].map(|c| self.past(1, c))
+                } else {
+                    poi
+                };
+                self.sample[3..6].copy_from_slice(&held);
             }
         }
         true
@@ -696,6 +701,7 @@ impl BankPredictor {
                 self.s_inc[ch] = (self.sum_inc[ch] / (n - 1.0)).sqrt() + 1e-9;
                 self.s_pos[ch] = (self.sum_dev[ch] / n).sqrt() + 1e-9;
             }
+            self.scale_terms();
         }
     }
 }

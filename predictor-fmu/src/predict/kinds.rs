@@ -1,6 +1,5 @@
 //! Every predictor by name, and as one serializable value.
 
-use super::auto::AutoPredictor;
 use super::bank::BankPredictor;
 use super::baselines::{LastValue, Nlms, PreviousCycle};
 use super::fourier::{FourierEkf, FourierSettings};
@@ -9,7 +8,6 @@ use super::shape::Shape;
 use super::var::{Adaptation, RlsPredictor, Structure};
 use super::varx::VarxPredictor;
 use super::Predictor;
-use crate::horizon::Lags;
 use crate::rls::{Form, RlsSettings};
 
 /// The NLMS step (normalized, so independent of the signal's scale): 0.05, chosen on
@@ -24,52 +22,15 @@ pub const NLMS_STEP: f64 = 0.05;
 /// adds a filter's memory and 4 or more cost a second filter update a sample.
 pub const GATED_BINS: usize = 8;
 
-/// `rls-surface`: the POI's own history, s, and its taps (0.16 s: 4 samples at 25 Hz).
-/// Chosen on the phantom record (numpy prototype, README *Real heart motion*: 3 / 4 / 5
-/// taps 0.1947 / 0.1951 / 0.1959 mm at 40 ms) with the centroid's history below.
-pub const SURFACE_POI_S: f64 = 0.16;
-pub const SURFACE_POI_TAPS: usize = 4;
-/// `rls-surface`: the further points' centroid's history, s, and its taps (1 s: 25
-/// samples at 25 Hz; 0.8 / 1.0 / 1.2 s 0.199 / 0.195 / 0.196 mm on the phantom).
-pub const SURFACE_CENTROID_S: f64 = 1.0;
-pub const SURFACE_CENTROID_TAPS: usize = 25;
-/// `rls-surface`'s prior against the given delta: P(0) = I / (30 delta), 3.3 I at the
-/// default delta (the phantom: P(0) = I 0.200, 3.3 I 0.195, 10 I 0.195 mm at 40 ms).
-pub const SURFACE_DELTA_FACTOR: f64 = 30.0;
-/// `rls-surface` gates and takes the centroid only at rates up to this, Hz (a step of
-/// 20 ms or more); faster it is `rls-correlated`. The phantom at its 25 Hz: gated 0.197
-/// mm at 40 ms, ungated with the POI's 33 taps and the centroid's 25 0.235, the
-/// correlated VAR 0.253. A 2 kHz Lanczos copy of it predicted at 133 Hz (the loop's
-/// rate), 7.5 / 52.5 ms: gated 0.094 / 0.220 mm, the correlated VAR 0.0135 / 0.181;
-/// no gated variant tried there (POI taps 4 to 33, priors 3.3 I to 10^4 I, 4 or 8
-/// sectors) came within 0.003 mm of the ungated model at 7.5 ms, and the centroid
-/// added nothing to the correlated VAR there (0.1354 against 0.1352 at 52.5 ms, both
-/// with P(0) = 10^4 I). The bound lies between the two rates measured.
-pub const SURFACE_MAX_RATE: f64 = 50.0;
-
-/// How many points `rls-surface` takes the centroid of at `rate` Hz with `extras`; 0
-/// when it is `rls-correlated` (no points, or faster than [`SURFACE_MAX_RATE`]).
-pub fn surface_points(extras: &Extras, rate: f64) -> usize {
-    let c = extras.channels;
-    let whole = c >= 3 && c % 3 == 0;
-    // A rate from time stamps carries rounding: 50.00000000000001 Hz is 50 Hz.
-    if whole && extras.points.unwrap_or(true) && rate <= SURFACE_MAX_RATE * (1.0 + 1e-9) {
-        c / 3
-    } else {
-        0
-    }
-}
-
 /// The choices only some kinds take.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Extras {
-    /// Further channels of the record (rls-varx, rls-gated, rls-surface, rls-auto,
-    /// krls). Default 0.
+    /// Further channels of the record (rls-bank, rls-varx, rls-gated, krls). Default 0.
     pub channels: usize,
     /// Whether the further channels are points (x, y, z each, in order), where the
     /// caller knows their names (`predict`); None (the controller FMU, which gets a
     /// count): points when there are three or more and their count is a multiple of
-    /// three. What rls-surface takes its centroid over. Default None.
+    /// three. What rls-bank takes the centroid of. Default None.
     pub points: Option<bool>,
     /// NLMS's normalized step, (0, 2). Default [`NLMS_STEP`].
     pub nlms_step: f64,
@@ -95,7 +56,6 @@ pub enum AnyPredictor {
     PreviousCycle(PreviousCycle),
     Fourier(FourierEkf),
     Varx(VarxPredictor),
-    Auto(AutoPredictor),
     Krls(KrlsPredictor),
     Bank(BankPredictor),
 }
@@ -109,7 +69,6 @@ impl AnyPredictor {
             AnyPredictor::PreviousCycle(p) => p,
             AnyPredictor::Fourier(p) => p,
             AnyPredictor::Varx(p) => p,
-            AnyPredictor::Auto(p) => p,
             AnyPredictor::Krls(p) => p,
             AnyPredictor::Bank(p) => p,
         }
@@ -125,7 +84,6 @@ impl Predictor for AnyPredictor {
             AnyPredictor::PreviousCycle(p) => p.name(),
             AnyPredictor::Fourier(p) => p.name(),
             AnyPredictor::Varx(p) => p.name(),
-            AnyPredictor::Auto(p) => p.name(),
             AnyPredictor::Krls(p) => p.name(),
             AnyPredictor::Bank(p) => p.name(),
         }
@@ -139,7 +97,6 @@ impl Predictor for AnyPredictor {
     fn aux_channels(&self) -> usize {
         match self {
             AnyPredictor::Varx(p) => p.aux_channels(),
-            AnyPredictor::Auto(p) => p.aux_channels(),
             AnyPredictor::Krls(p) => p.aux_channels(),
             AnyPredictor::Bank(p) => p.aux_channels(),
             _ => 0,
@@ -159,7 +116,6 @@ impl Predictor for AnyPredictor {
             AnyPredictor::PreviousCycle(p) => p.check_restored(),
             AnyPredictor::Fourier(p) => p.check_restored(),
             AnyPredictor::Varx(p) => p.check_restored(),
-            AnyPredictor::Auto(p) => p.check_restored(),
             AnyPredictor::Krls(p) => p.check_restored(),
             AnyPredictor::Bank(p) => p.check_restored(),
         }
@@ -201,15 +157,10 @@ pub enum Kind {
     FourierEkf,
     /// The correlated RLS over the POI and the record's further channels (a VARX).
     RlsVarx,
-    /// A bank of RLS predictors blended by their recent error.
-    RlsAuto,
     /// Kernel RLS (nonlinear) over the POI and the record's further channels.
     Krls,
     /// The VARX split by where in the cycle a sample is: one filter per sector.
     RlsGated,
-    /// Gated like `rls-gated`, over the POI's short past and the further points'
-    /// centroid's long one.
-    RlsSurface,
     /// The default: a bank of RLS models blended by their recent error at each lead.
     RlsBank,
 }
@@ -232,10 +183,8 @@ impl Kind {
         Kind::LastValue,
     ];
 
-    pub const ALL: [Kind; 13] = [
+    pub const ALL: [Kind; 11] = [
         Kind::RlsBank,
-        Kind::RlsAuto,
-        Kind::RlsSurface,
         Kind::RlsGated,
         Kind::RlsCorrelated,
         Kind::RlsVarx,
@@ -258,10 +207,8 @@ impl Kind {
             Kind::PreviousCycle => "previous-cycle",
             Kind::FourierEkf => "fourier-ekf",
             Kind::RlsVarx => "rls-varx",
-            Kind::RlsAuto => "rls-auto",
             Kind::Krls => "krls",
             Kind::RlsGated => "rls-gated",
-            Kind::RlsSurface => "rls-surface",
             Kind::RlsBank => "rls-bank",
         }
     }
@@ -352,13 +299,10 @@ impl Kind {
             }
             Kind::RlsVarx => {
                 let s = RlsSettings {
-                    delta: settings.delta * super::auto::VARX_DELTA_FACTOR,
+                    delta: settings.delta * super::varx::VARX_DELTA_FACTOR,
                     ..settings
                 };
                 AnyPredictor::Varx(VarxPredictor::with_lags(channels, shape.lags(), s, form))
-            }
-            Kind::RlsAuto => {
-                AnyPredictor::Auto(AutoPredictor::new(shape, settings, form, rate, channels))
             }
             Kind::Krls => {
                 AnyPredictor::Krls(KrlsPredictor::new(channels, rate, KrlsSettings::default()))
@@ -369,7 +313,7 @@ impl Kind {
                 // 0.234 mm with delta alone); on the POI alone delta as given (default
                 // record in the loop 0.319 against 0.328).
                 let factor = if channels > 0 {
-                    super::auto::VARX_DELTA_FACTOR
+                    super::varx::VARX_DELTA_FACTOR
                 } else {
                     1.0
                 };
@@ -391,38 +335,6 @@ impl Kind {
                 };
                 AnyPredictor::Bank(BankPredictor::new(rate, points))
             }
-            Kind::RlsSurface => {
-                // Further channels are points (x, y, z each) when there are three or
-                // more and their count is a multiple of three; without points, or
-                // faster than SURFACE_MAX_RATE, it is the correlated VAR over the POI
-                // with the given shape (rls-correlated: gating the POI alone costs a
-                // second update of 99 regressors, 11.3 us at 133 Hz, over the 10 us
-                // budget).
-                let points = surface_points(&extras, rate);
-                if points == 0 {
-                    return rls(Structure::Correlated);
-                }
-                {
-                    let lags = |s, taps| {
-                        Shape::from_history(s, rate, taps)
-                            .map(|sh| sh.lags())
-                            .unwrap_or_else(|_| Lags::dense(taps))
-                    };
-                    let s = RlsSettings {
-                        delta: settings.delta * SURFACE_DELTA_FACTOR,
-                        ..settings
-                    };
-                    let p = VarxPredictor::surface(
-                        points,
-                        lags(SURFACE_POI_S, SURFACE_POI_TAPS),
-                        lags(SURFACE_CENTROID_S, SURFACE_CENTROID_TAPS),
-                        s,
-                        form,
-                    )
-                    .gated(GATED_BINS, rate, s, form);
-                    AnyPredictor::Varx(p)
-                }
-            }
         }
     }
 
@@ -435,9 +347,7 @@ impl Kind {
                 | Kind::RlsIndependent
                 | Kind::Nlms
                 | Kind::RlsVarx
-                | Kind::RlsAuto
                 | Kind::RlsGated
-                | Kind::RlsSurface
         )
     }
 }
@@ -445,113 +355,6 @@ impl Kind {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_surface_gates_the_centroid_on_slow_records_with_points_only() {
-        let name = |kind: Kind, rate: f64, channels: usize| {
-            kind.build_with_channels(
-                Shape::from_history(0.5, rate, 33).unwrap(),
-                RlsSettings::default(),
-                Form::Standard,
-                Adaptation::default(),
-                None,
-                rate,
-                Extras {
-                    channels,
-                    ..Extras::default()
-                },
-            )
-            .name()
-        };
-        let build = |rate, channels| name(Kind::RlsSurface, rate, channels);
-        let correlated = |rate| name(Kind::RlsCorrelated, rate, 0);
-        assert_eq!(
-            surface_points(
-                &Extras {
-                    channels: 9,
-                    points: Some(false),
-                    ..Extras::default()
-                },
-                25.0
-            ),
-            0,
-            "channels named as other than points"
-        );
-        assert_eq!(
-            surface_points(
-                &Extras {
-                    channels: 9,
-                    ..Extras::default()
-                },
-                50.0
-            ),
-            3
-        );
-        assert_eq!(
-            surface_points(
-                &Extras {
-                    channels: 9,
-                    ..Extras::default()
-                },
-                50.1
-            ),
-            0
-        );
-        let rounded = Extras {
-            channels: 9,
-            ..Extras::default()
-        };
-        assert_eq!(surface_points(&rounded, 50.00000000000001), 3);
-        let slow = build(25.0, 9);
-        assert!(
-            slow.starts_with("rls-surface-4x4+centroid3x25of25"),
-            "{slow}"
-        );
-        assert!(slow.ends_with("-gated-8"), "{slow}");
-        assert_eq!(build(25.0, 0), correlated(25.0));
-        assert_eq!(build(25.0, 2), correlated(25.0), "not points");
-        assert_eq!(build(133.0, 9), correlated(133.0), "the loop's rate");
-    }
-
-    #[test]
-    fn a_saved_surface_model_continues_bit_for_bit() {
-        let f = |k: usize| {
-            let t = k as f64 * 0.04;
-            let y = [t.sin(), (0.7 * t).cos(), 0.3 * (2.1 * t).sin()];
-            let aux: Vec<f64> = (0..9)
-                .map(|i| y[i % 3] + 0.01 * (i as f64 * t).cos())
-                .collect();
-            (y, aux)
-        };
-        let mut p = Kind::RlsSurface.build_with_channels(
-            Shape::from_history(0.5, 25.0, 33).unwrap(),
-            RlsSettings::default(),
-            Form::Standard,
-            Adaptation::default(),
-            None,
-            25.0,
-            Extras {
-                channels: 9,
-                ..Extras::default()
-            },
-        );
-        assert!(p.name().starts_with("rls-surface"), "{}", p.name());
-        for k in 0..300 {
-            let (y, aux) = f(k);
-            p.observe_aux(Some(y), &aux);
-        }
-        let bytes = postcard::to_stdvec(&p).unwrap();
-        let mut q: AnyPredictor = postcard::from_bytes(&bytes).unwrap();
-        for k in 300..400 {
-            let (y, aux) = f(k);
-            p.observe_aux(Some(y), &aux);
-            q.observe_aux(Some(y), &aux);
-        }
-        let (mut a, mut b) = (vec![[0.0; 3]; 3], vec![[0.0; 3]; 3]);
-        p.predict(&mut a);
-        q.predict(&mut b);
-        assert_eq!(a, b);
-    }
 
     #[test]
     fn a_saved_predictor_continues_bit_for_bit() {

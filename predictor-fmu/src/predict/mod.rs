@@ -9,7 +9,6 @@
 //!   `rls-gated`, the same split by where in the cycle a sample is ([`gate`]);
 //! - [`bank`]: `rls-bank`, the default: a bank of RLS models of different structure
 //!   blended at each lead by their recent error there;
-//! - [`auto`]: `rls-auto`, an earlier bank (a fixed history, orders and channel sets);
 //! - [`baselines`]: last value, NLMS, previous cycle;
 //! - [`fourier`]: the adaptive Fourier series tracked by an EKF;
 //! - [`krls`]: kernel RLS with a bounded dictionary (nonlinear);
@@ -20,7 +19,6 @@
 //! - [`kinds`]: every predictor by name ([`Kind`]) and as one serializable value
 //!   ([`AnyPredictor`], what an FMU's state holds).
 
-pub mod auto;
 pub mod bank;
 pub mod baselines;
 pub mod concurrent;

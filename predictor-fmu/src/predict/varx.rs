@@ -15,6 +15,11 @@ use super::Predictor;
 use crate::horizon::Lags;
 use crate::rls::{Filter, Form, RlsSettings};
 
+/// The VARX's P(0) = I / (delta x this): with a record's further channels there are 4
+/// times the weights of the POI's VAR (the phantom's four points), which want a
+/// stronger prior.
+pub const VARX_DELTA_FACTOR: f64 = 100.0;
+
 /// The VAR over the POI and `aux` further channels.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct VarxPredictor {
@@ -23,13 +28,9 @@ pub struct VarxPredictor {
     m: usize,
     /// The lags regressed on (1 = the newest sample).
     lags: Lags,
-    /// The regressor's entries in order (the weights' rows): (lag, channel) each. The
-    /// VARX takes every channel at every lag; `rls-surface` the POI at its lags and the
-    /// centroid at its own.
+    /// The regressor's entries in order (the weights' rows): (lag, channel) each: every
+    /// channel at every lag.
     cols: Vec<(usize, usize)>,
-    /// With > 0: the further channels are this many points (x, y, z each) that enter
-    /// as their centroid (channels 3..6), not one by one.
-    points: usize,
     /// The last m samples of c channels, newest first, as a doubled ring so the
     /// window is always one contiguous slice of m * c values.
     #[serde(with = "fmu_state::live")]
@@ -86,45 +87,13 @@ impl VarxPredictor {
             .iter()
             .flat_map(|&l| (0..c).map(move |ch| (l, ch)))
             .collect();
-        Self::with_cols(c, lags, cols, 0, settings, form)
-    }
-
-    /// The POI over `poi_lags` and the centroid of `points` further points (their
-    /// channels x, y, z each, in order) over `centroid_lags` (`rls-surface`). Points on
-    /// the same surface move together with independent measurement noise, so their
-    /// centroid is a quieter view of the motion worth a long history, while the POI's
-    /// own noisy past is worth only a short one: on the phantom record the centroid's
-    /// 1 s and the POI's 0.16 s take 87 regressors where the VARX over every point's
-    /// 1.32 s takes 396. Without points it is the correlated VAR over `poi_lags`.
-    pub fn surface(
-        points: usize,
-        poi_lags: Lags,
-        centroid_lags: Lags,
-        settings: RlsSettings,
-        form: Form,
-    ) -> Self {
-        let c = if points > 0 { 6 } else { 3 };
-        let mut cols: Vec<(usize, usize)> = poi_lags
-            .as_slice()
-            .iter()
-            .flat_map(|&l| (0..3).map(move |ch| (l, ch)))
-            .collect();
-        if points > 0 {
-            cols.extend(
-                centroid_lags
-                    .as_slice()
-                    .iter()
-                    .flat_map(|&l| (3..6).map(move |ch| (l, ch))),
-            );
-        }
-        Self::with_cols(c, poi_lags, cols, points, settings, form)
+        Self::with_cols(c, lags, cols, settings, form)
     }
 
     fn with_cols(
         c: usize,
         lags: Lags,
         cols: Vec<(usize, usize)>,
-        points: usize,
         settings: RlsSettings,
         form: Form,
     ) -> Self {
@@ -135,7 +104,6 @@ impl VarxPredictor {
             m,
             lags,
             cols,
-            points,
             ring: vec![0.0; 2 * m * c],
             phi: vec![0.0; n],
             head: 0,
@@ -245,17 +213,7 @@ impl Predictor for VarxPredictor {
     }
 
     fn name(&self) -> String {
-        let base = if self.points > 0 {
-            let centroid = self.cols.len() / 3 - self.lags.taps();
-            format!(
-                "rls-surface-{}x{}+centroid{}x{}of{}",
-                self.lags.taps(),
-                self.lags.span(),
-                self.points,
-                centroid,
-                self.m
-            )
-        } else if self.lags.is_dense() {
+        let base = if self.lags.is_dense() {
             format!("rls-varx-{}x{}", self.c, self.m)
         } else {
             format!("rls-varx-{}x{}of{}", self.c, self.lags.taps(), self.m)
@@ -271,27 +229,10 @@ impl Predictor for VarxPredictor {
     }
 
     fn aux_channels(&self) -> usize {
-        if self.points > 0 {
-            3 * self.points
-        } else {
-            self.c - 3
-        }
+        self.c - 3
     }
 
     fn observe_aux(&mut self, y: Option<[f64; 3]>, aux: &[f64]) {
-        if self.points > 0 {
-            // The centroid, per axis; missing where any point's coordinate is (then
-            // imputed like a missing channel, not a jump to the others' mean).
-            let mut centroid = [0.0; 3];
-            for (a, v) in centroid.iter_mut().enumerate() {
-                let mut sum = 0.0;
-                for p in 0..self.points {
-                    sum += aux.get(3 * p + a).copied().unwrap_or(f64::NAN);
-                }
-                *v = sum / self.points as f64;
-            }
-            return self.observe_channels(y, &centroid);
-        }
         self.observe_channels(y, aux)
     }
 
@@ -485,52 +426,6 @@ mod tests {
                 assert!((x[j] - y[j]).abs() < 1e-9, "{x:?} {y:?}");
             }
         }
-    }
-
-    #[test]
-    fn the_surface_regresses_on_the_points_centroid() {
-        // Two points whose centroid is a channel c: the surface model over the POI and
-        // the centroid is the VARX over the POI and c, with the same lags, to rounding.
-        let f = |k: usize| {
-            let t = k as f64 * 0.05;
-            let c = [t.sin(), (0.7 * t).cos(), 0.3 * (1.3 * t).sin()];
-            let d = [0.2 * (3.1 * t).sin(), 0.1 * (2.3 * t).cos(), 0.05 * t.cos()];
-            let poi = [c[0] * 0.8 + 0.1, c[1] - 0.2 * c[2], c[2] + 0.05];
-            let pts = [
-                c[0] + d[0],
-                c[1] + d[1],
-                c[2] + d[2],
-                c[0] - d[0],
-                c[1] - d[1],
-                c[2] - d[2],
-            ];
-            (poi, c, pts)
-        };
-        let lags = Lags::dense(3);
-        let mut surface =
-            VarxPredictor::surface(2, lags.clone(), lags.clone(), settings(), Form::Standard);
-        let mut varx = VarxPredictor::with_lags(3, lags, settings(), Form::Standard);
-        assert_eq!(surface.aux_channels(), 6);
-        assert_eq!(surface.cols.len(), 18);
-        for k in 0..400 {
-            let (poi, c, pts) = f(k);
-            surface.observe_aux(Some(poi), &pts);
-            varx.observe_aux(Some(poi), &c);
-        }
-        let (mut a, mut b) = (vec![[0.0; 3]; 4], vec![[0.0; 3]; 4]);
-        surface.predict(&mut a);
-        varx.predict(&mut b);
-        for (x, y) in a.iter().zip(&b) {
-            for j in 0..3 {
-                assert!((x[j] - y[j]).abs() < 1e-6, "{x:?} {y:?}");
-            }
-        }
-        // A missing coordinate of one point makes the centroid missing (imputed), not
-        // the other point's value.
-        let (poi, _, mut pts) = f(400);
-        pts[4] = f64::NAN;
-        surface.observe_aux(Some(poi), &pts);
-        assert!(surface.imputed > 0);
     }
 
     #[test]
