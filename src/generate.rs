@@ -47,6 +47,13 @@ pub struct GenerateArgs {
     /// Sensor noise SD, mm [0, 1]
     #[arg(long)]
     pub noise: Option<f64>,
+    /// Respiratory excursion peak to peak on its largest (caudal) axis, mm [0, 100]; the
+    /// other axes in proportion (default 4.9: 1.3 / 4.9 / 1.0); 0 for none (apnoea)
+    #[arg(long, value_name = "MM")]
+    pub breathing: Option<f64>,
+    /// Ventilator rate, Hz [0.05, 1] (default 0.3)
+    #[arg(long, value_name = "HZ")]
+    pub resp_rate: Option<f64>,
 }
 
 fn numbers(s: &str, n: usize, what: &str) -> Result<Vec<f64>> {
@@ -103,6 +110,21 @@ pub fn params(a: &GenerateArgs) -> Result<HeartParams> {
     }
     if let Some(v) = a.noise {
         p.noise_sd = v;
+    }
+    if let Some(mm) = a.breathing {
+        if !(mm.is_finite() && (0.0..=100.0).contains(&mm)) {
+            bail!("--breathing {mm}: must be in [0, 100] mm");
+        }
+        let largest = p.resp_amplitude.iter().fold(0.0f64, |a, &b| a.max(b));
+        let shape = if largest > 0.0 {
+            p.resp_amplitude.map(|v| v / largest)
+        } else {
+            HeartParams::default().resp_amplitude.map(|v| v / 4.9)
+        };
+        p.resp_amplitude = shape.map(|v| v * mm);
+    }
+    if let Some(v) = a.resp_rate {
+        p.resp_rate = v;
     }
     for s in &a.rate_step {
         let v = numbers(s, 2, "--rate-step")?;

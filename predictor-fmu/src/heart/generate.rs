@@ -31,7 +31,8 @@ pub struct HeartParams {
     pub seed: u64,
     /// Length of the record, s. Default 60 (range 1 to 3600).
     pub duration: f64,
-    /// Sample rate, Hz. Default 2000, the control rate of the paper's test bed.
+    /// Sample rate, Hz. Default 2000, the control rate of the paper's test bed (range 10,
+    /// a slow camera, to 100000).
     pub sample_rate: f64,
     /// Mean heart rate, beats per minute. Default 120 (2 Hz, the paper's porcine data;
     /// anaesthetized subjects 50 to 120).
@@ -112,8 +113,8 @@ impl HeartParams {
             "duration must be in [1, 3600] s",
         )?;
         check(
-            (100.0..=100_000.0).contains(&self.sample_rate),
-            "sample rate must be in [100, 100000] Hz",
+            (10.0..=100_000.0).contains(&self.sample_rate),
+            "sample rate must be in [10, 100000] Hz (a 25 Hz camera to a 2 kHz encoder loop)",
         )?;
         check(
             (30.0..=240.0).contains(&self.heart_rate_bpm),
