@@ -26,6 +26,50 @@ FMU_DIR = Path(os.environ.get("ARMC_FMU_DIR", ROOT / "target" / "fmu"))
 ARMC = Path(os.environ.get("ARMC_BIN", ROOT / "target" / "release" / "armc"))
 ALL_FMUS = ["phantom_plant", "armc_controller", "armc_heart"]
 
+#: The FMI 2.0 functions a Co-Simulation FMU exports: the 25 common ones and the 9 of
+#: Co-Simulation (FMI 2.0.4, section 2.1 and 4.2).
+FMI2_FUNCTIONS = [
+    "fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2SetDebugLogging", "fmi2Instantiate",
+    "fmi2FreeInstance", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
+    "fmi2ExitInitializationMode", "fmi2Terminate", "fmi2Reset", "fmi2GetReal",
+    "fmi2GetInteger", "fmi2GetBoolean", "fmi2GetString", "fmi2SetReal", "fmi2SetInteger",
+    "fmi2SetBoolean", "fmi2SetString", "fmi2GetFMUstate", "fmi2SetFMUstate",
+    "fmi2FreeFMUstate", "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate",
+    "fmi2DeSerializeFMUstate", "fmi2GetDirectionalDerivative",
+    "fmi2SetRealInputDerivatives", "fmi2GetRealOutputDerivatives", "fmi2DoStep",
+    "fmi2CancelStep", "fmi2GetStatus", "fmi2GetRealStatus", "fmi2GetIntegerStatus",
+    "fmi2GetBooleanStatus", "fmi2GetStringStatus",
+]
+assert len(FMI2_FUNCTIONS) == 34
+
+#: CI sets ARMC_NO_SKIP=1: a test that cannot run there fails instead of being skipped
+#: (a skip nobody reads is a test that does not run).
+NO_SKIP = os.environ.get("ARMC_NO_SKIP") == "1"
+
+
+def skip_unless_ci(why):
+    """Skip with `why` (what is missing, in one line), or fail under ARMC_NO_SKIP=1."""
+    if NO_SKIP:
+        pytest.fail(f"ARMC_NO_SKIP=1 (CI) but {why}")
+    pytest.skip(why)
+
+
+_SKIPPED = []
+
+
+def pytest_runtest_logreport(report):
+    if report.skipped:
+        _SKIPPED.append(report.nodeid)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Under ARMC_NO_SKIP=1 any skip, whoever raised it, fails the run."""
+    if NO_SKIP and _SKIPPED:
+        print(f"\nARMC_NO_SKIP=1 (CI) but {len(_SKIPPED)} tests were skipped:")
+        for n in _SKIPPED:
+            print(f"  {n}")
+        session.exitstatus = 1
+
 
 def free_port():
     """A TCP port on 127.0.0.1 that was free a moment ago (for a server to listen on)."""

@@ -136,7 +136,9 @@ def test_simulate_sets_controller_parameters_and_refuses_bad_ones(tmp_path):
     run = lambda *extra: subprocess.run(base + list(extra), capture_output=True, text=True)  # noqa: E731
     plain = json.loads(run().stdout)["results"][0]["rms_mm"]
     weighted = json.loads(run("--param", "reliability=true").stdout)["results"][0]["rms_mm"]
-    assert weighted != plain  # the parameter reached the controller
+    # The parameter reached the controller, and in this loop the weights hurt (the
+    # guide's full-record figures: 0.445 against 0.344 mm); over 5 s 0.414 against 0.325.
+    assert (plain, weighted) == pytest.approx((0.325, 0.414), abs=5e-4), (plain, weighted)
     for bad in ("nonsense=1", "memory=0", "history=11", "reliability=maybe", "oops"):
         r = run("--param", bad)
         assert r.returncode != 0 and "--param" in r.stderr, (bad, r.stderr)

@@ -1,6 +1,7 @@
 """Deployment across a real network stack: the server and the plant side in two
 network namespaces joined by a veth pair with their own addresses, made (and removed)
-by this test. Skipped, with the reason, where namespaces cannot be created."""
+by this test. Skipped, with the reason, where namespaces cannot be created (failed
+instead under ARMC_NO_SKIP=1, as in CI)."""
 
 import json
 import os
@@ -9,7 +10,7 @@ import subprocess
 
 import pytest
 
-from conftest import ARMC, ROOT, wait_ready
+from conftest import ARMC, ROOT, skip_unless_ci, wait_ready
 
 SUFFIX = f"{os.getpid() % 100000}"
 NS_SRV, NS_CLI = f"armc_srv_{SUFFIX}", f"armc_cli_{SUFFIX}"
@@ -24,10 +25,10 @@ def sh(*cmd):
 @pytest.fixture(scope="module")
 def namespaces():
     if shutil.which("ip") is None:
-        pytest.skip("no `ip` command (iproute2)")
+        skip_unless_ci("no `ip` command (iproute2)")
     probe = sh("ip", "netns", "add", NS_SRV)
     if probe.returncode != 0:
-        pytest.skip(f"cannot create network namespaces here: {probe.stderr.strip()}")
+        skip_unless_ci(f"cannot create network namespaces here: {probe.stderr.strip()}")
     try:
         steps = [
             ("ip", "netns", "add", NS_CLI),
@@ -44,7 +45,7 @@ def namespaces():
         for s in steps:
             r = sh(*s)
             if r.returncode != 0:
-                pytest.skip(f"cannot set up the veth link ({' '.join(s)}): {r.stderr.strip()}")
+                skip_unless_ci(f"cannot set up the veth link ({' '.join(s)}): {r.stderr.strip()}")
         yield
     finally:
         sh("ip", "netns", "del", NS_CLI)

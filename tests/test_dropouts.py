@@ -1,6 +1,6 @@
 """A record with sensor dropouts (NaN samples) runs through every master, `armc
-simulate` (Rust), the FMPy loop and FMPy's SSP master, and tracks within 1.2 times the
-same record without them (issue 9: the first dropout used to stop every loop)."""
+simulate` (Rust), the FMPy loop and FMPy's SSP master, and tracks at the figures
+docs/closed-loop.md gives, a little worse than the same record without them."""
 
 import json
 import subprocess
@@ -52,12 +52,20 @@ def simulate(data, refs, tmp_path):
     return {r["reference"]: r["rms_mm"] for r in json.loads(out)["results"]}
 
 
-def test_simulate_runs_a_record_with_dropouts_within_1_2_times(dropout_record, tmp_path):
-    refs = ["exact", "rls-correlated", "none"]
+#: (clean, with dropouts) RMS mm over 20 s, as docs/closed-loop.md gives them; the
+#: runs are deterministic, the tolerance the printed digit.
+FIGURES = {"exact": (0.280, 0.283), "rls-correlated": (0.332, 0.371), "none": (0.945, 0.954)}
+
+
+def test_simulate_runs_a_record_with_dropouts(dropout_record, tmp_path):
+    refs = list(FIGURES)
     clean = simulate(DATA, refs, tmp_path / "clean")
     drop = simulate(dropout_record, refs, tmp_path / "drop")
     for r in refs:
-        assert np.isfinite(drop[r]) and drop[r] <= 1.2 * clean[r], (r, drop[r], clean[r])
+        assert (clean[r], drop[r]) == pytest.approx(FIGURES[r], abs=5e-4), (r, clean[r], drop[r])
+    # What the dropouts cost: 1.12x with the predictor, about 1% without one.
+    assert drop["rls-correlated"] < 1.15 * clean["rls-correlated"]
+    assert drop["exact"] < 1.02 * clean["exact"] and drop["none"] < 1.02 * clean["none"]
 
 
 def test_the_fmpy_loop_takes_the_dropouts_and_equals_the_rust_master(dropout_record,
@@ -68,7 +76,9 @@ def test_the_fmpy_loop_takes_the_dropouts_and_equals_the_rust_master(dropout_rec
     # still converging and one 0.16 s gap at 4 to 6 s costs more (README, Dropouts).
     seconds = SECONDS
     fmpy = loop("rls-correlated", rec, tmp_path, seconds=seconds)
-    assert fmpy <= 1.2 * loop("rls-correlated", clean, tmp_path, seconds=seconds)
+    # The Rust master's figures (the FMPy loop is the same master).
+    assert (loop("rls-correlated", clean, tmp_path, seconds=seconds), fmpy) == pytest.approx(
+        FIGURES["rls-correlated"], abs=5e-4)
     out = subprocess.run(
         [str(ARMC), "simulate", "--json", "--data", str(dropout_record), "--duration",
          str(seconds), "--reference", "rls-correlated", "--out", str(tmp_path)],
@@ -105,8 +115,9 @@ def test_the_ssp_plays_the_dropout_record(dropout_record, monkeypatch):
 
     drop, missing = rms(parameter_set=params)
     clean, none = rms()
-    assert missing > 0 and none == 0
-    assert drop <= 1.2 * clean, (drop, clean)
+    assert missing == 653 and none == 0  # 0.33 s of the 20 s missing
+    # The SSP's controller runs its default predictor (rls-bank): 0.349 against 0.331 mm.
+    assert (clean, drop) == pytest.approx((0.331, 0.349), abs=5e-4), (clean, drop)
 
 
 def test_generate_with_dropouts_then_simulate(tmp_path):
@@ -117,4 +128,5 @@ def test_generate_with_dropouts_then_simulate(tmp_path):
     assert "nan" in text
     a = simulate(tmp_path / "clean.csv", ["rls-correlated"], tmp_path / "a")
     b = simulate(tmp_path / "drop.csv", ["rls-correlated"], tmp_path / "b")
-    assert b["rls-correlated"] <= 1.2 * a["rls-correlated"], (a, b)
+    # 0.333 against 0.337 mm: six dropouts a minute cost about 1%.
+    assert (a["rls-correlated"], b["rls-correlated"]) == pytest.approx((0.333, 0.337), abs=5e-4)

@@ -17,7 +17,7 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CoSimulation, fmi2FMUstate, fmi2True, fmi2False
 
-from conftest import ALL_FMUS, ROOT, InstanceLog, fmu_file
+from conftest import ALL_FMUS, FMI2_FUNCTIONS, ROOT, InstanceLog, fmu_file
 
 H = 0.0005
 ERROR = 3
@@ -81,20 +81,47 @@ def start(fmu, stop=None, strings=None, reals=None):
     fmu.exitInitializationMode()
 
 
+# 0. Every FMI 2.0 function is there, and says what it is.
+
+@pytest.mark.parametrize("model", ALL_FMUS + ["armc_controller_proxy"])
+def test_all_34_fmi2_functions_are_exported(model, tmp_path):
+    with zipfile.ZipFile(fmu_file(model)) as z:
+        z.extract(f"binaries/linux64/{model}.so", tmp_path)
+    lib = ctypes.CDLL(str(tmp_path / "binaries" / "linux64" / f"{model}.so"))
+    missing = [f for f in FMI2_FUNCTIONS if not hasattr(lib, f)]
+    assert not missing, missing
+    for name, says in (("fmi2GetVersion", b"2.0"), ("fmi2GetTypesPlatform", b"default")):
+        f = getattr(lib, name)
+        f.restype = ctypes.c_char_p
+        assert f() == says, (model, name)
+
+
 # 1. Dropouts enter the controller; nothing else takes NaN or infinity.
 
 def test_a_dropout_enters_the_controller_and_only_where_nan_has_a_meaning(make):
-    c, rec, var = make("armc_controller")
-    start(c)
+    """A NaN in `poi` is a missing sample: the controller goes on from what it knew (the
+    POI held still at x = 1 mm, so its prediction stays there), where reading the NaN
+    as a number, 0 say, would pull the prediction 1 mm towards the origin (the control
+    run below shows that it would)."""
+    runs = {}
+    for label, missing in (("nan", float("nan")), ("zero", 0.0)):
+        c, rec, var = make("armc_controller")
+        start(c)
+        poi, q = vrs(var, "poi"), vrs(var, "q")
+        pred, t, worst = vrs(var, "poi_pred"), 0.0, 0.0
+        for k in range(4000):  # 2 s: 40 dropouts of 5 ms
+            sample = [1.0, 2.0, 3.0] if k % 50 > 10 else [missing, 2.0, 3.0]
+            c.setReal(poi, sample)
+            c.doStep(t, H)
+            t += H
+            if k >= 1000:  # once the predictor has the record
+                worst = max(worst, abs(c.getReal(pred)[0] - 1.0))
+        runs[label] = (worst, c.getReal(vrs(var, "tau")), c, rec, var)
+    assert runs["zero"][0] > 0.2, runs["zero"][0]  # the control: a 0 would show
+    assert runs["nan"][0] < 0.02 * runs["zero"][0], (runs["nan"][0], runs["zero"][0])
+    assert np.all(np.isfinite(runs["nan"][1]))
+    _, _, c, rec, var = runs["nan"]
     poi, q = vrs(var, "poi"), vrs(var, "q")
-    t = 0.0
-    for k in range(400):
-        sample = [1.0, 2.0, 3.0] if k % 50 > 10 else [float("nan"), 2.0, 3.0]
-        c.setReal(poi, sample)
-        c.doStep(t, H)
-        t += H
-    tau = c.getReal(vrs(var, "tau"))
-    assert np.all(np.isfinite(tau))
     for bad_vr, bad in ((q[0], float("nan")), (poi[0], float("inf")), (poi[1], 1e308),
                         (q[1], -1e308)):
         with pytest.raises(FMICallException):

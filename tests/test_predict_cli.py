@@ -91,7 +91,17 @@ def test_predict_any_rate_and_batch(tmp_path):
         armc("predict", "--data", f, "--json", "--factor", 1, "--batch", "--predictor", "rls-correlated")
     )
     assert r["sample_rate_hz"] == pytest.approx(500) and r["mode"] == "batch" and r["lambda"] == 1.0
-    assert r["predictors"][0]["lead_ms"][0] == pytest.approx(2.0)
+    fit = r["predictors"][0]
+    assert fit["lead_ms"][0] == pytest.approx(2.0) and len(fit["lead_ms"]) == 60
+    # The dropouts (20 a minute) leave 4937 of the 7500 samples scored at 2 ms.
+    assert fit["count"][0] == 4937
+    # The figures at 2 and 32 ms (the generator's default seed: deterministic).
+    assert [fit["rms_mm"][0], fit["rms_mm"][15]] == pytest.approx([0.1392, 0.2671], abs=5e-5)
+    # The batch fit (weights from the whole record) beats the on-line one at every lead.
+    online = case(armc("predict", "--data", f, "--json", "--factor", 1, "--predictor",
+                       "rls-correlated"))["predictors"][0]["rms_mm"]
+    assert online[0] == pytest.approx(0.1416, abs=5e-5)
+    assert all(b < o for b, o in zip(fit["rms_mm"], online))
 
 
 @pytest.mark.parametrize(
@@ -154,3 +164,17 @@ def test_adapt_reports_recovery(tmp_path):
     plain, adaptive = step[index["rls-correlated"]], step[index["rls-adaptive"]]
     assert adaptive["recovery_s"] < plain["recovery_s"]
     assert (tmp_path / "adapt_step.svg").exists()
+
+
+def test_the_inverse_qr_form_gives_the_covariance_forms_figures(record):
+    """`--form inverse-qr` (the square-root RLS) is the same estimator in another
+    arithmetic: the same errors to 1e-6 relative on a 20 s record, end to end."""
+    args = ["predict", "--data", record, "--json", "--predictor", "rls-correlated,rls-independent"]
+    plain = {p["predictor"]: p["rms_mm"] for p in case(armc(*args))["predictors"]}
+    qr = {p["predictor"]: p["rms_mm"] for p in case(armc(*args, "--form", "inverse-qr"))["predictors"]}
+    assert plain.keys() == qr.keys()
+    for name in plain:
+        assert qr[name] == pytest.approx(plain[name], rel=1e-6), name
+        assert qr[name] != plain[name] or name == "last-value", "the form acted"
+    bad = armc("predict", "--data", record, "--form", "cholesky", check=False)
+    assert bad.returncode != 0 and "--form" in bad.stderr

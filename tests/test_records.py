@@ -107,8 +107,9 @@ def test_predict_and_simulate_take_the_phantom_record(tmp_path):
         check=True, capture_output=True, text=True).stdout)["cases"][0]
     by = {p["predictor"]: p for p in out["predictors"]}
     assert out["sample_rate_hz"] == pytest.approx(25.0)
-    assert by["last-value"]["rms_mm"][0] == pytest.approx(1.18, abs=0.01)
-    assert by["rls-correlated"]["rms_mm"][0] < 0.5 * by["last-value"]["rms_mm"][0]
+    # The figures docs/predictors.md prints (3 decimals: the tolerance is its last digit).
+    assert by["last-value"]["rms_mm"] == pytest.approx([1.188, 1.766, 2.199], abs=5e-4)
+    assert by["rls-correlated"]["rms_mm"] == pytest.approx([0.253, 0.256, 0.256], abs=5e-4)
     r = subprocess.run(
         [str(ARMC), "simulate", "--data", str(PHANTOM), "--json", "--warmup", "5",
          "--reference", "exact,none", "--out", str(tmp_path)],
@@ -154,15 +155,34 @@ def predict_phantom(*extra):
     return predict_json(PHANTOM, *extra)
 
 
+#: Every predictor on the phantom, on line, RMS mm at 40 / 80 / 120 ms, as `predict`
+#: prints them (deterministic: the tolerance is the printed digit).
+PHANTOM_FIGURES = {
+    "rls-bank": [0.197, 0.197, 0.196],
+    "rls-correlated": [0.253, 0.256, 0.256],
+    "rls-gated": [0.193, 0.192, 0.191],
+    "rls-varx": [0.211, 0.212, 0.211],
+    "krls": [0.210, 0.203, 0.199],
+    "rls-adaptive": [0.253, 0.256, 0.256],
+    "rls-independent": [0.299, 0.298, 0.298],
+    "fourier-ekf": [0.564, 0.631, 0.694],
+    "nlms": [0.605, 0.750, 0.857],
+    "previous-cycle": [0.536, 0.582, 0.638],
+    "last-value": [1.188, 1.766, 2.199],
+}
+
+
 def test_every_predictor_beats_holding_on_the_phantom_and_the_further_points_help():
     """Issue 10: on the real record every predictor is below last-value hold at 40, 80
-    and 120 ms (the Fourier/EKF and NLMS were worse than holding), and the VARX over
-    the three auxiliary points beats the POI alone."""
+    and 120 ms (the Fourier/EKF and NLMS were worse than holding), each at its figure,
+    and the VARX over the three auxiliary points beats the POI alone."""
     _, by = predict_phantom("--predictor", ALL_PREDICTORS)
+    assert set(by) == set(PHANTOM_FIGURES)
+    for name, figures in PHANTOM_FIGURES.items():
+        assert by[name]["rms_mm"] == pytest.approx(figures, abs=5e-4), (name, by[name]["rms_mm"])
     hold = by.pop("last-value")["rms_mm"]
-    assert len(by) == 10
     for name, p in by.items():
-        assert all(a < b for a, b in zip(p["rms_mm"], hold)), (name, p["rms_mm"], hold)
+        assert all(a < 0.55 * b for a, b in zip(p["rms_mm"], hold)), (name, p["rms_mm"], hold)
     assert by["rls-varx"]["rms_mm"][0] < 0.9 * by["rls-correlated"]["rms_mm"][0]
     # The issue's target figure, on line: below 0.20 mm at 40, 80 and 120 ms, by the
     # VARX split by where in the cycle a sample is (rls-gated); the VARX alone is not.
@@ -182,10 +202,11 @@ def test_split_freezes_after_the_fraction_and_scores_the_rest():
     assert out["mode"] == "split" and out["split"] == 0.8
     # 750 samples: adapted on 600, scored on the 150 after (less the horizon).
     assert by["last-value"]["count"][0] == 149
-    # The held-out hold figure is the one published beside the LSTM (1.184 mm).
-    assert by["last-value"]["rms_mm"][0] == pytest.approx(1.184, abs=0.005)
-    _, online = predict_phantom("--predictor", "rls-correlated")
-    assert by["rls-correlated"]["rms_mm"] != online["rls-correlated"]["rms_mm"]
+    # The held-out hold figure: 1.186 mm (published beside the LSTM: 1.184).
+    assert by["last-value"]["rms_mm"][0] == pytest.approx(1.186, abs=5e-4)
+    # Frozen after 80% and scored on the rest: its own figures, not the on-line ones
+    # (0.253 / 0.256 / 0.256 over the whole record).
+    assert by["rls-correlated"]["rms_mm"] == pytest.approx([0.231, 0.235, 0.238], abs=5e-4)
     bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--split", "1.5"],
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "--split 1.5: must be in (0, 1)" in bad.stderr
@@ -196,12 +217,15 @@ def test_given_channels_and_another_point_as_the_poi():
     predicted) is estimation, not forecasting: it is better than any forecast."""
     out, by = predict_phantom("--given-channels", "--predictor", "rls-varx")
     g = out["given_channels"]
-    assert g["lead_ms"] == pytest.approx(40.0) and g["count"] > 600
-    assert g["rms_mm"] < 0.8 * by["rls-varx"]["rms_mm"][0]
-    a3, by3 = predict_phantom("--poi", "a3", "--predictor", "last-value")
+    assert g["lead_ms"] == pytest.approx(40.0) and g["count"] == 625
+    assert g["rms_mm"] == pytest.approx(0.139, abs=5e-4)
+    assert by["rls-varx"]["rms_mm"][0] == pytest.approx(0.211, abs=5e-4)
+    a3, by3 = predict_phantom("--poi", "a3", "--predictor", "last-value,rls-bank")
     assert a3["poi"] == "a3"
-    # Holding a3 (1.074 mm at 40 ms), not the POI (1.188).
-    assert by3["last-value"]["rms_mm"][0] == pytest.approx(1.074, abs=5e-4)
+    # Holding a3 (1.074 mm at 40 ms), not the POI (1.188); the default on a3 as
+    # docs/predictors.md prints it.
+    assert by3["last-value"]["rms_mm"] == pytest.approx([1.074, 1.656, 2.072], abs=5e-4)
+    assert by3["rls-bank"]["rms_mm"] == pytest.approx([0.064, 0.065, 0.066], abs=5e-4)
     bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--poi", "a9"],
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "no channel a9_x" in bad.stderr

@@ -31,14 +31,18 @@ def test_fmpy_runs_the_loop_from_the_ssp(tmp_path):
     e = np.sqrt(((tip - poi) ** 2).sum(-1))[t >= 4.0]
     # FMPy's SSP master exchanges values after all components stepped (Jacobi): one
     # more step (0.5 ms) of delay than armc simulate (Gauss-Seidel), so close to it but
-    # not equal. Measured over 4 to 6 s: SSP 0.432 mm, armc simulate 0.433 mm.
+    # not equal. Measured over 4 to 6 s, the controller's default predictor (rls-bank):
+    # SSP 0.314 mm, armc simulate 0.316 mm (docs/fmus.md).
     assert np.all(np.isfinite(e))
     rust = json.loads(
         subprocess.run(
-            [str(ARMC), "simulate", "--json", "--duration", "6", "--reference", "rls-correlated",
+            [str(ARMC), "simulate", "--json", "--duration", "6", "--reference", "rls-bank",
              "--out", str(tmp_path)],
-            check=True, capture_output=True, text=True,
+            check=True, capture_output=True, text=True, cwd=ROOT,
         ).stdout
     )["results"][0]["rms_mm"]
     rms = float(np.sqrt(np.mean(e**2)))
-    assert rms == pytest.approx(rust, rel=0.1), (rms, rust)
+    assert rms == pytest.approx(0.314, abs=5e-4), rms
+    assert rust == pytest.approx(0.316, abs=5e-4), rust
+    # The one step of delay costs under 2% here (measured 0.7%, the SSP lower).
+    assert abs(rms - rust) < 0.02 * rust, (rms, rust)

@@ -10,7 +10,7 @@ NaN, integers equal. The win64 proxy runs under wine against a linux `armc serve
 the wire unchanged).
 
 Needs wine and MinGW-w64 (tests/run.sh installs them as root). Without them the module
-is skipped with the reason, unless ARMC_REQUIRE_WIN64=1 (CI), which makes it fail.
+is skipped with the reason, unless ARMC_NO_SKIP=1 (CI), which makes it fail.
 """
 
 import csv
@@ -23,7 +23,7 @@ import zipfile
 
 import pytest
 
-from conftest import ARMC, FMU_DIR, ROOT, fmu_file, free_port, wait_ready
+from conftest import ARMC, FMI2_FUNCTIONS, FMU_DIR, ROOT, fmu_file, free_port, skip_unless_ci, wait_ready
 
 #: Largest difference allowed, relative to a column's scale. Measured: at most 6e-16
 #: (the plant's tip in mm; the two C runtimes' libm differ in the last bit of a few
@@ -46,9 +46,7 @@ def wine(tmp_path_factory):
     this run's own; yields a function running armc.exe under wine."""
     why = _missing()
     if why:
-        if os.environ.get("ARMC_REQUIRE_WIN64") == "1":
-            pytest.fail(f"ARMC_REQUIRE_WIN64=1 but {why}")
-        pytest.skip(why)
+        skip_unless_ci(why)
     # `armc bundle` builds armc.exe beside the win64 DLLs (one build, shared deps).
     exe = ROOT / "target" / TRIPLE / "release" / "armc.exe"
     if not exe.exists():
@@ -158,6 +156,9 @@ def inputs(tmp_path_factory):
 
 
 def test_every_bundled_fmu_and_the_ssp_carry_win64_beside_linux64():
+    why = _missing()
+    if why:  # without MinGW-w64 `armc bundle` makes linux64 only
+        skip_unless_ci(why)
     for id in FMUS:
         names = zipfile.ZipFile(fmu_file(id)).namelist()
         assert f"binaries/linux64/{id}.so" in names, id
@@ -183,9 +184,7 @@ SYSTEM_DLLS = {"kernel32.dll", "ntdll.dll", "msvcrt.dll", "userenv.dll", "ws2_32
 def test_a_win64_binary_exports_fmi2_and_needs_only_windows_own_dlls(tmp_path, id):
     objdump = shutil.which("x86_64-w64-mingw32-objdump")
     if objdump is None:
-        if os.environ.get("ARMC_REQUIRE_WIN64") == "1":
-            pytest.fail("ARMC_REQUIRE_WIN64=1 but x86_64-w64-mingw32-objdump is not installed")
-        pytest.skip("x86_64-w64-mingw32-objdump is not installed")
+        skip_unless_ci("x86_64-w64-mingw32-objdump is not installed")
     dll = tmp_path / f"{id}.dll"
     dll.write_bytes(zipfile.ZipFile(fmu_file(id)).read(f"binaries/win64/{id}.dll"))
     text = subprocess.run([objdump, "-p", str(dll)], capture_output=True, text=True,
@@ -193,8 +192,7 @@ def test_a_win64_binary_exports_fmi2_and_needs_only_windows_own_dlls(tmp_path, i
     imports = {line.split("DLL Name:")[1].strip().lower() for line in text.splitlines()
                if "DLL Name:" in line}
     assert imports and imports <= SYSTEM_DLLS, imports - SYSTEM_DLLS
-    for name in ("fmi2Instantiate", "fmi2DoStep", "fmi2GetReal", "fmi2SerializeFMUstate",
-                 "fmi2GetTypesPlatform", "fmi2FreeInstance"):
+    for name in FMI2_FUNCTIONS:
         assert re.search(rf"\]\s+{name}$", text, re.M), f"{id}.dll does not export {name}"
 
 

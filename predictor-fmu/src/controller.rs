@@ -544,4 +544,39 @@ mod tests {
             assert!(c.plan.iter().all(|p| p[j].abs() <= 0.01));
         }
     }
+
+    /// When the fallback engages the reference moves from the prediction to the held
+    /// measurement at a constant rate over SWITCH_S (0.1 s: 200 steps at 2 kHz), and
+    /// back the same way when it ends: no step in the reference.
+    #[test]
+    fn the_fallback_blends_over_a_tenth_of_a_second() {
+        use crate::heart::generate::{generate, HeartParams};
+        let rec = generate(&HeartParams {
+            duration: 20.0,
+            seed: 2,
+            ..HeartParams::default()
+        })
+        .unwrap();
+        // NLMS with its normalized step at 1 overshoots every update: it loses lock.
+        let mut s = ControllerSettings {
+            reference: "nlms".into(),
+            nlms_step: 1.0,
+            ..ControllerSettings::default()
+        };
+        s.mpc.tau_max = [0.32; 3];
+        let mut c = Controller::new(s, 2000.0).unwrap();
+        let q = [0.0; 3];
+        let mut follows = Vec::new();
+        for (k, p) in rec.data.p.iter().enumerate() {
+            c.step(k as f64 * 5e-4, *p, q, [0.0; 3]).unwrap();
+            follows.push((c.in_fallback, c.follow));
+        }
+        let start = follows.iter().position(|f| f.0).expect("the fallback engaged");
+        let per_step = 5e-4 / SWITCH_S;
+        for (i, (_, w)) in follows[start..start + 200].iter().enumerate() {
+            let want = (1.0 - per_step * (i + 1) as f64).max(0.0);
+            assert!((w - want).abs() < 1e-9, "step {i} after engaging: {w} (want {want})");
+        }
+        assert!(follows[start + 199].1 <= 1e-9 && follows[start + 198].1 > 0.0);
+    }
 }

@@ -128,4 +128,25 @@ mod tests {
         let flips = states.windows(2).filter(|w| w[0] != w[1]).count();
         assert_eq!(flips, 2);
     }
+
+    /// The thresholds the docs give (docs/predictors.md): in above 0.8 times holding's
+    /// error, out below 0.6, and between the two it stays as it was.
+    #[test]
+    fn enters_above_0_8_of_holding_and_leaves_below_0_6() {
+        let run = |ratios: &[f64]| {
+            let mut s = Skill::new(1.0, 10.0); // a window of 10 samples
+            for r in ratios {
+                for _ in 0..10 {
+                    s.observe_errors(*r, 1.0);
+                }
+            }
+            s.fallback
+        };
+        assert!(!run(&[0.79]));
+        assert!(run(&[0.81]));
+        assert!(run(&[0.81, 0.61]), "0.61: still in");
+        assert!(!run(&[0.81, 0.59]), "0.59: out");
+        assert!(!run(&[0.79, 0.7]), "0.7 from outside: still out");
+        assert!(run(&[f64::NAN]), "a non-finite prediction is lost for good");
+    }
 }
