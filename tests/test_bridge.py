@@ -274,7 +274,7 @@ def test_an_instance_of_a_killed_client_is_freed_at_once(server, tmp_path):
 
 
 def test_the_readmes_fmpy_recipe_for_the_proxy(server, tmp_path):
-    """Finding 9: `fmpy simulate` on the proxy FMU exactly as the README writes it (FMPy
+    """Finding 9: `fmpy simulate` on the proxy FMU exactly as docs/bridge.md writes it (FMPy
     unpacks binaries/ and resources/ only)."""
     env = dict(os.environ, ARMC_BRIDGE_CONNECT=server["endpoint"], ARMC_BRIDGE_SERVER=server["name"])
     out = tmp_path / "proxy.csv"

@@ -1,6 +1,6 @@
 """What the command line promises (issue 9): nothing overwrites the default record
-unasked, every option acts or is refused, the README's command table is the CLI's
-own, and the small reports say what they should."""
+unasked, every option acts or is refused, the command table of docs/getting-started.md
+is the CLI's own, and the small reports say what they should."""
 
 import hashlib
 import json
@@ -59,17 +59,19 @@ def help_options(cmd):
     return set(re.findall(r"^\s+(?:-\w, )?(--[a-z0-9-]+)", text, re.M)) - {"--help"}
 
 
-def readme_rows():
+def command_table_rows():
+    """The options of each row of the command table in docs/getting-started.md, whose
+    first cell is "`command --opt ...`"."""
     rows = {}
-    for line in (ROOT / "README.md").read_text().splitlines():
+    for line in (ROOT / "docs" / "getting-started.md").read_text().splitlines():
         m = re.match(r"\| `([a-z-]+)( [^`]*)?` \|", line)
         if m and m.group(1) in COMMANDS:
             rows[m.group(1)] = set(re.findall(r"--[a-z0-9-]+", m.group(2) or ""))
     return rows
 
 
-def test_the_readme_command_table_is_the_cli():
-    rows = readme_rows()
+def test_the_command_table_is_the_cli():
+    rows = command_table_rows()
     assert set(rows) == set(COMMANDS), set(COMMANDS) ^ set(rows)
     for cmd in COMMANDS:
         assert rows[cmd] == help_options(cmd), (cmd, rows[cmd] ^ help_options(cmd))

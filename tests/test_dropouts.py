@@ -65,7 +65,7 @@ def test_the_fmpy_loop_takes_the_dropouts_and_equals_the_rust_master(dropout_rec
     rec = np.genfromtxt(dropout_record, delimiter=",", skip_header=1)
     clean = np.genfromtxt(DATA, delimiter=",", skip_header=1)
     # The window of the Rust master's test: in the first seconds the predictor is
-    # still converging and one 0.16 s gap at 4 to 6 s costs more (README, Dropouts).
+    # still converging and one 0.16 s gap at 4 to 6 s costs more (docs/closed-loop.md, Dropouts).
     seconds = SECONDS
     fmpy = loop("rls-correlated", rec, tmp_path, seconds=seconds)
     assert fmpy <= 1.2 * loop("rls-correlated", clean, tmp_path, seconds=seconds)

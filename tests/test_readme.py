@@ -1,4 +1,4 @@
-"""The README's variable table is the FMU's own (one source of truth)."""
+"""The plant page's variable table (docs/plant.md) is the FMU's own (one source of truth)."""
 
 import re
 import subprocess
@@ -13,10 +13,10 @@ def test_readme_table_matches_the_fmu():
         capture_output=True,
         text=True,
     ).stdout
-    readme = (ROOT / "README.md").read_text()
+    page = (ROOT / "docs" / "plant.md").read_text()
     m = re.search(
         r"<!-- BEGIN phantom_plant variables -->\n(.*?)<!-- END phantom_plant variables -->",
-        readme,
+        page,
         re.S,
     )
     assert m, "README lacks the phantom_plant variable block"
