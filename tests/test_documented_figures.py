@@ -85,9 +85,24 @@ def test_table_one(tmp_path, source, title):
     printed_table1(find_once(title), [*source, "--out", tmp_path])
 
 
-def test_table_one_over_ten_seeds(tmp_path):
+@pytest.fixture(scope="module")
+def ten_seeds(tmp_path_factory):
+    """`simulate --seeds 10 --json` (about 90 s): every reference on ten records."""
+    return run_json("simulate", "--json", "--seeds", "10", "--out",
+                    tmp_path_factory.mktemp("seeds"))
+
+
+def test_table_one_over_ten_seeds(ten_seeds):
     block = find_once("Table I. Closed loop, 10 seeded records")
-    printed_table1(block, ["--seeds", "10", "--out", tmp_path])
+    got = {r["reference"]: r for r in ten_seeds["results"]}
+    shown = [line.split() for line in block[2:]]
+    assert [r[0] for r in shown] == list(got), "the docs' rows are the command's rows"
+    for row in shown:
+        r = got[row[0]]
+        now = [r["rms_mm"], r["rms_mm_ci95"], r["max_mm"], 100 * r["constrained_fraction"],
+               100 * r["fallback_fraction"]]
+        for col, (doc, v) in enumerate(zip(row[1:-1], now), 1):
+            same(doc, v, f"ten seeds, {row[0]}, column {col}")
 
 
 @pytest.fixture(scope="module")
@@ -108,9 +123,11 @@ def figures(tmp_path_factory):
 def test_the_papers_figures(figures, n, header):
     head, rows = md_rows(find_once(header))
     table = figures[n]
-    assert len(rows) == len(table["rows"]), (n, len(rows), len(table["rows"]))
     assert len(head) == len(table["columns"]), (head, table["columns"])
-    for shown, row in zip(rows, table["rows"]):
+    # The docs show a selection of the rows: each by its first column's value.
+    key = table["columns"][0]
+    for shown in rows:
+        [row] = [r for r in table["rows"] if abs(r[key] - float(shown[0])) < 1e-9]
         for c, (doc, col) in enumerate(zip(shown, table["columns"])):
             same(doc, row[col], f"Figure {n}, row {shown[0]}, {head[c]}")
 
@@ -287,3 +304,22 @@ def test_reliability_weights_and_the_mpc_horizon(tmp_path):
                      + (" mm" if ref == "exact" else "")
                      for ref in ("exact", "rls-correlated", "none"))
     assert prose(said), f"the docs should say: {said}"
+
+
+def test_the_seeds_prose(ten_seeds):
+    """The ratios the guide draws from the ten-seed run (each seed's RMS over the exact
+    future's on the same record)."""
+    per = {r["reference"]: r["rms_mm_per_seed"] for r in ten_seeds["results"]}
+
+    def ratio(a):
+        r = [x / y for x, y in zip(per[a], per["exact"])]
+        return sum(r) / len(r), max(r)
+
+    bank, corr = ratio("rls-bank"), ratio("rls-correlated")
+    said = (f"the default estimator {sum(per['rls-bank']) / 10:.3f} mm, {bank[0]:.2f} times "
+            f"the exact future ({bank[1]:.2f} at worst over the seeds), level with "
+            f"`rls-correlated` ({sum(per['rls-correlated']) / 10:.3f}, {corr[0]:.2f} and "
+            f"{corr[1]:.2f})")
+    assert prose(said), f"the docs should say: {said}"
+    assert prose(f"worst seed {max(per['exact']):.3f}")
+    assert prose(f"its worst {max(per['fourier-ekf']):.3f} mm")

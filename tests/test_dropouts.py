@@ -68,6 +68,22 @@ def test_simulate_runs_a_record_with_dropouts(dropout_record, tmp_path):
     assert drop["exact"] < 1.02 * clean["exact"] and drop["none"] < 1.02 * clean["none"]
 
 
+def test_early_on_a_gap_costs_more(dropout_record, tmp_path):
+    """Over the first 8 s, while the predictor converges: 0.457 against 0.315 mm with
+    the defaults, 0.460 against 0.419 with the paper's settings (docs/closed-loop.md)."""
+    paper = ["--param", "history=0", "--param", "order=25", "--param", "aa_taps=4",
+             "--param", "memory=7.5"]
+    for extra, figures in (([], (0.315, 0.457)), (paper, (0.419, 0.460))):
+        got = []
+        for data in (DATA, dropout_record):
+            out = subprocess.run(
+                [str(ARMC), "simulate", "--json", "--data", str(data), "--duration", "8",
+                 "--reference", "rls-correlated", "--out", str(tmp_path), *extra],
+                check=True, capture_output=True, text=True).stdout
+            got.append(json.loads(out)["results"][0]["rms_mm"])
+        assert tuple(got) == pytest.approx(figures, abs=5e-4), (extra, got)
+
+
 def test_the_fmpy_loop_takes_the_dropouts_and_equals_the_rust_master(dropout_record,
                                                                       tmp_path):
     rec = np.genfromtxt(dropout_record, delimiter=",", skip_header=1)

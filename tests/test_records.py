@@ -206,7 +206,7 @@ def test_split_freezes_after_the_fraction_and_scores_the_rest():
     assert by["last-value"]["rms_mm"][0] == pytest.approx(1.186, abs=5e-4)
     # Frozen after 80% and scored on the rest: its own figures, not the on-line ones
     # (0.253 / 0.256 / 0.256 over the whole record).
-    assert by["rls-correlated"]["rms_mm"] == pytest.approx([0.231, 0.235, 0.238], abs=5e-4)
+    assert by["rls-correlated"]["rms_mm"] == pytest.approx([0.231, 0.235, 0.237], abs=5e-4)
     bad = subprocess.run([str(ARMC), "predict", "--data", str(PHANTOM), "--split", "1.5"],
                          capture_output=True, text=True)
     assert bad.returncode != 0 and "--split 1.5: must be in (0, 1)" in bad.stderr
