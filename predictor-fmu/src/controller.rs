@@ -571,11 +571,17 @@ mod tests {
             c.step(k as f64 * 5e-4, *p, q, [0.0; 3]).unwrap();
             follows.push((c.in_fallback, c.follow));
         }
-        let start = follows.iter().position(|f| f.0).expect("the fallback engaged");
+        let start = follows
+            .iter()
+            .position(|f| f.0)
+            .expect("the fallback engaged");
         let per_step = 5e-4 / SWITCH_S;
         for (i, (_, w)) in follows[start..start + 200].iter().enumerate() {
             let want = (1.0 - per_step * (i + 1) as f64).max(0.0);
-            assert!((w - want).abs() < 1e-9, "step {i} after engaging: {w} (want {want})");
+            assert!(
+                (w - want).abs() < 1e-9,
+                "step {i} after engaging: {w} (want {want})"
+            );
         }
         assert!(follows[start + 199].1 <= 1e-9 && follows[start + 198].1 > 0.0);
     }
