@@ -185,14 +185,12 @@ pub fn build_libraries(targets: &[FmuTarget], platforms: &[Platform]) -> Result<
         for t in targets {
             cmd.args(["-p", t.package]);
         }
-        // The bridge's proxy library, from which `bundle` makes the proxy FMUs.
-        cmd.args(["-p", "armc-proxy"]);
-        if p != host {
-            // armc itself for that platform (armc.exe: the master that checks the DLLs
-            // under wine, tests/test_win64.py), in the same build so the dependencies
-            // they share are built once, with one feature set.
-            cmd.args(["-p", "armc"]);
-        }
+        // The bridge's proxy library, from which `bundle` makes the proxy FMUs, and
+        // armc itself (on another platform: armc.exe, the master that checks the DLLs
+        // under wine, tests/test_win64.py). With armc in the same invocation the
+        // dependencies they share get one feature set: on the host, the build that
+        // made armc already made them, and nothing is compiled twice.
+        cmd.args(["-p", "armc-proxy", "-p", "armc"]);
         let status = cmd
             .status()
             .with_context(|| format!("running cargo build for the {p} FMU libraries"))?;

@@ -26,7 +26,9 @@ if ! command -v x86_64-w64-mingw32-gcc >/dev/null || ! command -v wine >/dev/nul
 fi
 
 echo "== build and bundle (release)"
-cargo build --release --locked
+# The whole workspace in one invocation: armc, the FMU libraries and the proxy share one
+# feature set, so the bundle's own cargo build (the same packages) finds them built.
+cargo build --release --locked --workspace
 target/release/armc bundle
 
 echo "== Rust tests (release)"
