@@ -51,7 +51,9 @@ fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/requirements.txt
 
 echo "== FMPy suites"
-.venv/bin/python -m pytest -q tests
+# Two processes, each a whole file at a time (module fixtures run once): the suites are
+# mostly closed loops and predictor runs, one core each.
+.venv/bin/python -m pytest -q -n 2 --dist loadfile tests
 
 left=$(find "$scratch" -name 'fmi-rs*' -prune | wc -l)
 if [ "$left" -ne 0 ]; then

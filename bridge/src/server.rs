@@ -107,6 +107,17 @@ pub struct ServerOptions {
     pub stall: Duration,
     /// Stall only instances opened with this name (None: all). Default None.
     pub stall_name: Option<String>,
+    /// Fault injection: wait this long in each Open of an instance the stall applies
+    /// to (`stall_name`), holding its turn to open (see [`OPENING`]), before
+    /// fmi2Instantiate, as a hung FMU's fmi2Instantiate would (to test the turns).
+    /// Default zero. Set only by the program hosting the server (no `armc serve`
+    /// flag): a client cannot turn it on.
+    pub stall_open: Duration,
+    /// Fault injection: each Step of an instance opened with this name panics in its
+    /// worker after the checks (to test that a panic frees the instance with an `Fmu`
+    /// reply). Default None. Set only by the program hosting the server (no `armc
+    /// serve` flag): a client cannot turn it on.
+    pub panic_name: Option<String>,
     /// An instance without a request for this long is freed. Default 60 s, range
     /// [0.05 s, 1 day].
     pub lease: Duration,
@@ -126,6 +137,8 @@ impl ServerOptions {
             session,
             stall: Duration::ZERO,
             stall_name: None,
+            stall_open: Duration::ZERO,
+            panic_name: None,
             lease: Duration::from_secs(60),
             limits: Limits::default(),
             data_dir: None,
@@ -460,6 +473,11 @@ impl Worker {
             Ok(s) => s,
             Err((k, m)) => return fail(seq, k, m),
         };
+        if !shared.opts.stall_open.is_zero()
+            && shared.opts.stall_name.as_ref().is_none_or(|n| *n == name)
+        {
+            std::thread::sleep(shared.opts.stall_open);
+        }
         let (token, lease) = match (secret(), secret()) {
             (Ok(t), Ok(l)) => (t, l),
             (Err(e), _) | (_, Err(e)) => return fail(seq, ErrorKind::Fmu, format!("{e:#}")),
@@ -538,18 +556,20 @@ impl Worker {
                             // Gone before the owner hears "Closed".
                             self.release("closed by its owner");
                             self.shared.answer(&q, &reply, enc);
-                            return;
+                            return self.drain(rx);
                         }
                         Ok((reply, false)) => self.shared.answer(&q, &reply, enc),
                         Err(_) => {
+                            // Freed before the owner hears of it, like a Close.
+                            self.release("freed: a request panicked");
                             let reply = self.shared.refusal(
                                 &self.id,
-                                0,
+                                wire::seq_hint(&bytes),
                                 ErrorKind::Fmu,
                                 "internal error serving this instance; it is freed".into(),
                             );
                             self.shared.answer(&q, &reply, enc);
-                            break "a request panicked";
+                            return self.drain(rx);
                         }
                     }
                 }
@@ -558,6 +578,25 @@ impl Worker {
             }
         };
         self.release(why);
+        self.drain(rx);
+    }
+
+    /// After [`Worker::release`]: answer what is still queued, or routed from a slot
+    /// taken just before, with `NoInstance` (never a dropped query). Ends when the
+    /// router holds no sender of this instance any more (the table's went with its
+    /// slot).
+    fn drain(&self, rx: mpsc::Receiver<Job>) {
+        for job in rx.iter() {
+            if let Job::Request(q, bytes) = job {
+                let reply = self.shared.refusal(
+                    &self.id,
+                    wire::seq_hint(&bytes),
+                    ErrorKind::NoInstance,
+                    format!("instance {} was just freed", self.id),
+                );
+                self.shared.answer(&q, &reply, wire::encoding_of(&bytes));
+            }
+        }
     }
 
     /// Out of the table, terminated, uncounted (the instance is freed when the worker
@@ -703,6 +742,9 @@ impl Worker {
                             && sh.opts.stall_name.as_ref().is_none_or(|n| *n == self.name)
                         {
                             std::thread::sleep(sh.opts.stall);
+                        }
+                        if sh.opts.panic_name.as_ref().is_some_and(|n| *n == self.name) {
+                            panic!("fault injection: a step of instance {} panics", self.id);
                         }
                         let inst = &mut self.inst.0;
                         let r = apply_sets(inst, &sets)

@@ -9,7 +9,8 @@ use bridge::server::{self, RunningServer, ServerOptions};
 use bridge::session::{open_session, Mode, SessionOptions};
 use bridge::wire::{self, Encoding, Envelope, ErrorKind, Gets, Reply, Request, Sets};
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
+use zenoh::query::{ConsolidationMode, QueryTarget};
 use zenoh::Wait;
 
 fn plant_fmu() -> PathBuf {
@@ -127,6 +128,54 @@ fn raw(session: &zenoh::Session, key: &str, bytes: Vec<u8>) -> Envelope<Reply> {
         .expect("a reply");
     let bytes = r.result().expect("an ok reply").payload().to_bytes();
     wire::decode::<Reply>(&bytes).unwrap().1
+}
+
+/// Declare `key` on `m`, answering every query with a fake Pong (a server's
+/// impostor). Keep the queryable for as long as it should answer.
+fn impostor(m: &zenoh::Session, key: &str, guid: &str) -> zenoh::query::Queryable<()> {
+    let pong = Reply::Pong {
+        model_identifier: "impostor".into(),
+        model_name: "impostor".into(),
+    };
+    let fake = frame(guid, "", "", 1, pong, Encoding::Json);
+    m.declare_queryable(key)
+        .callback(move |q| {
+            let _ = q.reply(q.key_expr().clone(), fake.clone()).wait();
+        })
+        .wait()
+        .unwrap()
+}
+
+/// Every answer to a ping on `key`, from every queryable and not consolidated (zenoh
+/// by default keeps one reply per key, which would hide a second answer): the model
+/// identifier of each Pong, anything else as it came. Bounded by the query's 1 s.
+fn every_pong(s: &zenoh::Session, key: &str, guid: &str) -> Vec<String> {
+    let ping = frame(guid, "", "", 1, Request::Ping, Encoding::Postcard);
+    let mut who: Vec<String> = s
+        .get(key)
+        .payload(ping)
+        .consolidation(ConsolidationMode::None)
+        .target(QueryTarget::All)
+        .timeout(Duration::from_secs(1))
+        .wait()
+        .unwrap()
+        .iter()
+        .take(10)
+        .map(|r| match r.result() {
+            Ok(sample) => match wire::decode::<Reply>(&sample.payload().to_bytes()) {
+                Ok((_, env)) => match env.body {
+                    Reply::Pong {
+                        model_identifier, ..
+                    } => model_identifier,
+                    other => format!("{other:?}"),
+                },
+                Err(e) => format!("undecodable: {e}"),
+            },
+            Err(e) => format!("error reply: {e:?}"),
+        })
+        .collect();
+    who.sort();
+    who
 }
 
 fn kind(r: &Envelope<Reply>) -> Option<ErrorKind> {
@@ -724,39 +773,31 @@ fn a_secure_server_admits_its_users_and_no_impostor() {
     assert!(Client::connect(&opts(&endpoint, "sec", Some(&stranger)), &srv.guid).is_err());
     // An authenticated user declares the server's ping key with a fake answer.
     let m = raw_session_as(&endpoint, Some(&mallory));
-    let pong = Reply::Pong {
-        model_identifier: "impostor".into(),
-        model_name: "impostor".into(),
-    };
-    let fake = frame(&srv.guid, "", "", 1, pong, Encoding::Json);
-    let _q = m
-        .declare_queryable("armc/sec/ping")
-        .callback(move |q| {
-            let _ = q.reply(q.key_expr().clone(), fake.clone()).wait();
-        })
-        .wait()
-        .unwrap();
+    let _q = impostor(&m, "armc/sec/ping", &srv.guid);
     std::thread::sleep(Duration::from_millis(300));
     let mut c = Client::connect(&opts(&endpoint, "sec", Some(&lab)), &srv.guid).unwrap();
     assert_eq!(c.model_identifier, "phantom_plant");
     let s = raw_session_as(&endpoint, Some(&lab));
-    let ping = frame(&srv.guid, "", "", 1, Request::Ping, Encoding::Postcard);
-    let replies: Vec<_> = s
-        .get("armc/sec/ping")
-        .payload(ping)
-        .timeout(Duration::from_secs(1))
-        .wait()
-        .unwrap()
-        .iter()
-        .collect();
-    assert_eq!(replies.len(), 1, "only the server answers");
-    let r = wire::decode::<Reply>(&replies[0].result().unwrap().payload().to_bytes())
-        .unwrap()
-        .1;
-    assert!(
-        matches!(&r.body, Reply::Pong { model_identifier, .. } if model_identifier == "phantom_plant"),
-        "{r:?}"
+    // Every reply, from every queryable: only the server's.
+    assert_eq!(
+        every_pong(&s, "armc/sec/ping", &srv.guid),
+        ["phantom_plant"],
+        "only the server answers"
     );
+    // The control: the same impostor before an open server, the same query, the same
+    // wait: two answers, the impostor's heard (so the count above can fail).
+    let m2 = raw_session(&plain_ep);
+    let _q2 = impostor(&m2, "armc/plain/ping", &plain.guid);
+    std::thread::sleep(Duration::from_millis(300));
+    let s2 = raw_session(&plain_ep);
+    assert_eq!(
+        every_pong(&s2, "armc/plain/ping", &plain.guid),
+        ["impostor", "phantom_plant"],
+        "an open server's impostor is heard"
+    );
+    drop(_q2);
+    m2.close().wait().unwrap();
+    s2.close().wait().unwrap();
     // The authorised client's run is the open server's, bit for bit.
     let get = Gets {
         real: plant_vrs("p_ee"),
@@ -804,4 +845,279 @@ fn a_secure_server_admits_its_users_and_no_impostor() {
     srv.stop().unwrap();
     plain.stop().unwrap();
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// An Open in a raw frame of our own: the reply's envelope.
+fn raw_open(s: &zenoh::Session, server: &str, guid: &str, name: &str, seq: u64) -> Envelope<Reply> {
+    raw(
+        s,
+        &format!("armc/{server}/open"),
+        open_frame(guid, name, seq),
+    )
+}
+
+fn open_frame(guid: &str, name: &str, seq: u64) -> Vec<u8> {
+    let open = Request::Open {
+        name: name.into(),
+        start_time: 0.0,
+        stop_time: None,
+        sets: Sets::default(),
+        get: Gets {
+            real: plant_vrs("p_ee"),
+            ..Gets::default()
+        },
+    };
+    frame(guid, "", "", seq, open, Encoding::Postcard)
+}
+
+/// The Step semantics' window: a `seq` more than 2^32 above the instance's last is
+/// answered Stale and changes nothing (the next step is still last + 1, and it is the
+/// first step a fresh instance takes, bit for bit); last + 2^32 exactly is accepted.
+#[test]
+fn a_sequence_jump_beyond_2_pow_32_is_stale_and_changes_nothing() {
+    const GAP: u64 = 1 << 32;
+    let (srv, endpoint) = serve(plant_fmu(), "seq", |_| {});
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let s = raw_session(&endpoint);
+    let opened = |name: &str| {
+        // The Open's seq, 7, is each instance's last.
+        let r = raw_open(&s, "seq", &srv.guid, name, 7);
+        let Reply::Opened { token, .. } = &r.body else {
+            panic!("{r:?}")
+        };
+        (r.instance.clone(), token.clone())
+    };
+    let step = |(id, token): &(String, String), seq: u64, t: f64| {
+        let body = Request::Step {
+            sets: Sets::default(),
+            t,
+            h: 5e-4,
+            get: get.clone(),
+        };
+        let r = raw(
+            &s,
+            &format!("armc/seq/{id}"),
+            frame(&srv.guid, id, token, seq, body, Encoding::Postcard),
+        );
+        assert_eq!(r.seq, seq, "{r:?}");
+        r
+    };
+    let j = opened("j");
+    for seq in [7 + GAP + 1, 7 + GAP + 2, 7 + 2 * GAP, u64::MAX] {
+        let r = step(&j, seq, 0.0);
+        assert_eq!(kind(&r), Some(ErrorKind::Stale), "{seq}: {r:?}");
+    }
+    // Nothing changed: the next step is last + 1, at t = 0, and it is a fresh
+    // instance's first step.
+    let first = step(&j, 8, 0.0);
+    let Reply::Stepped(v) = &first.body else {
+        panic!("{first:?}")
+    };
+    let fresh = step(&opened("k"), 8, 0.0);
+    let Reply::Stepped(w) = &fresh.body else {
+        panic!("{fresh:?}")
+    };
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&v.real), bits(&w.real));
+    // The edge: last + 2^32 exactly is a step; from there, 2^32 + 1 more is not, and
+    // the instance steps on with last + 1.
+    let edge = step(&j, 8 + GAP, 5e-4);
+    assert!(matches!(edge.body, Reply::Stepped(_)), "{edge:?}");
+    let beyond = step(&j, 8 + 2 * GAP + 1, 1e-3);
+    assert_eq!(kind(&beyond), Some(ErrorKind::Stale), "{beyond:?}");
+    let next = step(&j, 8 + GAP + 1, 1e-3);
+    assert!(matches!(next.body, Reply::Stepped(_)), "{next:?}");
+    s.close().wait().unwrap();
+    srv.stop().unwrap();
+}
+
+/// Send raw Opens named `name` at once on `s`; the replies with the instant each
+/// arrived, in the order sent (bounded: 30 s in all).
+fn opens_at_once(
+    s: &zenoh::Session,
+    server: &str,
+    guid: &str,
+    name: &str,
+    n: usize,
+) -> Vec<(Envelope<Reply>, Instant)> {
+    let pending: Vec<_> = (0..n)
+        .map(|k| {
+            s.get(format!("armc/{server}/open"))
+                .payload(open_frame(guid, name, 1 + k as u64))
+                .timeout(Duration::from_secs(25))
+                .wait()
+                .unwrap()
+        })
+        .collect();
+    let mut got: Vec<Option<(Envelope<Reply>, Instant)>> = (0..n).map(|_| None).collect();
+    for _ in 0..3000 {
+        for (rx, slot) in pending.iter().zip(got.iter_mut()) {
+            if slot.is_some() {
+                continue;
+            }
+            match rx.try_recv() {
+                Ok(Some(r)) => {
+                    let bytes = r.result().expect("an ok reply").payload().to_bytes();
+                    *slot = Some((wire::decode::<Reply>(&bytes).unwrap().1, Instant::now()));
+                }
+                Ok(None) => {}
+                Err(_) => panic!("an Open got no reply"),
+            }
+        }
+        if got.iter().all(|g| g.is_some()) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    got.into_iter()
+        .map(|g| g.expect("every Open answered"))
+        .collect()
+}
+
+/// Opens are decoded and instantiated two at a time: with Opens stalled in their turn
+/// (`stall_open`, a hung fmi2Instantiate) for longer than an Open waits, of three sent
+/// at once two open and one waits its 10 s and is refused with Limit, before the two
+/// are answered; its place is given back (at the instance limit of 3, a fourth
+/// opens). With a shorter stall all three open, the third a stall after the first (it
+/// waited for a turn). Lower bounds on time only: each is a wait the server must make.
+#[test]
+fn opens_take_two_turns_and_a_third_waits_then_limit() {
+    let (srv, endpoint) = serve(plant_fmu(), "turns", |o| {
+        o.stall_open = server::OPEN_WAIT + Duration::from_secs(3);
+        o.stall_name = Some("slow".into());
+        o.limits.max_instances = 3;
+    });
+    let s = raw_session(&endpoint);
+    let sent = Instant::now();
+    let got = opens_at_once(&s, "turns", &srv.guid, "slow", 3);
+    let opened: Vec<_> = got
+        .iter()
+        .filter(|(r, _)| matches!(r.body, Reply::Opened { .. }))
+        .collect();
+    let limited: Vec<_> = got
+        .iter()
+        .filter(|(r, _)| kind(r) == Some(ErrorKind::Limit))
+        .collect();
+    assert_eq!(
+        (opened.len(), limited.len()),
+        (2, 1),
+        "{:?}",
+        got.iter().map(|g| &g.0).collect::<Vec<_>>()
+    );
+    let (refused, at) = limited[0];
+    assert!(
+        at.duration_since(sent) >= server::OPEN_WAIT,
+        "refused after {:?}, before its wait: {refused:?}",
+        at.duration_since(sent)
+    );
+    assert!(
+        opened.iter().all(|(_, t)| t > at),
+        "the refusal came after an Open was done: it did not wait while both turns were held"
+    );
+    // The refused Open gave its place back: a fourth (not stalled) opens.
+    let r = raw_open(&s, "turns", &srv.guid, "quick", 9);
+    assert!(matches!(r.body, Reply::Opened { .. }), "{r:?}");
+    s.close().wait().unwrap();
+    srv.stop().unwrap();
+
+    let stall = Duration::from_secs(2);
+    let (srv, endpoint) = serve(plant_fmu(), "turns2", |o| {
+        o.stall_open = stall;
+        o.stall_name = Some("slow".into());
+    });
+    let s = raw_session(&endpoint);
+    let got = opens_at_once(&s, "turns2", &srv.guid, "slow", 3);
+    for (r, _) in &got {
+        assert!(matches!(r.body, Reply::Opened { .. }), "{r:?}");
+    }
+    let mut at: Vec<Instant> = got.iter().map(|g| g.1).collect();
+    at.sort();
+    assert!(
+        at[2].duration_since(at[0]) >= stall / 2,
+        "three Opens instantiated at once: {:?} apart",
+        at[2].duration_since(at[0])
+    );
+    s.close().wait().unwrap();
+    srv.stop().unwrap();
+}
+
+/// A worker's panic frees its instance with an `Fmu` reply that echoes the request's
+/// seq; a request queued behind it is answered `NoInstance` (not dropped), as is the
+/// next one; the instance's place is given back at once; another instance and the
+/// serving thread go on. The panic is `panic_name`'s fault injection (no client's
+/// request can make a worker panic otherwise).
+#[test]
+fn a_workers_panic_frees_its_instance_with_an_fmu_reply() {
+    let (mut srv, endpoint) = serve(plant_fmu(), "boom", |o| {
+        o.panic_name = Some("boom".into());
+        // The panicking step waits first, so the next request queues behind it.
+        o.stall = Duration::from_millis(1000);
+        o.stall_name = Some("boom".into());
+        o.limits.max_instances = 2;
+    });
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let mut opts = client_options(&endpoint, "boom");
+    opts.timeout = 5.0;
+    let mut c = Client::connect(&opts, &srv.guid).unwrap();
+    c.open("boom", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    let mut calm = Client::connect(&opts, &srv.guid).unwrap();
+    calm.open("calm", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    let first = c
+        .send_step(Sets::default(), 0.0, 5e-4, get.clone())
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    let second = c
+        .send_step(Sets::default(), 5e-4, 5e-4, get.clone())
+        .unwrap();
+    let mut answers = Vec::new();
+    for p in [&first, &second] {
+        let mut answer = None;
+        for _ in 0..400 {
+            match c.poll(p) {
+                bridge::client::Poll::Ready(r) => {
+                    answer = Some(r);
+                    break;
+                }
+                bridge::client::Poll::Waiting => std::thread::sleep(Duration::from_millis(20)),
+                bridge::client::Poll::Gone => panic!("seq {}: no reply (dropped)", p.seq),
+            }
+        }
+        answers.push(format!("{:#}", answer.expect("answered").unwrap_err()));
+    }
+    // The client checks the reply's seq and instance: a mismatch would read otherwise.
+    assert!(
+        answers[0].contains("server refused: Fmu") && answers[0].contains("freed"),
+        "{}",
+        answers[0]
+    );
+    assert!(
+        answers[1].contains("server refused: NoInstance"),
+        "{}",
+        answers[1]
+    );
+    let e = c
+        .step(Sets::default(), 5e-4, 5e-4, get.clone())
+        .unwrap_err();
+    assert!(format!("{e:#}").contains("NoInstance"), "{e:#}");
+    // Its place is free already (2 instances at most, the calm one still open).
+    let mut again = Client::connect(&opts, &srv.guid).unwrap();
+    again
+        .open("again", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    for k in 0..5 {
+        calm.step(Sets::default(), k as f64 * 5e-4, 5e-4, get.clone())
+            .unwrap();
+    }
+    assert!(srv.failed().is_none(), "the serving thread ended");
+    again.close().unwrap();
+    calm.close().unwrap();
+    srv.stop().unwrap();
 }
