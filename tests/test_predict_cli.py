@@ -164,6 +164,14 @@ def test_adapt_reports_recovery(tmp_path):
     plain, adaptive = step[index["rls-correlated"]], step[index["rls-adaptive"]]
     assert adaptive["recovery_s"] < plain["recovery_s"]
     assert (tmp_path / "adapt_step.svg").exists()
+    # The guide shows this output (docs/paper.md): every line as printed (deterministic
+    # records and predictors, so every digit).
+    page = (ROOT / "docs" / "paper.md").read_text()
+    start = page.index("Recovery after a 120 -> 90 bpm step")
+    shown = page[start:].split("```")[0].strip().splitlines()
+    printed = [line for line in r.stdout.splitlines() if line.strip()]
+    at = printed.index(shown[0])
+    assert printed[at:at + len(shown)] == shown, "re-run `armc adapt` and update docs/paper.md"
 
 
 def test_the_inverse_qr_form_gives_the_covariance_forms_figures(record):
