@@ -323,3 +323,40 @@ def test_the_seeds_prose(ten_seeds):
     assert prose(said), f"the docs should say: {said}"
     assert prose(f"worst seed {max(per['exact']):.3f}")
     assert prose(f"its worst {max(per['fourier-ekf']):.3f} mm")
+
+
+def test_the_gap_to_the_papers_ratio(tmp_path):
+    """The table of what each change costs (docs/closed-loop.md), row by row: each
+    row's command, rls-correlated and exact on the default record, and their ratio."""
+    head, rows = md_rows(find_once("| change | rls-correlated | exact | ratio |"))
+    clean = tmp_path / "clean.csv"
+    subprocess.run([str(ARMC), "generate", "--config", str(ROOT / "models" / "heart_default.json"),
+                    "--noise", "0", "--out", str(clean)], check=True, capture_output=True)
+    paper = ["--param", "history=0", "--param", "order=25", "--param", "aa_taps=4",
+             "--param", "memory=7.5"]
+    commands = {
+        "the paper's settings": paper,
+        "history 0.5 s": ["--param", "aa_taps=4"],
+        "and the anti-aliasing filter 2D + 1": [],
+        "the same, aa 1D + 1": ["--param", "aa_taps=1"],
+        "the default, scored against": ["--truth", clean],
+        "the exact reference from the noise-free": ["--param", f"data_file={clean}", "--truth",
+                                                    clean],
+        "the whole loop on the noise-free record": ["--data", clean],
+        "MPC horizon 40": ["--param", "mpc_steps=40"],
+        "a stiffer loop, effort 1e-9": ["--param", "effort=1e-9"],
+    }
+    assert len(rows) == len(commands)
+    got = {}
+    for row in rows:
+        [label] = [k for k in commands if row[0].startswith(k)]
+        rms = got[label] = rms_of("--reference", "rls-correlated,exact", "--out", tmp_path,
+                                  *map(str, commands[label]))
+        if row[1]:
+            same(row[1], rms["rls-correlated"], f"{label}, rls-correlated")
+            same(row[3], rms["rls-correlated"] / rms["exact"], f"{label}, ratio")
+        same(row[2], rms["exact"], f"{label}, exact")
+    noisy = got["the default, scored against"]["exact"]
+    clean_future = got["the exact reference from the noise-free"]["exact"]
+    said = f"{noisy:.4f} from the noisy future, {clean_future:.4f} from the clean one"
+    assert prose(said), f"the docs should say: {said}"
