@@ -67,6 +67,15 @@ def test_the_heart_fmu_plays_a_25_hz_record_with_its_auxiliary_points(heart):
             assert all(np.isnan(got[9:]))
 
 
+def test_the_heart_fmus_default_experiment_is_its_bundled_records_length():
+    md = read_model_description(str(fmu_file("armc_heart")))
+    rec = np.genfromtxt(ROOT / "models" / "heart_default.csv", delimiter=",", skip_header=1)
+    e = md.defaultExperiment  # FMPy gives the attributes as text
+    assert float(e.startTime) == 0.0
+    assert float(e.stopTime) == pytest.approx(rec[-1, 0] - rec[0, 0], abs=1e-9)
+    assert float(e.stepSize) == pytest.approx(0.0005)
+
+
 def test_past_the_end_the_record_holds_loops_or_stops(heart, tmp_path):
     short = tmp_path / "short.csv"
     t = np.arange(0, 1.0001, 0.01)

@@ -153,9 +153,11 @@ impl Model for HeartSourceFmu {
     const DESCRIPTION: &'static str =
         "Plays a t,x,y,z heart-motion record (s, mm) at any constant rate, with its further channels, as the POI signal.";
     const VERSION: &'static str = env!("CARGO_PKG_VERSION");
+    /// The bundled record's length (models/heart_default.csv, 60 s), which it plays
+    /// when `data_file` is not set; another record's length is known only once set.
     const DEFAULT_EXPERIMENT: DefaultExperiment = DefaultExperiment {
         start_time: 0.0,
-        stop_time: 10.0,
+        stop_time: 60.0,
         step_size: 0.0005,
     };
 
