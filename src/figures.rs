@@ -14,6 +14,14 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 #[derive(clap::Args, Debug)]
+// The paper's figures name their own dense orders and are on line or batch: the
+// shared --history, --order and --split would act on nothing, so they are not listed
+// (and are refused with that reason if given).
+#[command(
+    mut_arg("history", |a| a.hide(true)),
+    mut_arg("order", |a| a.hide(true)),
+    mut_arg("split", |a| a.hide(true))
+)]
 pub struct FigureArgs {
     /// Which figure: 1 (horizons over the data), 5 (error against complexity),
     /// 6 (error against lead time), 7 (error against downsampling factor)

@@ -689,6 +689,12 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             .map_err(anyhow::Error::msg)
             .context("--reference")?;
     }
+    let swept = a
+        .sweep_param
+        .as_deref()
+        .and_then(|spec| spec.split_once('='))
+        .map(|(n, _)| n.trim());
+    refuse_params_that_act_on_nothing(params.iter().map(|(n, _)| n.as_str()).chain(swept), &refs)?;
     let mut rows = Vec::new();
     for r in &refs {
         let mut per = Vec::new();
@@ -722,6 +728,40 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         print_table1(a, &rows, duration);
         Ok(())
     }
+}
+
+/// A controller parameter that acts on none of the rows' references is refused
+/// (`--param memory=5 --reference nlms` would change nothing and say nothing).
+fn refuse_params_that_act_on_nothing<'a>(
+    names: impl Iterator<Item = &'a str>,
+    refs: &[&str],
+) -> Result<()> {
+    use predictor::predict::Kind;
+    let kinds: Vec<Kind> = refs.iter().filter_map(|r| Kind::parse(r).ok()).collect();
+    for name in names {
+        let (acts, on) = match name {
+            "history" | "order" => (
+                kinds.iter().any(|k| k.has_order()),
+                "the RLS and NLMS predictors that take it (not rls-bank, krls)",
+            ),
+            "memory" | "delta" => (
+                kinds.iter().any(|k| k.has_forgetting()),
+                "the RLS predictors that take it (not nlms, rls-bank, krls)",
+            ),
+            "nlms_step" => (kinds.contains(&Kind::Nlms), "nlms"),
+            "factor" | "aa_taps" | "fallback" | "fallback_s" => {
+                (!kinds.is_empty(), "the predictors (not exact or none)")
+            }
+            _ => (true, ""),
+        };
+        if !acts {
+            bail!(
+                "--param {name}: acts on {on} only, none in --reference {}",
+                refs.join(",")
+            );
+        }
+    }
+    Ok(())
 }
 
 /// One reference's runs (one per record) and what Table I shows of them.

@@ -48,6 +48,20 @@ def test_generate_never_overwrites_unless_forced(tmp_path):
      "--beats: beat marks act on previous-cycle only"),
     (["predict", "--predictor", "nlms", "--detect-short", "2"],
      "--detect-short: change detection acts on rls-adaptive only"),
+    (["predict", "--predictor", "nlms,last-value", "--memory", "5"],
+     "--memory: acts on the RLS predictors that take it"),
+    (["predict", "--predictor", "rls-bank", "--order", "10"],
+     "--order: acts on the RLS and NLMS predictors only"),
+    (["simulate", "--reference", "nlms", "--param", "memory=5"],
+     "--param memory: acts on the RLS predictors that take it (not nlms, rls-bank, krls) only"),
+    (["simulate", "--reference", "rls-bank,exact", "--param", "nlms_step=0.1"],
+     "--param nlms_step: acts on nlms only"),
+    (["simulate", "--reference", "rls-bank", "--param", "history=1"],
+     "--param history: acts on the RLS and NLMS predictors that take it"),
+    (["simulate", "--reference", "exact,none", "--param", "fallback=false"],
+     "--param fallback: acts on the predictors (not exact or none) only"),
+    (["simulate", "--reference", "nlms", "--sweep-param", "delta=0.1,1"],
+     "--param delta: acts on the RLS predictors"),
 ])
 def test_an_option_that_would_not_act_is_refused(args, says):
     r = armc(*args, check=False)

@@ -138,8 +138,15 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
     if !kinds.iter().any(|k| k.has_order()) {
         refuse_given(
             m,
-            &["order", "history", "memory", "lambda", "delta", "form"],
+            &["order", "history"],
             "acts on the RLS and NLMS predictors only, none in --predictor",
+        )?;
+    }
+    if !kinds.iter().any(|k| k.has_forgetting()) {
+        refuse_given(
+            m,
+            &["memory", "lambda", "delta", "form"],
+            "acts on the RLS predictors that take it only (not nlms, rls-bank, krls), none in --predictor",
         )?;
     }
     let beats = load_beats(a.beats.as_deref())?;

@@ -350,6 +350,13 @@ impl Kind {
                 | Kind::RlsGated
         )
     }
+
+    /// Whether the forgetting and the prior (memory or lambda, delta, the RLS form)
+    /// act on it: the RLS predictors that take the settings; not NLMS (no covariance),
+    /// nor rls-bank and krls (their own, fixed).
+    pub fn has_forgetting(self) -> bool {
+        self.has_order() && self != Kind::Nlms
+    }
 }
 
 #[cfg(test)]
