@@ -55,6 +55,10 @@ pub struct SimulateArgs {
     /// exact and rls-correlated) to --out
     #[arg(long)]
     pub figure8: bool,
+    /// Put the record's centre (its mean POI) where the tip is at q = 0, the middle of
+    /// the workspace: sets the controller's base[1..3] to it (instead of --param base[i])
+    #[arg(long)]
+    pub center: bool,
     /// Every reference against one controller parameter, NAME=v1,v2,... (e.g.
     /// effort=1e-11,1e-9,1e-8,4.5e-8,1e-7); table and SVG in --out
     #[arg(long)]
@@ -369,6 +373,15 @@ pub fn run_loop_with(
     for (inst, what) in [(&mut plant.inst, "plant"), (&mut ctrl.inst, "controller")] {
         Common::exit_initialization_mode(inst).map_err(e(what))?;
     }
+    // The controller works in the data frame with the robot's origin (the tip at q = 0)
+    // at `base`: the error is scored in the data frame, tip + base against the POI.
+    let mut base = [0.0; 3];
+    let c_base: Vec<u32> = (1..=3)
+        .map(|k| vr(cmd, &format!("base[{k}]")))
+        .collect::<Result<_>>()?;
+    ctrl.inst
+        .get_real(&c_base, &mut base)
+        .map_err(e("controller base"))?;
     let steps = match end {
         AtEnd::Stop => ((duration / h).round() as usize).min(data.len() - 1),
         AtEnd::Hold | AtEnd::Loop => (duration / h).round() as usize,
@@ -423,7 +436,7 @@ pub fn run_loop_with(
             None => poi_at(k + 1),
         };
         if t + h >= warmup && target[0].is_finite() {
-            let err: f64 = (0..3).map(|a| (tip[a] - target[a]).powi(2)).sum();
+            let err: f64 = (0..3).map(|a| (tip[a] + base[a] - target[a]).powi(2)).sum();
             sq += err;
             max = max.max(err.sqrt());
             count += 1;
@@ -658,7 +671,23 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             }
         );
     }
-    let params = parse_params(&a.params)?;
+    let mut params = parse_params(&a.params)?;
+    if a.center {
+        if let Some((n, _)) = params.iter().find(|(n, _)| n.starts_with("base[")) {
+            bail!("--center sets base[1..3] itself: --param {n} as well would contradict it");
+        }
+        let c = record_centre(&recs[0].data);
+        eprintln!(
+            "--center: base = ({:.3}, {:.3}, {:.3}) mm, the record's mean POI",
+            c[0], c[1], c[2]
+        );
+        params.extend((0..3).map(|i| (format!("base[{}]", i + 1), format!("{}", c[i]))));
+    }
+    if a.seeds.is_none() {
+        if let Some(w) = workspace_warning(&recs[0].data, &base_of(&params)?) {
+            eprintln!("{}: {w}", recs[0].path.display());
+        }
+    }
     if let Some((_, v)) = params.iter().find(|(n, _)| n == "reference") {
         // Each row's reference is the controller's `reference`: a --param would put one
         // predictor's figures on every row under the others' names.
@@ -728,6 +757,73 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         print_table1(a, &rows, duration);
         Ok(())
     }
+}
+
+/// The record's mean POI over its measured samples, mm.
+fn record_centre(data: &HeartData) -> [f64; 3] {
+    let mut sum = [0.0; 3];
+    let mut n = 0usize;
+    for p in data.p.iter().filter(|p| p.iter().all(|v| v.is_finite())) {
+        (0..3).for_each(|a| sum[a] += p[a]);
+        n += 1;
+    }
+    sum.map(|v| v / n.max(1) as f64)
+}
+
+/// The controller's base[1..3] as the --param list sets them (default 0), mm.
+fn base_of(params: &[(String, String)]) -> Result<[f64; 3]> {
+    let mut base = [0.0; 3];
+    for (n, v) in params {
+        for (i, b) in base.iter_mut().enumerate() {
+            if *n == format!("base[{}]", i + 1) {
+                *b = v
+                    .parse()
+                    .map_err(|_| anyhow!("--param {n}={v}: not a number"))?;
+            }
+        }
+    }
+    Ok(base)
+}
+
+/// Whether the record, seen from `base`, lies where the PHANToM can reach without its
+/// stops (a record off the workspace gets the arm pressed on a stop and an error of
+/// millimetres, whatever the predictor): a warning naming the share of samples out of
+/// reach, or None. Every 20th measured sample is tried by inverse kinematics.
+fn workspace_warning(data: &HeartData, base: &[f64; 3]) -> Option<String> {
+    use plant::PhantomParams;
+    let p = PhantomParams::DEFAULT;
+    let (l1, l2) = (p.inertial.l1, p.inertial.l2);
+    let (mut tried, mut out) = (0usize, 0usize);
+    for y in data
+        .p
+        .iter()
+        .step_by(20)
+        .filter(|y| y.iter().all(|v| v.is_finite()))
+    {
+        tried += 1;
+        let r = nalgebra::Vector3::from([0, 1, 2].map(|a| (y[a] - base[a]) * 1e-3));
+        let ok = plant::kinematics::inverse(l1, l2, &r)
+            .is_some_and(|q| p.stops.allow(&[q[0], q[1], q[2]]));
+        if !ok {
+            out += 1;
+        }
+    }
+    (out > 0).then(|| {
+        let c = record_centre(data);
+        format!(
+            "{:.0}% of the record lies outside the PHANToM's workspace seen from base \
+             ({}, {}, {}) mm (its centre ({:.1}, {:.1}, {:.1}) mm): the arm will sit on its \
+             stops there; --center puts the record's centre at the workspace's, or set \
+             --param base[1..3]",
+            100.0 * out as f64 / tried.max(1) as f64,
+            base[0],
+            base[1],
+            base[2],
+            c[0],
+            c[1],
+            c[2]
+        )
+    })
 }
 
 /// A controller parameter that acts on none of the rows' references is refused

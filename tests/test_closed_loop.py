@@ -142,3 +142,40 @@ def test_simulate_sets_controller_parameters_and_refuses_bad_ones(tmp_path):
     for bad in ("nonsense=1", "memory=0", "history=11", "reliability=maybe", "oops"):
         r = run("--param", bad)
         assert r.returncode != 0 and "--param" in r.stderr, (bad, r.stderr)
+
+
+def test_the_score_is_in_the_frame_the_user_set(tmp_path):
+    """A record 120 mm off the workspace: with `base` at its offset the loop tracks as
+    on the centred record, scored tip + base against the POI in the data frame;
+    without it a warning says the record is out of reach; --center finds the offset."""
+    lines = DATA.read_text().splitlines()
+    shifted = tmp_path / "off.csv"
+    rows = []
+    for line in lines[1:]:
+        t, x, y, z = line.split(",")
+        rows.append(f"{t},{float(x) + 10:.5f},{float(y) - 5:.5f},{float(z) + 120:.5f}")
+    shifted.write_text("\n".join([lines[0]] + rows) + "\n")
+
+    def run(data, *extra):
+        r = subprocess.run([str(ARMC), "simulate", "--json", "--data", str(data), "--duration",
+                            "6", "--reference", "exact,rls-bank", "--out", str(tmp_path), *extra],
+                           capture_output=True, text=True)
+        rms = {x["reference"]: x for x in json.loads(r.stdout)["results"]} if r.returncode == 0 else None
+        return rms, r.stderr, r.returncode
+
+    centred, said, _ = run(DATA)
+    assert "outside the PHANToM's workspace" not in said
+    based, said, _ = run(shifted, "--param", "base[1]=10", "--param", "base[2]=-5",
+                         "--param", "base[3]=120")
+    assert "outside" not in said
+    for ref in ("exact", "rls-bank"):
+        assert based[ref]["rms_mm"] == pytest.approx(centred[ref]["rms_mm"], rel=1e-6)
+    lost, said, _ = run(shifted)
+    assert "100% of the record lies outside the PHANToM's workspace" in said, said
+    assert lost["exact"]["rms_mm"] > 5 and lost["exact"]["constrained_fraction"] > 0.3
+    found, said, _ = run(shifted, "--center")
+    assert "--center: base = (10.4" in said, said
+    for ref in ("exact", "rls-bank"):
+        assert found[ref]["rms_mm"] == pytest.approx(centred[ref]["rms_mm"], rel=0.02)
+    _, said, code = run(shifted, "--center", "--param", "base[1]=10")
+    assert code != 0 and "--center sets base[1..3] itself" in said

@@ -203,6 +203,13 @@ impl Stops {
         Self::DEFAULT.q23_max
     }
 
+    /// Whether the joint angles `q` are inside every stop: each joint's own and the
+    /// coupled q2 - q3 (what a pose must satisfy for the arm to hold it).
+    pub fn allow(&self, q: &[f64; 3]) -> bool {
+        (0..3).all(|i| q[i] >= self.q_min[i] && q[i] <= self.q_max[i])
+            && (self.q23_min..=self.q23_max).contains(&(q[1] - q[2]))
+    }
+
     /// Whether `q` lies within every limit, the coupled one included.
     pub fn contains(&self, q: &[f64; 3]) -> bool {
         (0..3).all(|i| (self.q_min[i]..=self.q_max[i]).contains(&q[i]))
