@@ -7,8 +7,9 @@
 //! smoothed by a rolling RMS; the tables give the level before and after, the peak,
 //! and the time until the rolling RMS settles within 20% of the level after.
 
+use crate::plot::{line_plot, LinePlot, Series};
 use crate::predict::{DetectArgs, FilterArgs};
-use crate::report::{line_plot, Series, Table};
+use crate::report::Table;
 use anyhow::{Context as _, Result};
 use predictor::eval::error_trace;
 use predictor::heart::generate::{generate, HeartParams, RateChange};
@@ -24,9 +25,11 @@ pub struct AdaptArgs {
     /// Lead time, ms
     #[arg(long, default_value_t = 52.5)]
     pub lead_ms: f64,
-    /// Output folder for adapt_*.csv/.json/.svg
+    /// Output folder for adapt_*.csv/.json/.svg/.png
     #[arg(long, default_value = "out/figures")]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub figures: crate::plot::FigureArgs,
 }
 
 /// Every predictor, in the order of the tables.
@@ -134,14 +137,12 @@ pub fn run(a: &AdaptArgs) -> Result<()> {
         let rec = settle(&roll, step_at, 50.0, 1.2 * after);
         t1.rows.push(vec![i as f64, before, after, peak, rec]);
         names.push(k.name());
-        plot.push(Series {
-            name: k.name().to_string(),
-            points: roll
-                .into_iter()
+        plot.push(Series::line(
+            k.name(),
+            roll.into_iter()
                 .filter(|(t, _)| (20.0..45.0).contains(t))
                 .collect(),
-            dotted: false,
-        });
+        ));
     }
     let text = t1.to_text();
     let text = relabel(&text, &names);
@@ -150,10 +151,18 @@ pub fn run(a: &AdaptArgs) -> Result<()> {
     t1.write_json(&a.out.join("adapt_step.json"))?;
     line_plot(
         &a.out.join("adapt_step.svg"),
-        "Rolling 1 s RMS error around a 120 -> 90 bpm step at 30 s",
-        "t (s)",
-        &format!("RMS error norm at {} ms (mm)", a.lead_ms),
-        &plot,
+        a.figures.size,
+        &LinePlot {
+            title: "Rolling 1 s RMS error around a 120 -> 90 bpm step at 30 s".into(),
+            subtitle: format!(
+                "generated record (seed 1, 2 kHz), every predictor at its defaults, lead {} ms",
+                a.lead_ms
+            ),
+            x_label: "t (s)".into(),
+            y_label: format!("RMS error norm at {} ms (mm)", a.lead_ms),
+            series: plot,
+            log_y: false,
+        },
     )?;
 
     // Premature beats.

@@ -1,8 +1,9 @@
 //! `armc figure N`: the paper's Figures 1, 5, 6 and 7 on a record, as a table
 //! (terminal, CSV, JSON) and an SVG plot in `--out`.
 
+use crate::plot::{line_plot, LinePlot, Series};
 use crate::predict::{evaluate_kind, DetectArgs, FilterArgs, RecordArgs};
-use crate::report::{line_plot, Series, Table};
+use crate::report::Table;
 use anyhow::{bail, Context as _, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use predictor::eval::{Evaluation, Mode};
@@ -33,9 +34,11 @@ pub struct FigureArgs {
     /// Lead time of Figures 5 and 7, ms (default: 7 samples at 133 Hz)
     #[arg(long, default_value_t = 52.5)]
     pub lead_ms: f64,
-    /// Output folder for figN.csv, figN.json and figN.svg
+    /// Output folder for figN.csv, figN.json, figN.svg and figN.png
     #[arg(long, default_value = "out/figures")]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub figures: crate::plot::FigureArgs,
 }
 
 /// One evaluation to run.
@@ -105,16 +108,30 @@ fn save(out: &Path, n: u32, t: &Table, plot: impl FnOnce(&Path) -> Result<()>) -
     let svg = out.join(format!("fig{n}.svg"));
     plot(&svg)?;
     print!("{}", t.to_text());
-    println!("wrote {}/fig{n}.csv, .json, .svg", out.display());
+    println!("wrote {}/fig{n}.csv, .json, .svg, .png", out.display());
     Ok(())
 }
 
 fn series(t: &Table, x: &str, y: &str, name: &str) -> Series {
-    Series {
-        name: name.into(),
-        points: t.column(x).into_iter().zip(t.column(y)).collect(),
-        dotted: false,
+    Series::line(name, t.column(x).into_iter().zip(t.column(y)).collect())
+}
+
+/// What a figure ran on, for its subtitle: the record, its rate and the predictors'.
+fn source(a: &FigureArgs, data: &HeartData, factor: Option<usize>) -> String {
+    let fs = data.sample_rate;
+    let rec = a.record.data[0].display();
+    match factor {
+        Some(d) => format!(
+            "{rec}, {fs:.0} Hz; predictors at {:.1} Hz (D = {d})",
+            fs / d as f64
+        ),
+        None => format!("{rec}, {fs:.0} Hz"),
     }
+}
+
+/// The figure's plot, written at `--size`.
+fn plot(a: &FigureArgs, svg: &Path, p: LinePlot) -> Result<()> {
+    line_plot(svg, a.figures.size, &p)
 }
 
 /// Figure 5: error at a fixed lead time and one step ahead against complexity
@@ -171,13 +188,17 @@ fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
             q[3].errors[1].rms,
         ]);
     }
+    let d = c.factor_for(data.sample_rate);
     save(&a.out, 5, &t, |p| {
-        line_plot(
-            p,
-            &format!("Error at {:.1} ms against complexity", a.lead_ms),
-            "complexity (correlated: 3 x order; independent: order)",
-            "RMS error norm (mm)",
-            &[
+        plot(a, p, LinePlot {
+            title: format!("Figure 5: error at {:.1} ms against complexity", a.lead_ms),
+            subtitle: format!(
+                "{}\ncomplexity: coefficients per coordinate (correlated VAR: 3 x its order, independent: its order)",
+                source(a, data, Some(d))
+            ),
+            x_label: "complexity (coefficients per coordinate)".into(),
+            y_label: "RMS error norm (mm)".into(),
+            series: vec![
                 series(&t, "complexity", "corr_batch", "correlated, batch LS"),
                 series(&t, "complexity", "indep_batch", "independent, batch LS"),
                 series(&t, "complexity", "corr_online", "correlated, on-line RLS"),
@@ -190,7 +211,8 @@ fn figure5(a: &FigureArgs, data: &HeartData) -> Result<()> {
                     "independent, one step",
                 ),
             ],
-        )
+            log_y: false,
+        })
     })
 }
 
@@ -226,17 +248,35 @@ fn figure6(a: &FigureArgs, data: &HeartData) -> Result<()> {
         row.extend(r.iter().map(|e| e.errors[i].rms));
         t.rows.push(row);
     }
+    let d = c.factor_for(data.sample_rate);
     save(&a.out, 6, &t, |p| {
         let s: Vec<Series> = cols[1..]
             .iter()
-            .map(|c| series(&t, "lead_ms", c, &c.replace('_', " ")))
+            .zip(&orders)
+            .map(|(c, o)| {
+                series(
+                    &t,
+                    "lead_ms",
+                    c,
+                    &format!("order {o} (complexity {})", 3 * o),
+                )
+            })
             .collect();
-        line_plot(
+        plot(
+            a,
             p,
-            "Error against lead time (correlated RLS)",
-            "lead time (ms)",
-            "RMS error norm (mm)",
-            &s,
+            LinePlot {
+                title: "Figure 6: error against lead time, correlated RLS".into(),
+                subtitle: format!(
+                    "{}, {} fit\ncomplexity: coefficients per coordinate, 3 x the order",
+                    source(a, data, Some(d)),
+                    a.record.mode().name()
+                ),
+                x_label: "lead time (ms)".into(),
+                y_label: "RMS error norm (mm)".into(),
+                series: s,
+                log_y: false,
+            },
         )
     })
 }
@@ -273,15 +313,27 @@ fn figure7(a: &FigureArgs, data: &HeartData) -> Result<()> {
         ]);
     }
     save(&a.out, 7, &t, |p| {
-        line_plot(
+        plot(
+            a,
             p,
-            &format!("Error at {:.1} ms against downsampling factor", a.lead_ms),
-            "downsampling factor D (2 kHz / D)",
-            "RMS error norm (mm)",
-            &[
-                series(&t, "factor", "batch", "batch LS"),
-                series(&t, "factor", "online", "on-line RLS"),
-            ],
+            LinePlot {
+                title: format!(
+                    "Figure 7: error at {:.1} ms against the downsampling factor",
+                    a.lead_ms
+                ),
+                subtitle: format!(
+                    "{}; correlated VAR of order 25 at {:.0} Hz / D",
+                    source(a, data, None),
+                    data.sample_rate
+                ),
+                x_label: format!("downsampling factor D ({:.0} Hz / D)", data.sample_rate),
+                y_label: "RMS error norm (mm)".into(),
+                series: vec![
+                    series(&t, "factor", "batch", "batch least squares"),
+                    series(&t, "factor", "online", "on-line RLS"),
+                ],
+                log_y: false,
+            },
         )
     })
 }
@@ -320,11 +372,7 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
         "Figure 1: y (mm) of the record and of horizons predicted every 0.25 s (correlated, order 12)",
         &["t", "y", "instant", "y_predicted"],
     );
-    let mut lines = vec![Series {
-        name: "data (y)".into(),
-        points: Vec::new(),
-        dotted: true,
-    }];
+    let mut lines = vec![Series::points("data (y)", Vec::new())];
     let mut next_instant = t0;
     for i in 0..data.len() {
         let ti = data.t[i];
@@ -347,11 +395,7 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
                 for &(tp, yp) in &pts {
                     t.rows.push(vec![tp, f64::NAN, ti, yp]);
                 }
-                lines.push(Series {
-                    name: format!("horizon at {ti:.2} s"),
-                    points: pts,
-                    dotted: false,
-                });
+                lines.push(Series::line(format!("horizon at {ti:.2} s"), pts));
             }
         }
         if ti > t1 {
@@ -362,16 +406,24 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
         .with_context(|| format!("--out {}: cannot make the folder", a.out.display()))?;
     t.write_csv(&a.out.join("fig1.csv"))?;
     t.write_json(&a.out.join("fig1.json"))?;
-    line_plot(
+    let n_horizons = lines.len() - 1;
+    plot(
+        a,
         &a.out.join("fig1.svg"),
-        "Heart motion (y) and predicted horizons (100 ms)",
-        "t (s)",
-        "y (mm)",
-        &lines,
+        LinePlot {
+            title: "Figure 1: heart motion (y) and predicted horizons of 100 ms".into(),
+            subtitle: format!(
+                "{}; correlated VAR of order 12, a horizon every 0.25 s",
+                source(a, data, Some(c.factor_for(fs)))
+            ),
+            x_label: "t (s)".into(),
+            y_label: "y (mm)".into(),
+            series: lines,
+            log_y: false,
+        },
     )?;
     println!(
-        "Figure 1: {} horizons over {t0} to {t1} s; wrote {}/fig1.csv, .json, .svg",
-        lines.len() - 1,
+        "Figure 1: {n_horizons} horizons over {t0} to {t1} s; wrote {}/fig1.csv, .json, .svg, .png",
         a.out.display()
     );
     Ok(())

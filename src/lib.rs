@@ -10,6 +10,7 @@ pub mod fmus;
 pub mod generate;
 pub mod guard;
 pub mod plant_sim;
+pub mod plot;
 pub mod predict;
 pub mod proxy_fmu;
 pub mod remote;

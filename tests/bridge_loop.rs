@@ -75,15 +75,17 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     let remote = run(&proxy, trace.clone());
     assert_eq!(local.steps, 4000);
     assert_eq!(local.trace.len(), remote.trace.len());
+    // Every step's error, tip, torques and prediction, to the bit.
+    let bits = |r: &armc::simulate::TraceRow| -> Vec<u64> {
+        std::iter::once(r.error)
+            .chain(r.tip)
+            .chain(r.tau)
+            .chain(r.predicted)
+            .map(f64::to_bits)
+            .collect()
+    };
     for (a, b) in local.trace.iter().zip(&remote.trace) {
-        assert_eq!(
-            a.1.to_bits(),
-            b.1.to_bits(),
-            "t = {}: {} vs {}",
-            a.0,
-            a.1,
-            b.1
-        );
+        assert_eq!(bits(a), bits(b), "t = {}: {a:?} vs {b:?}", a.t);
     }
     // The emulated link with a zero delay is lock-step too; with 20 ms it is not.
     let link = |delay: &str| LoopOptions {
