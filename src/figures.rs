@@ -6,6 +6,7 @@ use crate::predict::{evaluate_kind, DetectArgs, FilterArgs, RecordArgs};
 use crate::report::Table;
 use anyhow::{bail, Context as _, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use plotters::style::RGBColor;
 use predictor::eval::{Evaluation, Mode};
 use predictor::heart::HeartData;
 use predictor::multirate::Multirate;
@@ -372,7 +373,8 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
         "Figure 1: y (mm) of the record and of horizons predicted every 0.25 s (correlated, order 12)",
         &["t", "y", "instant", "y_predicted"],
     );
-    let mut lines = vec![Series::points("data (y)", Vec::new())];
+    let mut lines =
+        vec![Series::points("the record (y)", Vec::new()).coloured(RGBColor(150, 150, 150))];
     let mut next_instant = t0;
     for i in 0..data.len() {
         let ti = data.t[i];
@@ -395,7 +397,10 @@ fn figure1(a: &FigureArgs, data: &HeartData) -> Result<()> {
                 for &(tp, yp) in &pts {
                     t.rows.push(vec![tp, f64::NAN, ti, yp]);
                 }
-                lines.push(Series::line(format!("horizon at {ti:.2} s"), pts));
+                let first = lines.len() == 1;
+                let h = Series::line("predicted horizon, 0 to 100 ms ahead", pts)
+                    .coloured(RGBColor(213, 94, 0));
+                lines.push(if first { h } else { h.unlisted() });
             }
         }
         if ti > t1 {

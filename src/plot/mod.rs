@@ -112,6 +112,10 @@ pub struct Series {
     pub name: String,
     pub points: Vec<(f64, f64)>,
     pub mark: Mark,
+    /// A colour of its own (None: the palette's next), e.g. grey for measured data.
+    pub colour: Option<RGBColor>,
+    /// Whether the legend lists it (one entry for a family of lines drawn alike).
+    pub in_legend: bool,
 }
 
 impl Series {
@@ -120,6 +124,8 @@ impl Series {
             name: name.into(),
             points,
             mark: Mark::Line,
+            colour: None,
+            in_legend: true,
         }
     }
     pub fn markers(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
@@ -132,6 +138,20 @@ impl Series {
         Series {
             mark: Mark::Points,
             ..Series::line(name, points)
+        }
+    }
+    /// Drawn in `colour`.
+    pub fn coloured(self, colour: RGBColor) -> Self {
+        Series {
+            colour: Some(colour),
+            ..self
+        }
+    }
+    /// Left out of the legend.
+    pub fn unlisted(self) -> Self {
+        Series {
+            in_legend: false,
+            ..self
         }
     }
     pub fn flagged(name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
@@ -346,10 +366,92 @@ fn ranges(p: &LinePlot, path: &Path) -> Result<((f64, f64), (f64, f64))> {
     Ok(((x0, x1), (y0, y1 + pad)))
 }
 
+/// The legend's box as a share of the plot's frame (width, height), from its labels.
+fn legend_box(p: &LinePlot, size: Size) -> (f64, f64) {
+    let font = size.px(18.0) as f64;
+    let listed = || p.series.iter().filter(|s| s.in_legend);
+    let chars = listed().map(|s| s.name.chars().count()).max().unwrap_or(0);
+    let w = chars as f64 * 0.56 * font + 3.0 * font;
+    let h = listed().count() as f64 * 1.35 * font + font;
+    let frame_w = size.width as f64 - size.px(84.0 + 42.0) as f64;
+    let frame_h = size.height as f64 - size.px(56.0 + 110.0) as f64;
+    ((w / frame_w).min(1.0), (h / frame_h).min(0.9))
+}
+
+/// Where the legend goes: a corner of the frame it covers no line in (lines sampled
+/// densely between their points), else the upper left with the y axis raised so the
+/// data sit below it. Returns the corner and the share of the frame to keep free on top.
+fn legend_place(
+    p: &LinePlot,
+    size: Size,
+    x: (f64, f64),
+    y: (f64, f64),
+) -> (SeriesLabelPosition, f64) {
+    let ty = |v: f64| {
+        if p.log_y {
+            v.max(f64::MIN_POSITIVE).log10()
+        } else {
+            v
+        }
+    };
+    let (ylo, yhi) = (ty(y.0), ty(y.1));
+    let (bw, bh) = legend_box(p, size);
+    let mut hits = [0usize; 4]; // upper left, upper right, lower left, lower right
+    let mut count = |u: f64, v: f64| {
+        let (left, right) = (u < bw + 0.02, u > 0.98 - bw);
+        let (top, bottom) = (v > 0.98 - bh, v < bh + 0.02);
+        for (i, inside) in [left && top, right && top, left && bottom, right && bottom]
+            .into_iter()
+            .enumerate()
+        {
+            if inside {
+                hits[i] += 1;
+            }
+        }
+    };
+    for s in &p.series {
+        let pts: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .filter(|q| q.0.is_finite() && q.1.is_finite() && (!p.log_y || q.1 > 0.0))
+            .map(|q| ((q.0 - x.0) / (x.1 - x.0), (ty(q.1) - ylo) / (yhi - ylo)))
+            .collect();
+        let joined = matches!(s.mark, Mark::Line | Mark::LineMarkers);
+        for (i, &(u, v)) in pts.iter().enumerate() {
+            count(u, v);
+            if let (true, Some(&(u2, v2))) = (joined, pts.get(i + 1)) {
+                for k in 1..20 {
+                    let f = k as f64 / 20.0;
+                    count(u + f * (u2 - u), v + f * (v2 - v));
+                }
+            }
+        }
+    }
+    let corners = [
+        SeriesLabelPosition::UpperLeft,
+        SeriesLabelPosition::UpperRight,
+        SeriesLabelPosition::LowerLeft,
+        SeriesLabelPosition::LowerRight,
+    ];
+    match (0..4).find(|&i| hits[i] == 0) {
+        Some(i) => (corners[i].clone(), 0.0),
+        None => (SeriesLabelPosition::UpperLeft, bh + 0.03),
+    }
+}
+
 fn draw_line<DB: DrawingBackend>(backend: DB, size: Size, p: &LinePlot, path: &Path) -> Result<()> {
     let root = backend.into_drawing_area();
     let body = header(&root, size, &p.title, &p.subtitle, path)?;
-    let ((x0, x1), (y0, y1)) = ranges(p, path)?;
+    let ((x0, x1), (y0, mut y1)) = ranges(p, path)?;
+    let (legend, free) = legend_place(p, size, (x0, x1), (y0, y1));
+    if free > 0.0 {
+        // The data in the lower (1 - free) of the frame: y1 raised to match.
+        y1 = if p.log_y {
+            10f64.powf(y0.log10() + (y1.log10() - y0.log10()) / (1.0 - free))
+        } else {
+            y0 + (y1 - y0) / (1.0 - free)
+        };
+    }
     let mut builder = ChartBuilder::on(&body);
     builder
         .margin(size.px(12.0))
@@ -361,12 +463,12 @@ fn draw_line<DB: DrawingBackend>(backend: DB, size: Size, p: &LinePlot, path: &P
         let chart = builder
             .build_cartesian_2d(x0..x1, (y0..y1).log_scale())
             .map_err(err(path))?;
-        finish_line(chart, size, p, path)?;
+        finish_line(chart, size, p, legend.clone(), path)?;
     } else {
         let chart = builder
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(err(path))?;
-        finish_line(chart, size, p, path)?;
+        finish_line(chart, size, p, legend.clone(), path)?;
     }
     root.present().map_err(err(path))?;
     Ok(())
@@ -376,6 +478,7 @@ fn finish_line<'a, DB, Y>(
     mut chart: ChartContext<'a, DB, Cartesian2d<RangedCoordf64, Y>>,
     size: Size,
     p: &LinePlot,
+    legend: SeriesLabelPosition,
     path: &Path,
 ) -> Result<()>
 where
@@ -397,8 +500,20 @@ where
         .map_err(err(path))?;
     let stroke = size.px(2.0);
     let dot = size.px(3.0);
-    for (i, s) in p.series.iter().enumerate() {
-        let color = colour(i);
+    let mut next = 0;
+    for s in &p.series {
+        let color = match s.colour {
+            Some(c) => c.to_rgba(),
+            None => {
+                next += 1;
+                colour(next - 1)
+            }
+        };
+        let name = if s.in_legend {
+            s.name.clone()
+        } else {
+            String::new()
+        };
         let data: Vec<(f64, f64)> = s
             .points
             .iter()
@@ -407,29 +522,34 @@ where
             .collect();
         match s.mark {
             Mark::Points => {
-                chart
+                let a = chart
                     .draw_series(data.iter().map(|&q| Circle::new(q, dot, color.filled())))
-                    .map_err(err(path))?
-                    .label(s.name.clone())
-                    .legend(move |(x, y)| Circle::new((x + 10, y), dot, color.filled()));
+                    .map_err(err(path))?;
+                if s.in_legend {
+                    a.label(name)
+                        .legend(move |(x, y)| Circle::new((x + 10, y), dot, color.filled()));
+                }
             }
             Mark::Flagged => {
                 let red = RGBColor(200, 0, 0).stroke_width(stroke);
                 let r = size.px(7.0) as i32;
-                chart
+                let a = chart
                     .draw_series(data.iter().map(|&q| Cross::new(q, r, red)))
-                    .map_err(err(path))?
-                    .label(s.name.clone())
-                    .legend(move |(x, y)| Cross::new((x + 10, y), r, red));
+                    .map_err(err(path))?;
+                if s.in_legend {
+                    a.label(name)
+                        .legend(move |(x, y)| Cross::new((x + 10, y), r, red));
+                }
             }
             Mark::Line | Mark::LineMarkers => {
-                chart
+                let a = chart
                     .draw_series(LineSeries::new(data.clone(), color.stroke_width(stroke)))
-                    .map_err(err(path))?
-                    .label(s.name.clone())
-                    .legend(move |(x, y)| {
+                    .map_err(err(path))?;
+                if s.in_legend {
+                    a.label(name).legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(stroke))
                     });
+                }
                 if s.mark == Mark::LineMarkers {
                     let m = size.px(4.0);
                     chart
@@ -441,7 +561,7 @@ where
     }
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(legend)
         .label_font(label)
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)

@@ -142,6 +142,13 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
             "acts on the RLS and NLMS predictors only, none in --predictor",
         )?;
     }
+    if !kinds.iter().any(|k| k.has_history()) {
+        refuse_given(
+            m,
+            &["history"],
+            "acts on the RLS predictors with an order only (nlms takes its --order latest samples), none in --predictor",
+        )?;
+    }
     if !kinds.iter().any(|k| k.has_forgetting()) {
         refuse_given(
             m,
@@ -154,6 +161,16 @@ pub fn run(a: &PredictArgs, m: &clap::ArgMatches) -> Result<()> {
         bail!("--beats: the beat marks of one record; --data names several");
     }
     let cases = a.record.cases()?;
+    if args::given(m, "aa_taps")
+        && cases
+            .iter()
+            .all(|c| a.filter.factor_for(c.data.sample_rate) == 1)
+    {
+        bail!(
+            "--aa-taps: every record is predicted at its own rate (D = 1), so there is no \
+             anti-aliasing filter to size (--factor D > 1 decimates)"
+        );
+    }
     let mut scored = Vec::new();
     for case in cases {
         scored.push(score(a, &kinds, beats.as_deref(), case)?);

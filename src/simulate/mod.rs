@@ -348,9 +348,13 @@ fn refuse_params_that_act_on_nothing<'a>(
     let kinds: Vec<Kind> = refs.iter().filter_map(|r| Kind::parse(r).ok()).collect();
     for name in names {
         let (acts, on) = match name {
-            "history" | "order" => (
+            "order" => (
                 kinds.iter().any(|k| k.has_order()),
                 "the RLS and NLMS predictors that take it (not rls-bank, krls)",
+            ),
+            "history" => (
+                kinds.iter().any(|k| k.has_history()),
+                "the RLS predictors that take it (not nlms, rls-bank, krls)",
             ),
             "memory" | "delta" => (
                 kinds.iter().any(|k| k.has_forgetting()),

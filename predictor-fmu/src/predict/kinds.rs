@@ -351,6 +351,12 @@ impl Kind {
         )
     }
 
+    /// Whether `history` (the span the taps are spread over) acts on it: the RLS
+    /// predictors with an order; NLMS regresses on its M latest samples, dense.
+    pub fn has_history(self) -> bool {
+        self.has_order() && self != Kind::Nlms
+    }
+
     /// Whether the forgetting and the prior (memory or lambda, delta, the RLS form)
     /// act on it: the RLS predictors that take the settings; not NLMS (no covariance),
     /// nor rls-bank and krls (their own, fixed).
