@@ -57,7 +57,7 @@ def test_generate_never_overwrites_unless_forced(tmp_path):
     (["simulate", "--reference", "rls-bank,exact", "--param", "nlms_step=0.1"],
      "--param nlms_step: acts on nlms only"),
     (["simulate", "--reference", "rls-bank", "--param", "history=1"],
-     "--param history: acts on the RLS and NLMS predictors that take it"),
+     "--param history: acts on the RLS predictors that take it (not nlms, rls-bank, krls) only"),
     (["simulate", "--reference", "exact,none", "--param", "fallback=false"],
      "--param fallback: acts on the predictors (not exact or none) only"),
     (["simulate", "--reference", "nlms", "--sweep-param", "delta=0.1,1"],

@@ -4,6 +4,7 @@ reference kind. An option that is accepted must change the figures; one that wou
 is refused, naming itself."""
 
 import json
+import re
 import subprocess
 
 import pytest
@@ -111,3 +112,39 @@ def test_every_predictor_parameter_of_simulate_acts_on_each_reference_or_is_refu
         elif rms == sim_baseline[ref]:
             silent.append(ref)
     assert not silent, f"--param {name}={value} was accepted and changed nothing for {silent}"
+
+
+#: Each range-checked predictor setting: its `predict` option and controller parameter.
+RANGED = [("--order", "order"), ("--factor", "factor"), ("--aa-taps", "aa_taps"),
+          ("--history", "history"), ("--memory", "memory"), ("--delta", "delta")]
+
+
+def test_ranges_agree_between_the_fmu_the_cli_and_the_docs():
+    """The controller FMU's min/max, `predict --help`'s "[min, max]" and the table in
+    docs/predictors.md state one range per setting: declared once (predictor::limits),
+    so a widened range shows in all three or the test fails."""
+    from fmpy import read_model_description
+
+    from conftest import fmu_file
+    md = read_model_description(str(fmu_file("armc_controller")))
+    fmu = {v.name: (float(v.min), float(v.max)) for v in md.modelVariables
+           if v.causality == "parameter" and v.min is not None}
+    help_text = subprocess.run([str(ARMC), "predict", "--help"], capture_output=True,
+                               text=True, cwd=ROOT, timeout=60, check=True).stdout
+    # clap wraps nothing at this width: each option's help is one line.
+    lines = {m.group(1): m.group(2) for m in re.finditer(r"^\s+(--[a-z-]+) <\w+>\s+(.*)$",
+                                                          help_text, re.M)}
+    docs = (ROOT / "docs" / "predictors.md").read_text()
+    rows = {m.group(1): m.group(2) for m in re.finditer(
+        r"^\| [^|]+ \| `(--[a-z-]+)` / `\w+` \| [^|]+ \| ([^|]+) \|$", docs, re.M)}
+    bracket = re.compile(r"\[([-+0-9.e]+), ([-+0-9.e]+)\]")
+    for option, parameter in RANGED:
+        lo, hi = fmu[parameter]
+        m = bracket.search(lines[option])
+        assert m, f"predict --help states no range for {option}: {lines[option]}"
+        assert (float(m.group(1)), float(m.group(2))) == (lo, hi), \
+            f"{option}: --help says {m.group(0)}, the FMU's {parameter} [{lo}, {hi}]"
+        m = bracket.search(rows[option])
+        assert m, f"docs/predictors.md states no range for {option}"
+        assert (float(m.group(1)), float(m.group(2))) == (lo, hi), \
+            f"{option}: docs/predictors.md says {m.group(0)}, the FMU [{lo}, {hi}]"

@@ -61,21 +61,22 @@ pub const MAX_AUX_CHANNELS: usize = 16;
 pub struct ControllerSettings {
     pub reference: String,
     /// Taps of the RLS/NLMS predictor (its order M when `history` is 0). Default 33,
-    /// range [1, 100].
+    /// range [`crate::limits::ORDER`].
     pub order: usize,
     /// History the RLS regresses on at least, s: `order` taps spread over
-    /// history x rate samples, dense where that is fewer. 0: the paper's dense lags 1..M. Default 0.5, range [0, 10].
+    /// history x rate samples, dense where that is fewer. 0: the paper's dense lags 1..M. Default 0.5, range
+    /// [`crate::limits::HISTORY_S`].
     #[serde(default = "half")]
     pub history: f64,
     /// RLS forgetting time constant, s: lambda = exp(-1 / (memory x rate)). Default 20,
-    /// range [0.1, 1000].
+    /// range [`crate::limits::MEMORY_S`].
     #[serde(default = "twenty")]
     pub memory: f64,
     /// NLMS's normalized step, (0, 2): near 2 it overshoots every update (a way to make
     /// a predictor lose lock on purpose). Default [`crate::predict::kinds::NLMS_STEP`].
     #[serde(default = "nlms_step")]
     pub nlms_step: f64,
-    /// RLS initialization P(0) = I / delta. Default 0.01, range [1e-6, 1e6].
+    /// RLS initialization P(0) = I / delta. Default 0.01, range [`crate::limits::DELTA`].
     #[serde(default = "default_delta")]
     pub delta: f64,
     /// How many further channels of the record (auxiliary points, ECG, respiration)
@@ -83,10 +84,10 @@ pub struct ControllerSettings {
     /// points, rls-varx, rls-gated and krls regress on them). Default 0, range [0, 16].
     #[serde(default)]
     pub aux_channels: usize,
-    /// Decimation factor of the predictor. Default 15.
+    /// Decimation factor of the predictor. Default 15, range [`crate::limits::FACTOR`].
     pub factor: usize,
     /// Anti-aliasing FIR length in multiples of the factor. Default 2 (see
-    /// [`crate::multirate::DEFAULT_AA_TAPS`]), range [1, 16].
+    /// [`crate::multirate::DEFAULT_AA_TAPS`]), range [`crate::limits::AA_TAPS`].
     pub aa_taps: usize,
     pub mpc: MpcSettings,
     /// Scale of the nominal model's masses and inertias against the plant's. Default 1.
@@ -243,13 +244,12 @@ impl Controller {
             taps_per_factor: settings.aa_taps,
             ..MultirateSettings::default()
         };
+        use crate::limits;
+        limits::FACTOR.check("factor", settings.factor)?;
+        limits::AA_TAPS.check("aa_taps", settings.aa_taps)?;
+        limits::MEMORY_S.check("memory", settings.memory)?;
+        limits::DELTA.check("delta", settings.delta)?;
         let low = rate / settings.factor as f64;
-        if !(0.1..=1000.0).contains(&settings.memory) {
-            return Err(format!(
-                "memory = {} s must be in [0.1, 1000]",
-                settings.memory
-            ));
-        }
         if settings.aux_channels > MAX_AUX_CHANNELS {
             return Err(format!(
                 "aux_channels = {} must be in [0, {MAX_AUX_CHANNELS}]",

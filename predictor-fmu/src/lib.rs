@@ -7,6 +7,7 @@ pub mod controller;
 pub mod eval;
 pub mod heart;
 pub mod horizon;
+pub mod limits;
 pub mod mpc;
 pub mod multirate;
 pub mod predict;

@@ -4,6 +4,7 @@
 use anyhow::{bail, Context as _, Result};
 use predictor::eval::{evaluate, EvalSpec, Evaluation, Mode};
 use predictor::heart::{Columns, HeartData, Layout, TimeUnit};
+use predictor::limits;
 use predictor::multirate::MultirateSettings;
 use predictor::predict::kinds::Extras;
 use predictor::predict::{shape, Adaptation, Kind, Shape};
@@ -13,26 +14,32 @@ use std::path::PathBuf;
 /// The RLS filter and the decimation: every predictor command takes these.
 #[derive(clap::Args, Debug, Clone)]
 pub struct FilterArgs {
-    /// History the RLS regresses on at least, s, [0, 10]: --order taps spread over history x rate samples (0.5 s: 67 at 133 Hz), or dense where that is fewer (33 at 25 Hz); 0: the paper's dense lags 1..M
-    #[arg(long, default_value_t = shape::HISTORY_S)]
+    #[arg(long, default_value_t = shape::HISTORY_S, help = format!(
+        "History the RLS regresses on at least, s, {}: --order taps spread over history x rate samples (0.5 s: 67 at 133 Hz), or dense where that is fewer (33 at 25 Hz); 0: the paper's dense lags 1..M",
+        limits::HISTORY_S.text()))]
     pub history: f64,
-    /// Taps M of the RLS and NLMS predictors, 1 to 200 (the order M with --history 0)
-    #[arg(long, default_value_t = shape::MAX_TAPS)]
+    #[arg(long, default_value_t = shape::MAX_TAPS, help = format!(
+        "Taps M of the RLS and NLMS predictors, {} (the order M with --history 0)",
+        limits::ORDER.text()))]
     pub order: usize,
-    /// RLS forgetting time constant, s, > 0: lambda = exp(-1 / (memory x rate)) (20 s: 0.99962 at 133 Hz, 0.998 at 25 Hz)
-    #[arg(long, default_value_t = shape::MEMORY_S)]
+    #[arg(long, default_value_t = shape::MEMORY_S, help = format!(
+        "RLS forgetting time constant, s, {}: lambda = exp(-1 / (memory x rate)) (20 s: 0.99962 at 133 Hz, 0.998 at 25 Hz)",
+        limits::MEMORY_S.text()))]
     pub memory: f64,
     /// RLS forgetting factor per sample, (0, 1]; replaces --memory
     #[arg(long, conflicts_with = "memory")]
     pub lambda: Option<f64>,
-    /// RLS initialization P(0) = I / delta, in [1e-6, 1e6] (rls-varx: I / (100 delta))
-    #[arg(long, default_value_t = predictor::rls::DEFAULT_DELTA)]
+    #[arg(long, default_value_t = predictor::rls::DEFAULT_DELTA, help = format!(
+        "RLS initialization P(0) = I / delta, in {} (rls-varx: I / (100 delta))",
+        limits::DELTA.text()))]
     pub delta: f64,
-    /// Decimation factor D in [1, 1000] (default: the loop's 133 Hz where the record is faster, the record's own rate where it is slower: 15 for 2 kHz, 1 for 25 Hz)
-    #[arg(long)]
+    #[arg(long, help = format!(
+        "Decimation factor D in {} (default: the loop's 133 Hz where the record is faster, the record's own rate where it is slower: 15 for 2 kHz, 1 for 25 Hz)",
+        limits::FACTOR.text()))]
     pub factor: Option<usize>,
-    /// Anti-aliasing FIR length in multiples of D (taps = k D + 1), 1 to 16
-    #[arg(long, default_value_t = predictor::multirate::DEFAULT_AA_TAPS)]
+    #[arg(long, default_value_t = predictor::multirate::DEFAULT_AA_TAPS, help = format!(
+        "Anti-aliasing FIR length in multiples of D (taps = k D + 1), {}",
+        limits::AA_TAPS.text()))]
     pub aa_taps: usize,
     /// RLS form: standard (covariance) or inverse-qr (square root, robust)
     #[arg(long, default_value = "standard", value_parser = ["standard", "inverse-qr"])]
@@ -51,18 +58,20 @@ impl FilterArgs {
 
     /// The RLS settings for a predictor at `rate` Hz (lambda 1 for the batch fit).
     pub fn settings(&self, mode: Mode, rate: f64) -> Result<RlsSettings> {
-        if !(self.memory.is_finite() && (0.1..=1000.0).contains(&self.memory)) {
+        if !limits::MEMORY_S.contains(self.memory) {
             bail!(
-                "--memory {}: must be in [0.1, 1000] s (the controller's range)",
-                fmi2_export::variable::format_real(self.memory)
+                "--memory {}: must be in {} (the controller's range)",
+                fmi2_export::variable::format_real(self.memory),
+                limits::MEMORY_S.text()
             );
         }
-        if !(1e-6..=1e6).contains(&self.delta) {
+        if !limits::DELTA.contains(self.delta) {
             // P(0) = 1e12 I made the covariance form lose P's positive definiteness to
             // rounding (NaN figures from 1e-11 on); the controller takes the same range.
             bail!(
-                "--delta {}: must be in [1e-6, 1e6] (the controller's range)",
-                fmi2_export::variable::format_real(self.delta)
+                "--delta {}: must be in {} (the controller's range)",
+                fmi2_export::variable::format_real(self.delta),
+                limits::DELTA.text()
             );
         }
         let lambda = match (mode, self.lambda) {
@@ -93,11 +102,15 @@ impl FilterArgs {
     }
 
     pub fn multirate(&self, factor: usize) -> Result<MultirateSettings> {
-        if factor == 0 || factor > 1000 {
-            bail!("--factor {factor}: must be in [1, 1000]");
+        if !limits::FACTOR.contains(factor) {
+            bail!("--factor {factor}: must be in {}", limits::FACTOR.text());
         }
-        if !(1..=16).contains(&self.aa_taps) {
-            bail!("--aa-taps {}: must be in [1, 16]", self.aa_taps);
+        if !limits::AA_TAPS.contains(self.aa_taps) {
+            bail!(
+                "--aa-taps {}: must be in {}",
+                self.aa_taps,
+                limits::AA_TAPS.text()
+            );
         }
         Ok(MultirateSettings {
             factor,

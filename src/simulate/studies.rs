@@ -144,8 +144,9 @@ pub(super) fn sweep(
         &["factor", "rate_hz", "rms_mm", "max_mm"],
     );
     for f in factors {
-        if !(1..=100).contains(&f) {
-            bail!("--sweep-factor {f}: must be in [1, 100]");
+        let limit = predictor::limits::FACTOR;
+        if !(f >= 1 && limit.contains(f as usize)) {
+            bail!("--sweep-factor {f}: must be in {}", limit.text());
         }
         let opt = LoopOptions {
             factor: Some(f),

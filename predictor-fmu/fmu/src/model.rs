@@ -6,6 +6,7 @@ use fmi2_export::variable::indexed_name as name;
 use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable};
 use predictor::controller::{Controller, ControllerSettings, Reference};
 use predictor::heart::end::AtEnd;
+use predictor::limits;
 use predictor::mpc::Weights;
 use predictor::predict::Kind;
 use serde::{Deserialize, Serialize};
@@ -244,7 +245,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
             |m| m.s.order as i32,
             |m, v| m.s.order = v as usize,
         )
-        .int_range(1, 100),
+        .int_range(limits::ORDER.min as i32, limits::ORDER.max as i32),
     );
     t.push(
         V::integer_parameter(
@@ -255,7 +256,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
             |m| m.s.factor as i32,
             |m, v| m.s.factor = v as usize,
         )
-        .int_range(1, 100),
+        .int_range(limits::FACTOR.min as i32, limits::FACTOR.max as i32),
     );
     t.push(
         V::integer_parameter(
@@ -266,7 +267,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
             |m| m.s.aa_taps as i32,
             |m, v| m.s.aa_taps = v as usize,
         )
-        .int_range(1, 16),
+        .int_range(limits::AA_TAPS.min as i32, limits::AA_TAPS.max as i32),
     );
     t.push(
         V::integer_parameter(
@@ -289,7 +290,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
             |m, v| m.s.history = v,
         )
         .unit("s")
-        .range(0.0, 10.0),
+        .range(limits::HISTORY_S.min, limits::HISTORY_S.max),
     );
     t.push(
         V::real_parameter(
@@ -301,7 +302,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
             |m, v| m.s.memory = v,
         )
         .unit("s")
-        .range(0.1, 1000.0),
+        .range(limits::MEMORY_S.min, limits::MEMORY_S.max),
     );
     t.push(
         V::real_parameter(
@@ -323,7 +324,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
             |m| m.s.delta,
             |m, v| m.s.delta = v,
         )
-        .range(1e-6, 1e6),
+        .range(limits::DELTA.min, limits::DELTA.max),
     );
     t.push(
         V::real_parameter(

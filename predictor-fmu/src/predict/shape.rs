@@ -38,9 +38,7 @@ impl Shape {
     /// The settings' shape: `history_s` seconds with at most `taps` taps, or with
     /// `history_s` = 0 the paper's dense order `taps`.
     pub fn new(history_s: f64, taps: usize, rate: f64) -> Result<Self, String> {
-        if !(1..=200).contains(&taps) {
-            return Err(format!("order (taps) {taps}: must be in [1, 200]"));
-        }
+        crate::limits::ORDER.check("order (taps)", taps)?;
         if history_s == 0.0 {
             return Ok(Shape::dense(taps));
         }
@@ -52,12 +50,11 @@ impl Shape {
     /// fewer, so a slow record gets every tap the cost allows (at 25 Hz, 0.5 s is only
     /// 13 samples: 0.271 mm at 40 ms on the phantom, 33 dense taps 0.249).
     pub fn from_history(history_s: f64, rate: f64, taps: usize) -> Result<Self, String> {
-        if !(history_s.is_finite() && history_s > 0.0 && history_s <= 10.0) {
-            return Err(format!("history {history_s} s: must be in [0, 10]"));
+        crate::limits::HISTORY_S.check("history", history_s)?;
+        if history_s == 0.0 {
+            return Err("history 0 s: the dense order has no history (Shape::dense)".into());
         }
-        if !(1..=200).contains(&taps) {
-            return Err(format!("taps {taps}: must be in [1, 200]"));
-        }
+        crate::limits::ORDER.check("taps", taps)?;
         let span = ((history_s * rate).round() as usize).max(taps).max(2);
         if span > 4000 {
             return Err(format!(
