@@ -26,9 +26,13 @@ pub struct Var {
     pub variability: String,
     pub min: Option<f64>,
     pub max: Option<f64>,
-    /// The description says what NaN means ("(NaN: ...)", the exporter's convention):
-    /// NaN may be set, as a dropout is.
+    /// The variable's annotation says what NaN means (a dropout, say): NaN may be set.
     pub nan_ok: bool,
+    /// A String parameter or input that names a file: a client may set it only inside
+    /// the server's data directory. Every settable String is one unless its annotation
+    /// declares it text: a name says nothing (a parameter called `filename` or `src`
+    /// is confined as `data_file` is).
+    pub path: bool,
 }
 
 impl Var {
@@ -43,13 +47,6 @@ impl Var {
             )));
         }
         Ok(())
-    }
-
-    /// A String parameter that names a file (`*file`, `*_path`, `*_dir`): a client may
-    /// set it only inside the server's data directory.
-    pub fn is_path(&self) -> bool {
-        let n = self.name.to_ascii_lowercase();
-        n.ends_with("file") || n.ends_with("_path") || n.ends_with("_dir")
     }
 }
 
@@ -156,7 +153,8 @@ impl Catalog {
             vars.insert(
                 (base, vr),
                 Var {
-                    nan_ok: v.description.contains("(NaN: "),
+                    nan_ok: !v.nan.is_empty(),
+                    path: base == Base::String && v.string_kind != "text",
                     min: num(&v.min),
                     max: num(&v.max),
                     name: v.name,
@@ -247,7 +245,7 @@ impl Catalog {
         for (k, (vr, s)) in sets.string.iter().enumerate() {
             let v = self.settable(Base::String, *vr, phase)?;
             check_string(&v.name, s, limits)?;
-            if v.is_path() {
+            if v.path {
                 let resolved = confine(&v.name, s, data_dir)?;
                 if resolved != *s {
                     out.to_mut().string[k].1 = resolved;
@@ -365,13 +363,22 @@ mod tests {
 
     const XML: &str = r#"<?xml version="1.0"?>
 <fmiModelDescription fmiVersion="2.0" modelName="m" guid="{g}">
+<VendorAnnotations>
+<Tool name="other"><Variables><Variable name="q[1]" nan="theirs"/></Variables></Tool>
+<Tool name="armc"><Variables>
+<Variable name="poi[1]" nan="a dropout"/><Variable name="data_file" string="path"/>
+<Variable name="reference" string="text"/>
+</Variables></Tool>
+</VendorAnnotations>
 <ModelVariables>
 <ScalarVariable name="poi[1]" valueReference="0" causality="input" variability="continuous" description="POI (NaN: a dropout)"><Real start="0" min="-1000" max="1000"/></ScalarVariable>
-<ScalarVariable name="q[1]" valueReference="3" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
+<ScalarVariable name="q[1]" valueReference="3" causality="input" variability="continuous" description="joint (NaN: said in prose only)"><Real start="0"/><Annotations><Tool name="other"><Variable nan="theirs"/></Tool></Annotations></ScalarVariable>
 <ScalarVariable name="tau[1]" valueReference="10" causality="output" variability="continuous"><Real/></ScalarVariable>
 <ScalarVariable name="factor" valueReference="101" causality="parameter" variability="fixed"><Integer start="15" min="1" max="100"/></ScalarVariable>
 <ScalarVariable name="effort" valueReference="102" causality="parameter" variability="tunable"><Real start="1"/></ScalarVariable>
 <ScalarVariable name="data_file" valueReference="0" causality="parameter" variability="fixed"><String start=""/></ScalarVariable>
+<ScalarVariable name="filename" valueReference="1" causality="parameter" variability="fixed"><String start=""/></ScalarVariable>
+<ScalarVariable name="reference" valueReference="2" causality="parameter" variability="fixed"><String start="rls-bank"/></ScalarVariable>
 </ModelVariables></fmiModelDescription>"#;
 
     fn reals(v: &[(u32, f64)]) -> Sets {
@@ -486,5 +493,32 @@ mod tests {
         ));
         assert_eq!(run("", None).unwrap().string[0].1, "");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn what_a_string_is_comes_from_its_annotation_not_its_name() {
+        let c = Catalog::from_xml(XML).unwrap();
+        let l = Limits::default();
+        let set = |vr: u32, text: &str| Sets {
+            string: vec![(vr, text.to_string())],
+            ..Sets::default()
+        };
+        let run = |s: &Sets| {
+            c.check(s, &Gets::default(), Phase::Init, &l, None)
+                .map(Cow::into_owned)
+        };
+        // Declaring nothing, `filename` is a path like any settable String: confined.
+        assert!(c.get(Base::String, 1).unwrap().path);
+        assert!(matches!(
+            run(&set(1, "/etc/passwd")),
+            Err(Refusal::Forbidden(_))
+        ));
+        // Declared text: passed as it is, with or without a data directory.
+        assert!(!c.get(Base::String, 2).unwrap().path);
+        assert_eq!(run(&set(2, "nlms")).unwrap().string[0].1, "nlms");
+        // NaN: only where armc's annotation gives its meaning (not another tool's, not
+        // the prose of a description).
+        assert!(c.get(Base::Real, 0).unwrap().nan_ok);
+        assert!(!c.get(Base::Real, 3).unwrap().nan_ok);
     }
 }

@@ -189,6 +189,7 @@ fn write_all<M: Model>(w: &mut Writer<Vec<u8>>, guid: &str) -> io::Result<()> {
                     crate::variable::format_real(e.step_size).as_str(),
                 ))
                 .write_empty()?;
+            write_annotations(w, vars)?;
             w.create_element("ModelVariables")
                 .write_inner_content(|w| {
                     for v in vars {
@@ -258,6 +259,49 @@ fn write_unit(w: &mut Writer<Vec<u8>>, u: &units::Unit) -> io::Result<()> {
                     .with_attribute(("factor", crate::variable::format_real(u.factor).as_str()));
             }
             base.write_empty()?;
+            Ok(())
+        })?;
+    Ok(())
+}
+
+/// What a program must know of the variables beyond FMI's attributes (what a settable
+/// String holds, what NaN means), as `VendorAnnotations` of tool
+/// [`crate::variable::ANNOTATION_TOOL`], one `Variable` a variable with something to
+/// say. (Not the ScalarVariable's own `Annotations`: the fmi crate's reader refuses
+/// them.) Nothing where no variable has anything to say.
+fn write_annotations<M>(w: &mut Writer<Vec<u8>>, vars: &[Variable<M>]) -> io::Result<()> {
+    let said: Vec<Vec<(&str, &str)>> = vars
+        .iter()
+        .map(|v| {
+            let mut attrs = vec![("name", v.name)];
+            if let Some(kind) = v.string_kind().filter(|_| v.is_settable()) {
+                attrs.push(("string", kind.as_str()));
+            }
+            if let Some(m) = v.nan_meaning() {
+                attrs.push(("nan", m));
+            }
+            attrs
+        })
+        .filter(|a| a.len() > 1)
+        .collect();
+    if said.is_empty() {
+        return Ok(());
+    }
+    w.create_element("VendorAnnotations")
+        .write_inner_content(|w| {
+            w.create_element("Tool")
+                .with_attribute(("name", crate::variable::ANNOTATION_TOOL))
+                .write_inner_content(|w| {
+                    w.create_element("Variables").write_inner_content(|w| {
+                        for attrs in &said {
+                            w.create_element("Variable")
+                                .with_attributes(attrs.iter().copied())
+                                .write_empty()?;
+                        }
+                        Ok(())
+                    })?;
+                    Ok(())
+                })?;
             Ok(())
         })?;
     Ok(())

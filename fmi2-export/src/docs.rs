@@ -86,6 +86,11 @@ pub struct DeclaredVariable {
     pub min: String,
     pub max: String,
     pub description: String,
+    /// What a String holds, from armc's VendorAnnotations ("path", "text"), or
+    /// "" where it declares none (a host then takes a settable String for a path).
+    pub string_kind: String,
+    /// What NaN means, from armc's VendorAnnotations, or "" (NaN not allowed).
+    pub nan: String,
 }
 
 /// The modelDescription.xml inside an `.fmu` (any FMU, ours or not): what the bundler,
@@ -127,6 +132,11 @@ pub fn declared_variables(xml: &str) -> Result<Vec<DeclaredVariable>, String> {
     let mut r = quick_xml::Reader::from_str(xml);
     let mut out = Vec::new();
     let mut cur: Option<DeclaredVariable> = None;
+    // Inside a `<Tool>` (of VendorAnnotations or a variable's Annotations): Some(whether
+    // it is ours). A tool's elements are its own, not FMI's (a `<Real>` there is no type).
+    let mut tool: Option<bool> = None;
+    // What our VendorAnnotations say, by variable name: (string kind, NaN meaning).
+    let mut said: std::collections::HashMap<String, (String, String)> = Default::default();
     loop {
         let ev = r
             .read_event()
@@ -136,6 +146,11 @@ pub fn declared_variables(xml: &str) -> Result<Vec<DeclaredVariable>, String> {
             Event::Empty(e) => (e, true),
             Event::End(e) if e.name().as_ref() == "ScalarVariable" => {
                 out.extend(cur.take());
+                tool = None;
+                continue;
+            }
+            Event::End(e) if e.name().as_ref() == "Tool" => {
+                tool = None;
                 continue;
             }
             Event::Eof => break,
@@ -167,7 +182,27 @@ pub fn declared_variables(xml: &str) -> Result<Vec<DeclaredVariable>, String> {
                     cur = Some(v);
                 }
             }
-            ("Real" | "Integer" | "Boolean" | "String" | "Enumeration", Some(v)) => {
+            ("Tool", _) if !empty => {
+                let ours = attrs(e)?
+                    .iter()
+                    .any(|(k, val)| k == "name" && val == crate::variable::ANNOTATION_TOOL);
+                tool = Some(ours);
+            }
+            ("Variable", None) if tool == Some(true) => {
+                let (mut name, mut entry) = (String::new(), (String::new(), String::new()));
+                for (k, val) in attrs(e)? {
+                    match k.as_str() {
+                        "name" => name = val,
+                        "string" => entry.0 = val,
+                        "nan" => entry.1 = val,
+                        _ => {}
+                    }
+                }
+                said.insert(name, entry);
+            }
+            ("Real" | "Integer" | "Boolean" | "String" | "Enumeration", Some(v))
+                if tool.is_none() =>
+            {
                 v.base_type = tag.clone();
                 for (k, val) in attrs(e)? {
                     match k.as_str() {
@@ -180,6 +215,11 @@ pub fn declared_variables(xml: &str) -> Result<Vec<DeclaredVariable>, String> {
                 }
             }
             _ => {}
+        }
+    }
+    for v in &mut out {
+        if let Some((kind, nan)) = said.remove(&v.name) {
+            (v.string_kind, v.nan) = (kind, nan);
         }
     }
     Ok(out)

@@ -116,10 +116,41 @@ pub enum Access<M> {
     },
     String {
         start: Option<&'static str>,
+        /// What the string holds: a host that lets others set it (the bridge) confines
+        /// a path to its data directory and passes text as it is.
+        kind: StringKind,
         get: fn(&M) -> &str,
         set: Option<fn(&mut M, &str)>,
     },
 }
+
+/// What a String variable holds, declared in the table and written to
+/// modelDescription.xml (see [`ANNOTATION_TOOL`]) so that a host need not guess it from
+/// the variable's name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StringKind {
+    /// A file path: a host confines it (the bridge: inside its `--data-dir`).
+    Path,
+    /// A name or text, never opened as a file.
+    Text,
+}
+
+impl StringKind {
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            StringKind::Path => "path",
+            StringKind::Text => "text",
+        }
+    }
+}
+
+/// The `Tool` name of the `VendorAnnotations` this exporter writes, one `Variable` a
+/// variable that has something to say beyond FMI's attributes:
+/// `<Tool name="armc"><Variables><Variable name="data_file" string="path"/>
+/// <Variable name="poi[1]" nan="a sensor dropout"/></Variables></Tool>`. A settable
+/// String is `string="path"` (a host confines it) or `"text"`; `nan` says what NaN
+/// means where a Real may be NaN. Programs read these, not the description's prose.
+pub const ANNOTATION_TOOL: &str = "armc";
 
 /// One scalar variable of a model.
 pub struct Variable<M> {
@@ -326,13 +357,15 @@ impl<M> Variable<M> {
             Some(Initial::Calculated),
             Access::String {
                 start: None,
+                kind: StringKind::Text,
                 get,
                 set: None,
             },
         )
     }
 
-    /// A fixed String parameter (a file path, a mode name).
+    /// A fixed String parameter, taken to be a file path (the safe reading for a host
+    /// that confines paths); [`Variable::text`] declares one that is a name.
     pub const fn string_parameter(
         name: &'static str,
         vr: u32,
@@ -350,10 +383,27 @@ impl<M> Variable<M> {
             Some(Initial::Exact),
             Access::String {
                 start: Some(start),
+                kind: StringKind::Path,
                 get,
                 set: Some(set),
             },
         )
+    }
+
+    /// Declare that a String variable holds a name or text, not a file path.
+    pub const fn text(mut self) -> Self {
+        if let Access::String { kind, .. } = &mut self.access {
+            *kind = StringKind::Text;
+        }
+        self
+    }
+
+    /// What a String variable holds (None for the other base types).
+    pub fn string_kind(&self) -> Option<StringKind> {
+        match &self.access {
+            Access::String { kind, .. } => Some(*kind),
+            _ => None,
+        }
     }
 
     /// Make a parameter tunable: settable while stepping, between doSteps.

@@ -557,3 +557,13 @@ fn states_are_freed_with_their_instance() {
     }
     assert_eq!(fmi2_export::registry::count::<Snapshot<Toy>>(), before);
 }
+
+#[test]
+fn a_string_parameter_is_a_path_unless_declared_text() {
+    // The toy's `label` declares nothing: a host that confines files takes it for one.
+    let xml = fmi2_export::description::model_description::<Toy>();
+    let vars = fmi2_export::docs::declared_variables(&xml).unwrap();
+    let label = vars.iter().find(|v| v.name == "label").unwrap();
+    assert_eq!(label.string_kind, "path");
+    assert!(xml.contains(r#"<Variable name="label" string="path"/>"#));
+}

@@ -220,14 +220,17 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         "0 unconstrained optimum, 1 torque limits active (QP), 2 QP failed (scaled move), 3 singular pose",
         |m| m.out().map_or(0, |c| c.status),
     ));
-    t.push(V::string_parameter(
-        "reference",
-        0,
-        reference_description(),
-        Kind::DEFAULT.name(),
-        |m| &m.reference,
-        |m, v| m.reference = v.to_string(),
-    ));
+    t.push(
+        V::string_parameter(
+            "reference",
+            0,
+            reference_description(),
+            Kind::DEFAULT.name(),
+            |m| &m.reference,
+            |m, v| m.reference = v.to_string(),
+        )
+        .text(),
+    );
     t.push(V::string_parameter(
         "data_file",
         1,
@@ -571,6 +574,19 @@ mod tests {
         if let Err(p) = fmi2_export::description::check::<ControllerFmu>() {
             panic!("{p:#?}");
         }
+    }
+
+    #[test]
+    fn the_description_says_which_strings_are_files_and_where_nan_may_go() {
+        // What the bridge reads to confine a file and to let a dropout through.
+        let xml = fmi2_export::description::model_description::<ControllerFmu>();
+        let vars = fmi2_export::docs::declared_variables(&xml).unwrap();
+        let of = |n: &str| vars.iter().find(|v| v.name == n).unwrap();
+        assert_eq!(of("data_file").string_kind, "path");
+        assert_eq!(of("reference").string_kind, "text");
+        assert!(of("poi[1]").nan.contains("dropout"));
+        assert!(of("aux[1]").nan.starts_with("missing"));
+        assert_eq!(of("q[1]").nan, "");
     }
 
     fn vr(name: &str) -> u32 {
