@@ -249,6 +249,7 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
                 connect,
                 server,
                 prefix,
+                ..Default::default()
             };
             // The target is read and checked before anything is built.
             armc::proxy_fmu::read_description(&fmu)

@@ -15,6 +15,9 @@ pub struct ProxyEndpoint {
     pub connect: String,
     pub server: String,
     pub prefix: String,
+    /// A secure setup's directory (`armc secure`; its client.txt holds the
+    /// credentials), or "" for an open server.
+    pub secure: String,
 }
 
 impl Default for ProxyEndpoint {
@@ -23,6 +26,7 @@ impl Default for ProxyEndpoint {
             connect: "tcp/127.0.0.1:7447".into(),
             server: "armc".into(),
             prefix: "armc".into(),
+            secure: String::new(),
         }
     }
 }
@@ -145,8 +149,12 @@ pub fn proxy_archive(
 ) -> Result<FmuArchive> {
     let (xml, id) = proxy_description(&read_description(target)?, endpoint)
         .with_context(|| format!("making the proxy of {}", target.display()))?;
-    let json = serde_json::to_vec_pretty(&serde_json::json!({
-        "connect": endpoint.connect, "server": endpoint.server, "prefix": endpoint.prefix}))?;
+    let mut json = serde_json::json!({
+        "connect": endpoint.connect, "server": endpoint.server, "prefix": endpoint.prefix});
+    if !endpoint.secure.is_empty() {
+        json["secure"] = endpoint.secure.clone().into();
+    }
+    let json = serde_json::to_vec_pretty(&json)?;
     let rows: String = VARIABLES
         .iter()
         .map(|v| {
@@ -160,7 +168,7 @@ pub fn proxy_archive(
         })
         .collect();
     let documentation = format!(
-        "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{id}</title></head><body>\n<h1>{id}</h1>\n<p>Proxy of <code>{}</code>: every communication step is one request to an armc bridge server over Eclipse Zenoh (see the armc README, Bridge). It connects at fmi2Instantiate to the endpoint in resources/bridge.json or ARMC_BRIDGE_CONNECT, ARMC_BRIDGE_SERVER, ARMC_BRIDGE_PREFIX.</p>\n<table><tr><th>variable</th><th>causality</th><th>start</th><th>description</th></tr>\n{rows}</table>\n</body></html>\n",
+        "<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{id}</title></head><body>\n<h1>{id}</h1>\n<p>Proxy of <code>{}</code>: every communication step is one request to an armc bridge server over Eclipse Zenoh (see the armc README, Bridge). It connects at fmi2Instantiate to the endpoint in resources/bridge.json (connect, server, prefix, secure) or ARMC_BRIDGE_CONNECT, ARMC_BRIDGE_SERVER, ARMC_BRIDGE_PREFIX, ARMC_BRIDGE_SECURE.</p>\n<table><tr><th>variable</th><th>causality</th><th>start</th><th>description</th></tr>\n{rows}</table>\n</body></html>\n",
         id.trim_end_matches("_proxy")
     );
     Ok(FmuArchive {

@@ -1,6 +1,7 @@
 //! `armc serve` (host an FMU on a Zenoh session) and `armc latency` (the closed loop
 //! with the controller behind the bridge, swept over an emulated link's delay).
 
+use crate::proxy_fmu::ProxyEndpoint;
 use crate::simulate::{run_loop_with, LoopOptions, LoopResult};
 use anyhow::{anyhow, bail, Context as _, Result};
 use bridge::server::{self, ServerOptions};
@@ -286,11 +287,13 @@ impl LocalServer {
         })
     }
 
-    /// Point proxy FMUs loaded by this process at the server.
-    pub fn export_env(&self) {
-        // Read by the proxy at fmi2Instantiate, before any parameter can be set.
-        std::env::set_var("ARMC_BRIDGE_CONNECT", &self.endpoint);
-        std::env::set_var("ARMC_BRIDGE_SERVER", &self.name);
+    /// Where a proxy reaches this server.
+    pub fn proxy_endpoint(&self) -> ProxyEndpoint {
+        ProxyEndpoint {
+            connect: self.endpoint.clone(),
+            server: self.name.clone(),
+            ..ProxyEndpoint::default()
+        }
     }
 }
 
@@ -402,7 +405,10 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
     let data = crate::simulate::loop_record(&a.data)?.data;
     let plant = crate::fmus::project_fmu("phantom_plant")?;
     let ctrl = crate::fmus::project_fmu("armc_controller")?;
-    let proxy = crate::fmus::project_fmu("armc_controller_proxy")?;
+    // The proxy in the project's folder tells where the proxy library is built; the one
+    // this study loads is bundled for its server below (its resources/bridge.json says
+    // where), so nothing is passed through the process's environment.
+    crate::fmus::project_fmu("armc_controller_proxy")?;
     let delays: Vec<f64> = a
         .delays
         .split(',')
@@ -416,15 +422,19 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
     if let Some(d) = delays.iter().find(|d| !(0.0..=200.0).contains(*d)) {
         bail!("--delays: {d} ms must be in [0, 200] (the controller compensates at most 0.2 s)");
     }
-    let local_server = match &a.connect {
+    let (local_server, endpoint) = match &a.connect {
         Some(c) => {
-            std::env::set_var("ARMC_BRIDGE_CONNECT", c);
-            std::env::set_var("ARMC_BRIDGE_SERVER", &a.server);
+            let mut ep = ProxyEndpoint {
+                connect: c.clone(),
+                server: a.server.clone(),
+                ..ProxyEndpoint::default()
+            };
             if let Some(d) = &a.secure {
                 bridge::secure::Secure::new(d).credentials()?;
-                std::env::set_var("ARMC_BRIDGE_SECURE", d);
+                let d = std::fs::canonicalize(d).unwrap_or_else(|_| d.clone());
+                ep.secure = d.display().to_string();
             }
-            None
+            (None, ep)
         }
         None => {
             let dir = std::fs::canonicalize(&a.data)
@@ -435,10 +445,19 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
                 &a.server,
                 dir.as_deref(),
             )?;
-            s.export_env();
-            Some(s)
+            let ep = s.proxy_endpoint();
+            (Some(s), ep)
         }
     };
+    let proxy_dir = tempfile::tempdir().context("a folder for the study's proxy FMU")?;
+    let host = fmi2_export::bundle::Platform::host()
+        .ok_or_else(|| anyhow!("armc runs its FMUs on x86_64 Linux or Windows only"))?;
+    let (proxy, _) = crate::fmus::bundle_proxy(
+        &crate::fmus::fmu_path("armc_controller"),
+        proxy_dir.path(),
+        &endpoint,
+        &[host],
+    )?;
     let duration = a.duration.min(data.duration());
     if duration <= a.warmup {
         bail!(

@@ -47,13 +47,13 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
 
     // 2. A server hosting another FMU: the GUID check refuses it at instantiate.
     let wrong = LocalServer::start(&plant, "armc", None).unwrap();
-    wrong.export_env();
+    set_env(&wrong.endpoint, &wrong.name);
     assert!(import.instantiate_cs("foreign", false, false).is_err());
     wrong.server.stop().unwrap();
 
     // 3. Lock-step: the remote run is the local run, step for step, bit for bit.
     let srv = LocalServer::start(&ctrl, "armc", Some(&models)).unwrap();
-    srv.export_env();
+    set_env(&srv.endpoint, &srv.name);
     let trace = LoopOptions {
         trace: true,
         ..LoopOptions::default()
@@ -144,7 +144,7 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     // 4b. In real time the same loss is not an error: the outputs hold (the safe
     // fallback) and the counters report it.
     let rt = LocalServer::start(&ctrl, "armc", Some(&models)).unwrap();
-    rt.export_env();
+    set_env(&rt.endpoint, &rt.name);
     let mut inst = import.instantiate_cs("realtime", false, false).unwrap();
     Common::setup_experiment(&mut inst, None, 0.0, None).unwrap();
     Common::enter_initialization_mode(&mut inst).unwrap();
@@ -174,7 +174,7 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     assert!(after[1] > before[1], "lost {before:?} -> {after:?}");
     drop(inst);
     let again = LocalServer::start(&ctrl, "armc", Some(&models)).unwrap();
-    again.export_env();
+    set_env(&again.endpoint, &again.name);
     let after = run(&proxy, LoopOptions::default());
     assert_eq!(after.rms_mm.to_bits(), local.rms_mm.to_bits());
     again.server.stop().unwrap();
@@ -183,7 +183,7 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     // master: with bridge.timeout 0.3 s the step is an error well before the stall ends.
     let hung =
         LocalServer::start_with(&ctrl, "armc", Some(&models), Duration::from_millis(1500)).unwrap();
-    hung.export_env();
+    set_env(&hung.endpoint, &hung.name);
     let mut inst = import.instantiate_cs("hung", false, false).unwrap();
     Common::setup_experiment(&mut inst, None, 0.0, None).unwrap();
     Common::enter_initialization_mode(&mut inst).unwrap();
@@ -202,7 +202,7 @@ fn the_remote_controller_is_the_local_one_and_faults_are_errors() {
     // 6. Free releases everything: after a warm-up, ten more instances made and freed
     // leave no thread and no socket behind (zenoh's shared runtime stays, once).
     let srv = LocalServer::start(&ctrl, "armc", Some(&models)).unwrap();
-    srv.export_env();
+    set_env(&srv.endpoint, &srv.name);
     let count = |dir: &str| std::fs::read_dir(dir).map(|d| d.count()).unwrap_or(0);
     let cycle = |n: usize| {
         for i in 0..n {

@@ -73,13 +73,14 @@ fn target_pairs<T: Copy>(vr: &[u32], v: &[T]) -> Vec<(u32, T)> {
 }
 
 /// Where to connect, from resources/bridge.json, overridable by ARMC_BRIDGE_CONNECT,
-/// ARMC_BRIDGE_SERVER, ARMC_BRIDGE_PREFIX; ARMC_BRIDGE_SECURE names a secure setup's
-/// directory (its client.txt holds the credentials).
+/// ARMC_BRIDGE_SERVER, ARMC_BRIDGE_PREFIX; `secure` (ARMC_BRIDGE_SECURE) names a secure
+/// setup's directory (its client.txt holds the credentials).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Endpoint {
     pub connect: String,
     pub server: String,
     pub prefix: String,
+    pub secure: String,
 }
 
 impl Endpoint {
@@ -88,6 +89,7 @@ impl Endpoint {
             connect: "tcp/127.0.0.1:7447".into(),
             server: "armc".into(),
             prefix: "armc".into(),
+            secure: String::new(),
         };
         if let Some(d) = dir {
             let p = d.join("bridge.json");
@@ -98,6 +100,7 @@ impl Endpoint {
                     ("connect", &mut e.connect),
                     ("server", &mut e.server),
                     ("prefix", &mut e.prefix),
+                    ("secure", &mut e.secure),
                 ] {
                     match v.get(k) {
                         None => {}
@@ -116,6 +119,7 @@ impl Endpoint {
             ("ARMC_BRIDGE_CONNECT", &mut e.connect),
             ("ARMC_BRIDGE_SERVER", &mut e.server),
             ("ARMC_BRIDGE_PREFIX", &mut e.prefix),
+            ("ARMC_BRIDGE_SECURE", &mut e.secure),
         ] {
             if let Ok(v) = std::env::var(k) {
                 if !v.is_empty() {
@@ -136,9 +140,7 @@ impl Endpoint {
                     .split(',')
                     .map(|s| s.trim().to_string())
                     .collect(),
-                secure: std::env::var_os("ARMC_BRIDGE_SECURE")
-                    .filter(|v| !v.is_empty())
-                    .map(std::path::PathBuf::from),
+                secure: (!self.secure.is_empty()).then(|| std::path::PathBuf::from(&self.secure)),
                 ..SessionOptions::default()
             },
             server: self.server.clone(),
