@@ -96,6 +96,17 @@ fn fmu_state_round_trip_through_the_fmi_crate() {
 #[test]
 fn bad_calls_are_errors_not_crashes() {
     let import: Fmi2Import = fmi::import::from_path(plant_fmu()).unwrap();
+    // Value references by name, from the description (none written here as a number).
+    let vr = |name: &str| {
+        import
+            .model_description()
+            .model_variables
+            .variables
+            .iter()
+            .find(|v| v.name == name)
+            .map(|v| v.value_reference)
+            .unwrap_or_else(|| panic!("no variable {name}"))
+    };
     let mut inst = import.instantiate_cs("bad", false, false).unwrap();
     assert!(
         inst.do_step(0.0, 0.0005, true).is_err(),
@@ -103,8 +114,14 @@ fn bad_calls_are_errors_not_crashes() {
     );
     Common::setup_experiment(&mut inst, None, 0.0, None).unwrap();
     Common::enter_initialization_mode(&mut inst).unwrap();
-    assert!(inst.set_real(&[110], &[-1.0]).is_err(), "gravity < 0");
+    assert!(
+        inst.set_real(&[vr("gravity")], &[-1.0]).is_err(),
+        "gravity < 0"
+    );
     Common::exit_initialization_mode(&mut inst).unwrap();
-    assert!(inst.set_real(&[0], &[f64::NAN]).is_err(), "NaN torque");
+    assert!(
+        inst.set_real(&[vr("tau[1]")], &[f64::NAN]).is_err(),
+        "NaN torque"
+    );
     assert!(inst.do_step(0.0, -1.0, true).is_err(), "negative step");
 }

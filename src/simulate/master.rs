@@ -280,7 +280,7 @@ pub fn run_loop_with(
         CString::new(abs.display().to_string()).expect("no NUL"),
     ];
     ctrl.inst
-        .set_string(&[0, 1], &strings)
+        .set_string(&[vr(cmd, "reference")?, vr(cmd, "data_file")?], &strings)
         .map_err(e("controller reference"))?;
     ctrl.inst
         .set_real(&[vr(cmd, "step")?], &[h])
