@@ -145,6 +145,23 @@ def open_none(s, base, guid, vr, seq=2, name="py"):
         "get": {"real": tau, "integer": [], "boolean": [], "string": []}}}, seq, guid))
 
 
+def test_a_refusal_names_the_file_as_the_client_did(server):
+    """The hosted FMU's reason for refusing a file names it as the client did: where the
+    server keeps its data directory stays on the server."""
+    guid, vr = controller_vrs()
+    with zenoh.open(client_config(server["endpoint"])) as s:
+        r = ask(s, f"armc/{server['name']}/open", frame({"Open": {
+            "name": "not-a-record", "start_time": 0.0, "stop_time": None,
+            "sets": {"real": [[vr["step"], H]], "integer": [], "boolean": [],
+                     "string": [[vr["reference"], "exact"],
+                                [vr["data_file"], "LICENSE.phantom_25hz"]]},
+            "get": {"real": [], "integer": [], "boolean": [], "string": []}}}, 2, guid))
+    err = r["body"]["Error"]
+    assert err["kind"] == "Fmu", err
+    assert "LICENSE.phantom_25hz:1: no time column" in err["message"], err
+    assert str((ROOT / "models").resolve()) not in err["message"], err
+
+
 def test_a_python_client_speaks_the_wire_format(server):
     guid, vr = controller_vrs()
     with zenoh.open(client_config(server["endpoint"])) as s:

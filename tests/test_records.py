@@ -304,7 +304,7 @@ def test_one_default_in_every_tool(tmp_path):
     assert out["cases"][0]["predictors"][0]["default"]
     md = subprocess.run([str(ARMC), "describe", "armc_controller"], check=True,
                         capture_output=True, text=True).stdout
-    declared = md[md.index('name="reference"'):]
+    declared = md[md.index('<ScalarVariable name="reference"'):]
     assert f'<String start="{default}"/>' in declared[:declared.index("</ScalarVariable>")]
     h = subprocess.run([str(ARMC), "latency", "--help"], check=True, capture_output=True,
                        text=True).stdout

@@ -311,9 +311,10 @@ pub fn confine(what: &str, name: &str, data_dir: Option<&Path>) -> Result<String
             "{what}: this server lets no client name files (start it with --data-dir DIR)"
         )));
     };
+    // The server's own path stays on its side: a client hears of its name only.
     let root = dir
         .canonicalize()
-        .map_err(|e| Refusal::Invalid(format!("{what}: data directory {}: {e}", dir.display())))?;
+        .map_err(|e| Refusal::Invalid(format!("{what}: the server's data directory: {e}")))?;
     let asked = PathBuf::from(name);
     let joined = if asked.is_absolute() {
         asked

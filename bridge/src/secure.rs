@@ -78,14 +78,26 @@ impl Secure {
     }
 
     /// Make a server's configuration secure: authentication against `users.txt`, and
-    /// access control over `<prefix>/<server>/**`.
-    pub fn apply_server(&self, c: &mut zenoh::Config, prefix: &str, server: &str) -> Result<()> {
-        let users = self.users()?;
-        let dict = self
-            .dir
-            .join("users.txt")
-            .canonicalize()
-            .with_context(|| format!("{}", self.dir.display()))?;
+    /// access control over `<prefix>/<server>/**`. `users.txt` is read once, here, and
+    /// zenoh is given what it reads (one `user:password` a line, no comment or blank
+    /// line) in a private file: keep the returned file until the session is open.
+    pub fn apply_server(
+        &self,
+        c: &mut zenoh::Config,
+        prefix: &str,
+        server: &str,
+    ) -> Result<tempfile::NamedTempFile> {
+        let pairs = read_pairs(&self.dir.join("users.txt"))?;
+        let users: Vec<String> = pairs.iter().map(|(u, _)| u.clone()).collect();
+        let mut dict = tempfile::Builder::new()
+            .prefix("armc-users-")
+            .tempfile()
+            .context("a file for zenoh's user dictionary")?;
+        for (u, p) in &pairs {
+            use std::io::Write as _;
+            writeln!(dict, "{u}:{p}").context("writing zenoh's user dictionary")?;
+        }
+        dict.as_file().sync_all().ok();
         let set = |c: &mut zenoh::Config, k: &str, v: String| {
             c.insert_json5(k, &v)
                 .map_err(|e| anyhow!("zenoh config {k}: {e}"))
@@ -93,7 +105,7 @@ impl Secure {
         set(
             c,
             "transport/auth/usrpwd/dictionary_file",
-            serde_json::to_string(&dict.display().to_string())?,
+            serde_json::to_string(&dict.path().display().to_string())?,
         )?;
         let base = format!("{prefix}/{server}");
         let acl = serde_json::json!({
@@ -112,7 +124,8 @@ impl Secure {
             "subjects": [{"id": "clients", "usernames": users}],
             "policies": [{"rules": ["ask", "answer", "confirm", "confirmed"], "subjects": ["clients"]}],
         });
-        set(c, "access_control", acl.to_string())
+        set(c, "access_control", acl.to_string())?;
+        Ok(dict)
     }
 
     /// Make a client's configuration present its credentials.

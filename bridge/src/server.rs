@@ -269,6 +269,29 @@ fn secret() -> Result<String> {
     Ok(b.iter().map(|x| format!("{x:02x}")).collect())
 }
 
+/// Whether a liveliness query's replies hold a token on exactly `key`, waiting at most
+/// 400 ms and reading at most 64 replies. A token on a wildcard (`lease/**`, declared
+/// by any session) intersects every key and answers every query: it must not keep
+/// another's instance alive.
+fn token_on_exactly(
+    replies: &zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>,
+    key: &str,
+) -> bool {
+    let deadline = Instant::now() + Duration::from_millis(400);
+    for _ in 0..64 {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match replies.recv_timeout(left) {
+            Ok(Some(r)) => {
+                if r.result().is_ok_and(|s| s.key_expr().as_str() == key) {
+                    return true;
+                }
+            }
+            _ => return false,
+        }
+    }
+    false
+}
+
 /// Compare secrets in time independent of where they differ.
 fn same_secret(a: &str, b: &str) -> bool {
     a.len() == b.len() && a.bytes().zip(b.bytes()).fold(0u8, |d, (x, y)| d | (x ^ y)) == 0
@@ -469,6 +492,7 @@ impl Worker {
             })
             .map_err(refused)
             .and_then(|s| check_times(start_time, stop_time).map(|_| s));
+        let asked = sets.clone();
         let sets = match checked {
             Ok(s) => s,
             Err((k, m)) => return fail(seq, k, m),
@@ -496,7 +520,10 @@ impl Worker {
         .unwrap_or_else(|_| Err("the FMU panicked while opening".into()));
         let (inst, values) = match made {
             Ok(x) => x,
-            Err(m) => return fail(seq, ErrorKind::Fmu, crate::fmu_messages::explain(m)),
+            Err(m) => {
+                let m = in_clients_words(crate::fmu_messages::explain(m), &asked, &sets);
+                return fail(seq, ErrorKind::Fmu, m);
+            }
         };
         let (tx, rx) = mpsc::sync_channel(QUEUE);
         let active = Arc::new(AtomicU64::new(shared.now_ms()));
@@ -731,6 +758,7 @@ impl Worker {
                         } => check_times(*start_time, *stop_time).map(|_| s),
                         _ => Ok(s),
                     });
+                let asked = sets;
                 let sets = match checked {
                     Ok(s) => s,
                     Err((k, m)) => return no(k, m),
@@ -775,7 +803,11 @@ impl Worker {
                             Ok(v) => Reply::Reset(v),
                             Err(m) => Reply::Error {
                                 kind: ErrorKind::Fmu,
-                                message: crate::fmu_messages::explain(m),
+                                message: in_clients_words(
+                                    crate::fmu_messages::explain(m),
+                                    asked,
+                                    &sets,
+                                ),
                             },
                         }
                     }
@@ -788,6 +820,17 @@ impl Worker {
             }
         }
     }
+}
+
+/// An FMU's message about a file as the client named it: the absolute path the server
+/// resolved under its data directory is the server's business, not the client's.
+fn in_clients_words(message: String, asked: &Sets, resolved: &Sets) -> String {
+    asked
+        .string
+        .iter()
+        .zip(&resolved.string)
+        .filter(|((_, a), (_, r))| a != r && !r.is_empty())
+        .fold(message, |m, ((_, a), (_, r))| m.replace(r.as_str(), a))
 }
 
 fn guid_message(sh: &Shared, theirs: &str) -> String {
@@ -874,15 +917,19 @@ type Ready = mpsc::Sender<Result<(String, String), String>>;
 
 /// The zenoh configuration of a server: the session's, with the transport's message
 /// limit just above the frame limit, so a larger message never reaches the server.
-fn server_config(o: &ServerOptions) -> Result<zenoh::Config> {
+/// With `--secure`, also the user dictionary zenoh reads while the session opens.
+fn server_config(o: &ServerOptions) -> Result<(zenoh::Config, Option<tempfile::NamedTempFile>)> {
     let mut c = config(&o.session)?;
-    if let Some(d) = &o.session.secure {
-        crate::secure::Secure::new(d).apply_server(&mut c, &o.session.prefix, &o.name)?;
-    }
+    let dict = match &o.session.secure {
+        Some(d) => {
+            Some(crate::secure::Secure::new(d).apply_server(&mut c, &o.session.prefix, &o.name)?)
+        }
+        None => None,
+    };
     let max = o.limits.max_frame + 64 * 1024;
     c.insert_json5("transport/link/rx/max_message_size", &max.to_string())
         .map_err(|e| anyhow!("zenoh config max_message_size: {e}"))?;
-    Ok(c)
+    Ok((c, dict))
 }
 
 fn load(opts: &ServerOptions, stats: Arc<ServerStats>) -> Result<Shared> {
@@ -939,7 +986,8 @@ pub fn serve(
 ) -> Result<()> {
     let started = (|| -> Result<_> {
         let shared = Arc::new(load(opts, stats)?);
-        let session = zenoh::open(server_config(opts)?)
+        let (config, _dictionary) = server_config(opts)?;
+        let session = zenoh::open(config)
             .wait()
             .map_err(|e| anyhow!("opening a zenoh session: {e}"))?;
         let base = format!("{}/{}", opts.session.prefix, opts.name);
@@ -1018,8 +1066,7 @@ pub fn serve(
                 .timeout(Duration::from_millis(200))
                 .wait()
                 .ok()
-                .and_then(|r| r.recv_timeout(Duration::from_millis(400)).ok().flatten())
-                .is_some_and(|r| r.result().is_ok());
+                .is_some_and(|replies| token_on_exactly(&replies, &key));
             if !alive {
                 shared.free(&id, "its client's session ended (liveliness token gone)");
             }

@@ -556,6 +556,44 @@ fn instances_are_reclaimed_and_requests_bounded() {
 
 /// Finding 4: each instance has its own worker; a hung FMU step delays only its own
 /// instance (the bystander's 40 steps all finish while the stalled one is pending).
+/// A liveliness token on a wildcard (`<prefix>/<server>/lease/**`), declared by another
+/// session, does not keep an instance alive once its owner's session ends: only a token
+/// on the instance's exact key counts.
+#[test]
+fn a_wildcard_token_keeps_no_ones_instance_alive() {
+    // A lease far beyond the test: only the owner's token going can free the instance.
+    let (srv, endpoint) = serve(plant_fmu(), "wild", |o| o.lease = Duration::from_secs(600));
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let mut owner = Client::connect(&client_options(&endpoint, "wild"), &srv.guid).unwrap();
+    owner.open("held", 0.0, None, Sets::default(), get).unwrap();
+    let other = raw_session(&endpoint);
+    let wildcards: Vec<_> = ["armc/wild/lease/**", "armc/wild/**", "armc/**"]
+        .into_iter()
+        .map(|k| other.liveliness().declare_token(k).wait().unwrap())
+        .collect();
+    std::thread::sleep(Duration::from_millis(300));
+    let before = srv.stats.expired.load(std::sync::atomic::Ordering::Relaxed);
+    owner.shutdown().unwrap();
+    let mut freed = false;
+    for _ in 0..150 {
+        std::thread::sleep(Duration::from_millis(20));
+        if srv.stats.expired.load(std::sync::atomic::Ordering::Relaxed) > before {
+            freed = true;
+            break;
+        }
+    }
+    assert!(
+        freed,
+        "a wildcard token kept the dead owner's instance alive"
+    );
+    drop(wildcards);
+    other.close().wait().unwrap();
+    srv.stop().unwrap();
+}
+
 #[test]
 fn a_hung_instance_stalls_no_one_else() {
     let (srv, endpoint) = serve(plant_fmu(), "busy", |o| {
@@ -756,7 +794,13 @@ fn a_secure_server_admits_its_users_and_no_impostor() {
     for d in [&lab, &mallory, &stranger] {
         std::fs::create_dir_all(d).unwrap();
     }
-    std::fs::write(lab.join("users.txt"), "lab-client:pw-one\nmallory:pw-two\n").unwrap();
+    // Comments and blank lines, as a person writes the file: armc's reader skips them
+    // and zenoh is given only the pairs (its own reader refused a `#` line).
+    std::fs::write(
+        lab.join("users.txt"),
+        "# who may use the lab's server\nlab-client:pw-one\n\n  mallory : pw-two\n",
+    )
+    .unwrap();
     std::fs::write(lab.join("client.txt"), "lab-client:pw-one\n").unwrap();
     std::fs::write(mallory.join("client.txt"), "mallory:pw-two\n").unwrap();
     std::fs::write(stranger.join("client.txt"), "stranger:guess\n").unwrap();
