@@ -9,8 +9,8 @@
 //! A session that cannot authenticate is refused by the server's transport, so it
 //! gets nothing. The server's access control (default deny) lets the users of
 //! `users.txt` query `<prefix>/<server>/**` and declare their liveliness tokens under
-//! `<prefix>/<server>/lease/`, lets replies go back to them, and lets no one else
-//! declare anything: a third session cannot declare `<prefix>/<server>/ping` (or any
+//! `<prefix>/<server>/lease/`, lets replies go back to them, and lets no one
+//! subscribe to the others' tokens (their keys are secrets) or declare anything else: a third session cannot declare `<prefix>/<server>/ping` (or any
 //! key) through the server to impersonate it. Authentication is a challenge-response
 //! (HMAC: no password crosses the link); the traffic itself is not encrypted (TLS is
 //! not built into this project's zenoh).
@@ -112,7 +112,7 @@ impl Secure {
             "enabled": true,
             "default_permission": "deny",
             "rules": [
-                {"id": "ask", "messages": ["query", "liveliness_token", "declare_liveliness_subscriber"],
+                {"id": "ask", "messages": ["query", "liveliness_token"],
                  "flows": ["ingress"], "permission": "allow", "key_exprs": [format!("{base}/**")]},
                 {"id": "answer", "messages": ["reply", "liveliness_token", "declare_queryable"], "flows": ["egress"],
                  "permission": "allow", "key_exprs": [format!("{base}/**")]},

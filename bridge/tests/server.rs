@@ -852,6 +852,13 @@ fn a_secure_server_admits_its_users_and_no_impostor() {
         ..Sets::default()
     };
     let mut o = Client::connect(&opts(&plain_ep, "plain", None), &plain.guid).unwrap();
+    // Another user listening to every lease key learns nothing of this client's
+    // instance (with its key, it could hold the instance after its owner is gone); the
+    // control, before the open server, hears the key.
+    let listen = |s: &zenoh::Session, k: &str| s.liveliness().declare_subscriber(k).wait().unwrap();
+    let (spy, s3) = (listen(&m, "armc/sec/lease/**"), raw_session(&plain_ep));
+    let control = listen(&s3, "armc/plain/lease/**");
+    std::thread::sleep(Duration::from_millis(300));
     c.open("s", 0.0, None, Sets::default(), get.clone())
         .unwrap();
     o.open("o", 0.0, None, Sets::default(), get.clone())
@@ -865,6 +872,24 @@ fn a_secure_server_admits_its_users_and_no_impostor() {
             b.real.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
         );
     }
+    let heard = |sub: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >| {
+        std::iter::from_fn(|| sub.try_recv().ok().flatten())
+            .map(|s| s.key_expr().as_str().to_string())
+            .collect::<Vec<_>>()
+    };
+    assert!(
+        !heard(&control).is_empty(),
+        "the control heard no lease key"
+    );
+    assert_eq!(
+        heard(&spy),
+        Vec::<String>::new(),
+        "another user heard the lease keys"
+    );
+    drop((spy, control));
+    s3.close().wait().unwrap();
     c.close().unwrap();
     o.close().unwrap();
     // Leases work under access control: a client's session that ends frees its
