@@ -158,11 +158,36 @@ pub fn cross_toolchain_missing(platform: Platform) -> Option<String> {
     ))
 }
 
-/// `cargo build --release` of the FMU cdylibs (and the proxy's) for each platform; a
-/// platform whose cross toolchain is missing is left out with one line on stderr.
-/// Returns the platforms built (the host's always: the bundler reads each FMU's files
-/// from the host's library).
-pub fn build_libraries(targets: &[FmuTarget], platforms: &[Platform]) -> Result<Vec<Platform>> {
+/// Which libraries [`build_libraries`] builds: the FMUs' alone, or the proxy's too.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Libraries {
+    /// The FMUs' libraries: what `simulate`, `predict` and `run-fmu` load.
+    Fmus,
+    /// And the bridge's proxy library (Eclipse Zenoh): what `bundle`, `proxy` and
+    /// `latency` write into the proxy FMUs.
+    WithProxy,
+}
+
+/// `--features armc/bridge` when this armc was built with the bridge: a cargo build
+/// it starts asks for the feature set it was built with, so nothing shared is built
+/// again and its own binary is not replaced by one without the bridge.
+fn own_features() -> &'static [&'static str] {
+    if cfg!(feature = "bridge") {
+        &["--features", "armc/bridge"]
+    } else {
+        &[]
+    }
+}
+
+/// `cargo build --release` of the FMU cdylibs (and, with [`Libraries::WithProxy`], the
+/// proxy's) for each platform; a platform whose cross toolchain is missing is left
+/// out with one line on stderr. Returns the platforms built (the host's always: the
+/// bundler reads each FMU's files from the host's library).
+pub fn build_libraries(
+    targets: &[FmuTarget],
+    platforms: &[Platform],
+    which: Libraries,
+) -> Result<Vec<Platform>> {
     let host = Platform::host()
         .ok_or_else(|| anyhow::anyhow!("armc bundles FMUs on x86_64 Linux or Windows only"))?;
     let mut built = Vec::new();
@@ -175,32 +200,48 @@ pub fn build_libraries(targets: &[FmuTarget], platforms: &[Platform]) -> Result<
             eprintln!("armc bundle: {p} left out: {why}; the FMUs carry the other platforms");
             continue;
         }
-        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.current_dir(workspace_root())
-            .args(["build", "--release"]);
-        if p != host {
-            cmd.args(["--target", p.rust_target()]);
+        // The FMU libraries with armc itself (on another platform: armc.exe, the master
+        // that checks the DLLs under wine, tests/test_win64.py): in one invocation the
+        // dependencies they share get armc's feature set, so on the host the build that
+        // made armc already made them and nothing is compiled twice.
+        let mut packages: Vec<&str> = targets.iter().map(|t| t.package).collect();
+        packages.push("armc");
+        // The proxy (zenoh) joins that invocation when armc has the bridge (the same
+        // feature set); otherwise it builds on its own, so armc's set stays as it is.
+        let proxy_alone = which == Libraries::WithProxy && !cfg!(feature = "bridge");
+        if which == Libraries::WithProxy && !proxy_alone {
+            packages.push("armc-proxy");
         }
-        for t in targets {
-            cmd.args(["-p", t.package]);
-        }
-        // The bridge's proxy library, from which `bundle` makes the proxy FMUs, and
-        // armc itself (on another platform: armc.exe, the master that checks the DLLs
-        // under wine, tests/test_win64.py). With armc in the same invocation the
-        // dependencies they share get one feature set: on the host, the build that
-        // made armc already made them, and nothing is compiled twice.
-        cmd.args(["-p", "armc-proxy", "-p", "armc"]);
-        let status = cmd
-            .status()
-            .with_context(|| format!("running cargo build for the {p} FMU libraries"))?;
-        if !status.success() {
-            bail!("cargo build of the {p} FMU libraries failed ({status})");
+        cargo_build(p, host, &packages, own_features())?;
+        if proxy_alone {
+            cargo_build(p, host, &["armc-proxy"], &[])?;
         }
         built.push(p);
     }
     built.sort();
     Ok(built)
+}
+
+/// One `cargo build --release` of `packages` for platform `p`.
+fn cargo_build(p: Platform, host: Platform, packages: &[&str], extra: &[&str]) -> Result<()> {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(workspace_root())
+        .args(["build", "--release"]);
+    if p != host {
+        cmd.args(["--target", p.rust_target()]);
+    }
+    for pkg in packages {
+        cmd.args(["-p", pkg]);
+    }
+    cmd.args(extra);
+    let status = cmd
+        .status()
+        .with_context(|| format!("running cargo build for the {p} FMU libraries"))?;
+    if !status.success() {
+        bail!("cargo build of the {p} FMU libraries failed ({status})");
+    }
+    Ok(())
 }
 
 /// The platforms whose libraries of every target (and the proxy) are built, the host's
@@ -313,18 +354,29 @@ pub fn project_fmu(model_identifier: &str) -> Result<PathBuf> {
     }
     let p = fmu_path(model_identifier);
     if !p.exists() {
-        // The host's binaries only: what this run needs (`armc bundle` adds win64).
+        // The host's binaries only: what this run needs (`armc bundle` adds win64), and
+        // the proxy's library (zenoh, a long first build) only when a proxy is asked for.
+        let proxy = !targets()
+            .iter()
+            .any(|t| t.model_identifier == model_identifier);
+        let which = if proxy {
+            Libraries::WithProxy
+        } else {
+            Libraries::Fmus
+        };
         let t = targets();
-        let host = build_libraries(&t, &[])?;
+        let host = build_libraries(&t, &[], which)?;
         let out = default_fmu_dir();
         bundle(&t, &out, &host)?;
-        for id in PROXIED {
-            bundle_proxy(
-                &out.join(format!("{id}.fmu")),
-                &out,
-                &crate::proxy_fmu::ProxyEndpoint::default(),
-                &host,
-            )?;
+        if proxy {
+            for id in PROXIED {
+                bundle_proxy(
+                    &out.join(format!("{id}.fmu")),
+                    &out,
+                    &crate::proxy_fmu::ProxyEndpoint::default(),
+                    &host,
+                )?;
+            }
         }
     }
     Ok(p)

@@ -173,7 +173,7 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
             let platforms = if no_build {
                 fmus::built_platforms(&targets, &wanted)
             } else {
-                fmus::build_libraries(&targets, &wanted)?
+                fmus::build_libraries(&targets, &wanted, fmus::Libraries::WithProxy)?
             };
             let out = out.unwrap_or_else(fmus::default_fmu_dir);
             let names = |p: &[Platform]| p.iter().map(|p| p.folder()).collect::<Vec<_>>().join(",");
@@ -255,7 +255,8 @@ fn run(cli: Cli, m: &clap::ArgMatches) -> Result<()> {
             armc::proxy_fmu::read_description(&fmu)
                 .and_then(|xml| armc::proxy_fmu::proxy_description(&xml, &ep))
                 .with_context(|| format!("making the proxy of {}", fmu.display()))?;
-            let platforms = fmus::build_libraries(&fmus::targets(), &wanted)?;
+            let platforms =
+                fmus::build_libraries(&fmus::targets(), &wanted, fmus::Libraries::WithProxy)?;
             let out = out.unwrap_or_else(fmus::default_fmu_dir);
             let (path, id) = fmus::bundle_proxy(&fmu, &out, &ep, &platforms)?;
             println!("{id}: {}", path.display());

@@ -26,13 +26,14 @@ if ! command -v x86_64-w64-mingw32-gcc >/dev/null || ! command -v wine >/dev/nul
 fi
 
 echo "== build and bundle (release)"
-# The whole workspace in one invocation: armc, the FMU libraries and the proxy share one
-# feature set, so the bundle's own cargo build (the same packages) finds them built.
-cargo build --release --locked --workspace
+# The whole workspace in one invocation, armc with its bridge commands (serve, router,
+# latency: the tests use them): armc, the FMU libraries and the proxy share one feature
+# set, so the bundle's own cargo build (the same packages and features) finds them built.
+cargo build --release --locked --workspace --features armc/bridge
 target/release/armc bundle
 
 echo "== Rust tests (release)"
-cargo test --release --locked --workspace
+cargo test --release --locked --workspace --features armc/bridge
 
 echo "== Python venv (tests/requirements.txt)"
 if [ ! -x .venv/bin/python ]; then

@@ -5,11 +5,15 @@
 //! in the [`wire`] format; [`link`] emulates delay, jitter and loss in simulation time.
 
 pub mod catalog;
+#[cfg(feature = "zenoh")]
 pub mod client;
 pub mod fmu_messages;
 pub mod link;
 pub mod proxy_spec;
+#[cfg(feature = "zenoh")]
 pub mod secure;
+#[cfg(feature = "zenoh")]
 pub mod server;
+#[cfg(feature = "zenoh")]
 pub mod session;
 pub mod wire;
