@@ -9,6 +9,7 @@ pub mod fmu_log;
 pub mod fmus;
 pub mod generate;
 pub mod guard;
+pub mod loader;
 pub mod plant_sim;
 pub mod plot;
 pub mod predict;

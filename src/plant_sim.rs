@@ -94,24 +94,15 @@ pub struct Fmu {
     _import: Box<Fmi2Import>,
 }
 
-/// The value reference of the variable called `name`.
-pub fn value_reference(md: &fmi::fmi2::schema::Fmi2ModelDescription, name: &str) -> Result<u32> {
-    md.model_variables
-        .variables
-        .iter()
-        .find(|v| v.name == name)
-        .map(|v| v.value_reference)
-        .ok_or_else(|| anyhow!("the FMU has no variable {name}"))
-}
+pub use crate::loader::value_reference;
 
 impl Fmu {
     /// Load, instantiate and initialize the plant FMU at `path`.
     pub fn load(path: &Path, start_time: f64) -> Result<Self> {
-        // A regular file only (a FIFO hung the archive reader).
-        fmi2_export::files::regular_file(path).map_err(anyhow::Error::msg)?;
-        let import: Box<Fmi2Import> = Box::new(
-            fmi::import::from_path(path).with_context(|| format!("loading {}", path.display()))?,
-        );
+        let crate::loader::Loaded {
+            mut inst,
+            _import: import,
+        } = crate::loader::load_with(path, "plant", true)?;
         let md = import.model_description();
         let vrs = |base: &str| -> Result<Vec<u32>> {
             (1..=3)
@@ -120,9 +111,6 @@ impl Fmu {
         };
         let tau = vrs("tau")?;
         let read: Vec<u32> = [vrs("q_enc")?, vrs("qd")?, vrs("p_ee")?].concat();
-        let mut inst = import
-            .instantiate_cs("plant", false, true)
-            .map_err(|e| anyhow!("fmi2Instantiate of {}: {e}", path.display()))?;
         Common::setup_experiment(&mut inst, None, start_time, None)
             .map_err(|e| anyhow!("fmi2SetupExperiment: {e}"))?;
         Common::enter_initialization_mode(&mut inst)

@@ -1,8 +1,8 @@
 //! One closed loop of the plant and controller FMUs under the `fmi` crate, step by step.
 
 use super::fmt_s;
-use anyhow::{anyhow, bail, Context as _, Result};
-use fmi::fmi2::import::Fmi2Import;
+use crate::loader::{load, value_reference as vr};
+use anyhow::{anyhow, bail, Result};
 use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
 use fmi::traits::FmiImport;
 use predictor::heart::end::{AtEnd, DEFAULT_CROSSFADE};
@@ -151,62 +151,6 @@ pub struct LoopResult {
     pub trace: Vec<TraceRow>,
     /// The values of [`LoopOptions::report`], in its order.
     pub reported: Vec<f64>,
-}
-
-pub(crate) struct Loaded {
-    pub(crate) inst: InstanceCS,
-    pub(crate) _import: Box<Fmi2Import>,
-}
-
-pub(crate) fn load(path: &Path, name: &str) -> Result<Loaded> {
-    load_with(path, name, false)
-}
-
-/// As [`load`], with the FMU's logging on (its warnings reach [`crate::fmu_log`]).
-pub(crate) fn load_with(path: &Path, name: &str, logging_on: bool) -> Result<Loaded> {
-    use crate::guard::{caught, is_identifier};
-    // The library an FMU names must be inside its archive: a modelIdentifier that is
-    // not an identifier ("../../x") would load one from elsewhere.
-    let xml = fmi2_export::docs::read_description(path).map_err(anyhow::Error::msg)?;
-    let md = <fmi::fmi2::schema::Fmi2ModelDescription as std::str::FromStr>::from_str(&xml)
-        .map_err(|e| anyhow!("{}: modelDescription.xml: {e}", path.display()))?;
-    let Some(cs) = &md.co_simulation else {
-        bail!("{}: not a Co-Simulation FMU", path.display());
-    };
-    if !is_identifier(&cs.model_identifier) {
-        bail!(
-            "{}: modelIdentifier {:?} is not an identifier (FMI 2.0: the name of its library, \
-             which must be inside the archive)",
-            path.display(),
-            cs.model_identifier.chars().take(80).collect::<String>()
-        );
-    }
-    let import: Box<Fmi2Import> = Box::new(
-        caught(|| fmi::import::from_path(path))
-            .map_err(|p| anyhow!("loading {}: {p}", path.display()))?
-            .with_context(|| format!("loading {}", path.display()))?,
-    );
-    let inst = caught(|| import.instantiate_cs(name, false, logging_on))
-        .map_err(|p| {
-            anyhow!(
-                "{}: its library cannot be used as an FMI 2.0 Co-Simulation library ({p})",
-                path.display()
-            )
-        })?
-        .map_err(|e| anyhow!("fmi2Instantiate of {}: {e}", path.display()))?;
-    Ok(Loaded {
-        inst,
-        _import: import,
-    })
-}
-
-fn vr(md: &fmi::fmi2::schema::Fmi2ModelDescription, name: &str) -> Result<u32> {
-    md.model_variables
-        .variables
-        .iter()
-        .find(|v| v.name == name)
-        .map(|v| v.value_reference)
-        .ok_or_else(|| anyhow!("no variable {name}"))
 }
 
 /// Run the loop once with `reference` on `data` (2 kHz).

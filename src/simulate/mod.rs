@@ -13,7 +13,8 @@ mod studies;
 mod table1;
 mod trajectory;
 
-pub(crate) use master::{load_with, set_param};
+pub(crate) use crate::loader::load_with;
+pub(crate) use master::set_param;
 pub use master::{run_loop, run_loop_with, LoopOptions, LoopResult, TraceRow};
 pub use table1::table_i_rows;
 
