@@ -715,6 +715,97 @@ fn another_clients_frames_never_take_the_owners_queue() {
 }
 
 #[test]
+fn the_owners_close_overtakes_its_queued_steps() {
+    // 60 steps of 200 ms queued on one instance: 12 s of work. The owner's Close is
+    // answered within the 3 s the raw query waits, the step running finishes, and every
+    // step still queued is answered Stale, not executed; likewise for 20 steps queued
+    // before a Reset, and the steps after the Reset run.
+    let (srv, endpoint) = serve(plant_fmu(), "overtake", |o| {
+        o.stall = Duration::from_millis(200);
+        o.stall_name = Some("slow".into());
+    });
+    let get = Gets {
+        real: plant_vrs("p_ee"),
+        ..Gets::default()
+    };
+    let mut opts = client_options(&endpoint, "overtake");
+    opts.timeout = 30.0;
+    let mut owner = Client::connect(&opts, &srv.guid).unwrap();
+    owner
+        .open("slow", 0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    let (id, token) = (owner.instance().to_string(), owner.token().to_string());
+    let answers = |owner: &Client, pending: &[bridge::client::Pending]| -> Vec<String> {
+        pending
+            .iter()
+            .map(|p| {
+                (0..500)
+                    .find_map(|_| match owner.poll(p) {
+                        bridge::client::Poll::Ready(r) => Some(r),
+                        bridge::client::Poll::Waiting => {
+                            std::thread::sleep(Duration::from_millis(10));
+                            None
+                        }
+                        bridge::client::Poll::Gone => panic!("a reply was lost"),
+                    })
+                    .expect("every queued step answered")
+                    .map_or_else(|e| format!("{e}"), |_| "ran".to_string())
+            })
+            .collect()
+    };
+    // A Reset overtakes the steps queued before it; the steps after it run.
+    let before: Vec<_> = (0..20)
+        .map(|k| {
+            owner
+                .send_step(Sets::default(), k as f64 * 5e-4, 5e-4, get.clone())
+                .unwrap()
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(100));
+    owner
+        .reset(0.0, None, Sets::default(), get.clone())
+        .unwrap();
+    let said = answers(&owner, &before);
+    let ran = said.iter().filter(|a| *a == "ran").count();
+    assert!(ran <= 2, "{said:?}");
+    assert!(
+        said.iter()
+            .all(|a| a == "ran" || a.contains("overtaken by the owner's Reset")),
+        "{said:?}"
+    );
+    owner.step(Sets::default(), 0.0, 5e-4, get.clone()).unwrap();
+    let pending: Vec<_> = (1..61)
+        .map(|k| {
+            owner
+                .send_step(Sets::default(), k as f64 * 5e-4, 5e-4, get.clone())
+                .unwrap()
+        })
+        .collect();
+    std::thread::sleep(Duration::from_millis(100));
+    let s = raw_session(&endpoint);
+    let close = frame(
+        &srv.guid,
+        &id,
+        &token,
+        1000,
+        Request::Close,
+        Encoding::Postcard,
+    );
+    let r = raw(&s, &format!("armc/overtake/{id}"), close);
+    assert_eq!(r.body, Reply::Closed, "{r:?}");
+    let said = answers(&owner, &pending);
+    let ran = said.iter().filter(|a| *a == "ran").count();
+    assert!(
+        said.iter()
+            .all(|a| a == "ran" || a.contains("overtaken by the owner's Close")),
+        "{said:?}"
+    );
+    assert!(ran <= 2, "{ran} steps ran after the Close was sent");
+    s.close().wait().unwrap();
+    srv.stop().unwrap();
+}
+
+#[test]
 fn a_clients_text_reaches_the_log_escaped_and_bounded() {
     let forged = "{x}\nbridge server bb: instance 0 (admin) closed\x1b[2J";
     let t = server::log_text(forged);

@@ -90,14 +90,21 @@ pub(super) fn route(
                 .lock()
                 .unwrap_or_else(|p| p.into_inner())
                 .get(id)
-                .map(|s| (s.tx.clone(), s.queued.clone(), s.token.clone()));
+                .map(|s| {
+                    (
+                        s.tx.clone(),
+                        s.queued.clone(),
+                        s.token.clone(),
+                        s.overtaken.clone(),
+                    )
+                });
             // Refused here, the reply still echoes the key's instance and the frame's
             // sequence number (read from its header only).
             let to = |kind, m: String| {
                 let r = shared.refusal(id, wire::seq_hint(&bytes), kind, m);
                 shared.answer(&query, &r, enc)
             };
-            let Some((tx, queued, token)) = slot else {
+            let Some((tx, queued, token, overtaken)) = slot else {
                 return to(
                     ErrorKind::NoInstance,
                     format!("no instance {id} on this server (closed, expired, or the server restarted)"),
@@ -115,6 +122,23 @@ pub(super) fn route(
                     )
                 }
                 Ok(_) => {}
+            }
+            // The owner's Close or Reset overtakes the steps queued before it: they are
+            // answered Stale without running, so the Close is answered at once rather
+            // than after the queue (a short frame only is decoded here).
+            if bytes.len() <= OVERTAKE_SCAN {
+                let ours = |e: &Envelope<Request>| e.guid == shared.guid && e.instance == id;
+                if let Some((_, env)) = wire::decode::<Request>(&bytes).ok().filter(|(_, e)| ours(e)) {
+                    match env.body {
+                        Request::Close => {
+                            overtaken.fetch_max(u64::MAX, Ordering::SeqCst);
+                        }
+                        Request::Reset { .. } => {
+                            overtaken.fetch_max(env.seq, Ordering::SeqCst);
+                        }
+                        _ => {}
+                    }
+                }
             }
             let n = bytes.len() as u64;
             if queued.fetch_add(n, Ordering::Relaxed) + n > QUEUE_BYTES as u64 {

@@ -130,6 +130,9 @@ pub(super) struct Slot {
     pub(super) queued: Arc<AtomicU64>,
     /// The owner's secret: a frame without it is refused before it is queued.
     pub(super) token: String,
+    /// The worker's [`super::worker::Worker::overtaken`]: raised by an owner's Close
+    /// (to every step) or Reset (to the steps before it) as the router queues it.
+    pub(super) overtaken: Arc<AtomicU64>,
 }
 
 pub(super) enum Job {

@@ -120,6 +120,9 @@ pub(super) struct Worker {
     pub(super) last: Option<(u64, Envelope<Reply>)>,
     pub(super) active: Arc<AtomicU64>,
     pub(super) queued: Arc<AtomicU64>,
+    /// Steps with a sequence number below this are overtaken by the owner's Close or
+    /// Reset (set by the router as it queues one): answered Stale, not executed.
+    pub(super) overtaken: Arc<AtomicU64>,
 }
 
 /// A request's fingerprint: its frame's bytes (a retry resends the same frame).
@@ -228,6 +231,7 @@ impl Worker {
         let (tx, rx) = mpsc::sync_channel(QUEUE);
         let active = Arc::new(AtomicU64::new(shared.now_ms()));
         let queued = Arc::new(AtomicU64::new(0));
+        let overtaken = Arc::new(AtomicU64::new(0));
         shared
             .table
             .lock()
@@ -240,6 +244,7 @@ impl Worker {
                     active: active.clone(),
                     queued: queued.clone(),
                     token: token.clone(),
+                    overtaken: overtaken.clone(),
                 },
             );
         shared.stats.opened.fetch_add(1, Ordering::Relaxed);
@@ -267,6 +272,7 @@ impl Worker {
             last: None,
             active,
             queued,
+            overtaken,
         };
         w.run(rx);
     }
@@ -426,6 +432,21 @@ impl Worker {
                             self.last_seq
                         ),
                     );
+                }
+                let below = self.overtaken.load(Ordering::SeqCst);
+                if matches!(body, Request::Step { .. }) && seq < below {
+                    let reply = sh.refusal(
+                        &self.id,
+                        seq,
+                        ErrorKind::Stale,
+                        format!(
+                            "step {seq} overtaken by the owner's {} (not executed)",
+                            if below == u64::MAX { "Close" } else { "Reset" }
+                        ),
+                    );
+                    self.last_seq = seq;
+                    self.last = Some((d, reply.clone()));
+                    return (reply, false);
                 }
                 let (phase, sets, get) = match &body {
                     Request::Step { sets, get, .. } => (Phase::Step, sets, get),

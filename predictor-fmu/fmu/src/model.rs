@@ -55,24 +55,118 @@ impl ControllerFmu {
     }
 }
 
+/// The controller's value references, one namespace per FMI 2.0 type (a value
+/// reference names a variable within its type, so Real 21 and Integer 21 are two
+/// variables). A vector's constant is its first element's; element i (from 0) is
+/// that plus i. Masters and tests find variables by name; these are the table's.
+pub mod vr {
+    /// Real variables.
+    pub mod real {
+        /// `poi[1]`.
+        pub const POI: u32 = 0;
+        /// `q[1]`.
+        pub const Q: u32 = 3;
+        /// `qd[1]`.
+        pub const QD: u32 = 6;
+        /// `tau[1]`.
+        pub const TAU: u32 = 10;
+        /// `poi_pred[1]`.
+        pub const POI_PRED: u32 = 13;
+        /// `tip[1]`.
+        pub const TIP: u32 = 16;
+        /// `track_error`.
+        pub const TRACK_ERROR: u32 = 19;
+        /// `plan_dt`.
+        pub const PLAN_DT: u32 = 21;
+        /// `plan_start`.
+        pub const PLAN_START: u32 = 22;
+        /// `history`.
+        pub const HISTORY: u32 = 100;
+        /// `mpc_dt`.
+        pub const MPC_DT: u32 = 101;
+        /// `effort`.
+        pub const EFFORT: u32 = 102;
+        /// `smooth`.
+        pub const SMOOTH: u32 = 103;
+        /// `sigma0`.
+        pub const SIGMA0: u32 = 104;
+        /// `slope`.
+        pub const SLOPE: u32 = 105;
+        /// `mass_scale`.
+        pub const MASS_SCALE: u32 = 106;
+        /// `tau_max[1]`.
+        pub const TAU_MAX: u32 = 107;
+        /// `base[1]`.
+        pub const BASE: u32 = 110;
+        /// `step`.
+        pub const STEP: u32 = 113;
+        /// `latency`.
+        pub const LATENCY: u32 = 114;
+        /// `crossfade`.
+        pub const CROSSFADE: u32 = 115;
+        /// `fallback_s`.
+        pub const FALLBACK_S: u32 = 116;
+        /// `memory`.
+        pub const MEMORY: u32 = 120;
+        /// `delta`.
+        pub const DELTA: u32 = 121;
+        /// `nlms_step`.
+        pub const NLMS_STEP: u32 = 122;
+        /// `aux[1]`; `aux[k + 1]` is `AUX + k`.
+        pub const AUX: u32 = 400;
+        /// `tau_plan[1,1]`; element k (from 0), joint i (from 0) is `TAU_PLAN + 3 k + i`.
+        pub const TAU_PLAN: u32 = 300;
+    }
+    /// Integer variables.
+    pub mod integer {
+        /// `mpc_status`.
+        pub const MPC_STATUS: u32 = 20;
+        /// `plan_len`.
+        pub const PLAN_LEN: u32 = 21;
+        /// `in_fallback`.
+        pub const IN_FALLBACK: u32 = 22;
+        /// `order`.
+        pub const ORDER: u32 = 100;
+        /// `factor`.
+        pub const FACTOR: u32 = 101;
+        /// `aa_taps`.
+        pub const AA_TAPS: u32 = 102;
+        /// `mpc_steps`.
+        pub const MPC_STEPS: u32 = 103;
+        /// `at_end`.
+        pub const AT_END: u32 = 104;
+        /// `aux_channels`.
+        pub const AUX_CHANNELS: u32 = 105;
+    }
+    /// Boolean variables.
+    pub mod boolean {
+        /// `reliability`.
+        pub const RELIABILITY: u32 = 0;
+        /// `fallback`.
+        pub const FALLBACK: u32 = 1;
+    }
+    /// String variables.
+    pub mod string {
+        /// `reference`.
+        pub const REFERENCE: u32 = 0;
+        /// `data_file`.
+        pub const DATA_FILE: u32 = 1;
+    }
+}
+
 /// Elements of the torque plan the FMU publishes (`tau_plan[k,i]`): 20 intervals,
 /// 50 ms at the default `mpc_dt`.
 pub const PLAN_LEN: usize = 20;
-/// Value reference of `tau_plan[1,1]`; element k (from 0), joint i (from 0) is
-/// `PLAN_VR + 3 k + i`.
-pub const PLAN_VR: u32 = 300;
 
 /// Further channels the controller takes (`aux[1..16]`, as the heart FMU gives them).
 pub const MAX_AUX: usize = predictor::controller::MAX_AUX_CHANNELS;
-/// Value reference of `aux[k + 1]`: `AUX_VR + k`.
-pub const AUX_VR: u32 = 400;
 
 macro_rules! aux_inputs {
     ($t:ident; $($k:literal)*) => {
         $(
             $t.push(Variable::real_input(
                 Box::leak(format!("aux[{}]", $k + 1).into_boxed_str()),
-                AUX_VR + $k,
+                vr::real::AUX + $k,
                 "Further channel of the record at the instant of poi (auxiliary points, ECG, respiration: the heart FMU's aux[k]); the first aux_channels reach the predictor (rls-bank: the centroid of points; rls-varx, rls-gated, krls: each channel)",
                 f64::NAN,
                 |m: &ControllerFmu| m.aux[$k],
@@ -97,7 +191,7 @@ macro_rules! plan_outputs {
         $(
             per_component!($t, I, n => Variable::real_output(
                 Box::leak(format!("tau_plan[{},{n}]", $k + 1).into_boxed_str()),
-                PLAN_VR + 3 * $k + I as u32,
+                vr::real::TAU_PLAN + 3 * $k + I as u32,
                 "Torque the MPC's plan gives for interval k (from the torque map at this step; k = 1 is tau): what a plant behind a delayed link applies when the newest plan is (k - 1) mpc_dt old",
                 |m: &ControllerFmu| m.plan($k, I)).unit("N.m"));
         )*
@@ -123,14 +217,14 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     let d = ControllerSettings::default();
     let mut t: Vec<V> = Vec::new();
     per_component!(t, I, n => V::real_input(
-        name("poi", n), I as u32, "Measured POI position (data frame)",
+        name("poi", n), vr::real::POI + I as u32, "Measured POI position (data frame)",
         0.0, |m| m.poi[I], |m, v| m.poi[I] = v).unit("mm").range(-1e3, 1e3)
         .nan_means("a sensor dropout (any NaN component drops the whole sample; the predictor coasts)"));
     aux_inputs!(t; 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15);
     t.push(
         V::integer_parameter(
             "aux_channels",
-            105,
+            vr::integer::AUX_CHANNELS,
             "How many of aux[1..16] reach the predictor (rls-bank takes the centroid of points when a multiple of three; rls-varx, rls-gated and krls regress on each; the others ignore them)",
             0,
             |m| m.s.aux_channels as i32,
@@ -139,24 +233,24 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         .int_range(0, MAX_AUX as i32),
     );
     per_component!(t, I, n => V::real_input(
-        name("q", n), 3 + I as u32, "Joint angle (from the encoders)",
+        name("q", n), vr::real::Q + I as u32, "Joint angle (from the encoders)",
         0.0, |m| m.q[I], |m, v| m.q[I] = v).unit("rad").range(-2.0 * PI, 2.0 * PI));
     per_component!(t, I, n => V::real_input(
-        name("qd", n), 6 + I as u32, "Joint velocity",
+        name("qd", n), vr::real::QD + I as u32, "Joint velocity",
         0.0, |m| m.qd[I], |m, v| m.qd[I] = v).unit("rad/s").range(-100.0, 100.0));
     per_component!(t, I, n => V::real_output(
-        name("tau", n), 10 + I as u32, "Joint torque command (computed torque of the MPC's move, within tau_max)",
+        name("tau", n), vr::real::TAU + I as u32, "Joint torque command (computed torque of the MPC's move, within tau_max)",
         |m| m.out().map_or(0.0, |c| c.tau[I])).unit("N.m"));
     per_component!(t, I, n => V::real_output(
-        name("poi_pred", n), 13 + I as u32, "The reference at the first MPC lead (predicted POI)",
+        name("poi_pred", n), vr::real::POI_PRED + I as u32, "The reference at the first MPC lead (predicted POI)",
         |m| m.out().map_or(0.0, |c| c.poi_pred[I])).unit("mm"));
     per_component!(t, I, n => V::real_output(
-        name("tip", n), 16 + I as u32, "Tip position from the joint angles (nominal kinematics, robot frame)",
+        name("tip", n), vr::real::TIP + I as u32, "Tip position from the joint angles (nominal kinematics, robot frame)",
         |m| m.out().map_or(0.0, |c| c.tip[I])).unit("mm"));
     t.push(
         V::real_output(
             "track_error",
-            19,
+            vr::real::TRACK_ERROR,
             "|tip + base - poi|: the tracking error as measured",
             |m| m.track_error(),
         )
@@ -166,7 +260,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_output(
             "plan_dt",
-            21,
+            vr::real::PLAN_DT,
             "Interval of the torque plan tau_plan (= mpc_dt)",
             |m| m.s.mpc.dt,
         )
@@ -175,7 +269,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_output(
             "plan_start",
-            22,
+            vr::real::PLAN_START,
             "Age of a result at which tau_plan[1,.] is meant to act (= latency)",
             |m| m.s.latency,
         )
@@ -183,20 +277,20 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     );
     t.push(V::integer_output(
         "plan_len",
-        21,
+        vr::integer::PLAN_LEN,
         "Elements of tau_plan that hold a planned move (min(mpc_steps, 20)); later ones repeat the last",
         |m| m.s.mpc.steps.min(PLAN_LEN) as i32,
     ));
     plan_outputs!(t; 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17 18 19);
     t.push(V::integer_output(
         "in_fallback",
-        22,
+        vr::integer::IN_FALLBACK,
         "1 while the predictor's recent one-step error is worse than holding the last sample's and the reference is the held measurement (parameter fallback), else 0",
         |m| m.out().map_or(0, |c| c.in_fallback as i32),
     ));
     t.push(V::boolean_parameter(
         "fallback",
-        1,
+        vr::boolean::FALLBACK,
         "Fall back to the held measurement while the predictor is worse than holding it (enter at 1.0x its one-step mean squared error, leave under 0.8x)",
         true,
         |m| m.s.fallback,
@@ -205,7 +299,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "fallback_s",
-            116,
+            vr::real::FALLBACK_S,
             "Time constant of the error averages the fallback compares",
             2.0,
             |m| m.s.fallback_s,
@@ -216,14 +310,14 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     );
     t.push(V::integer_output(
         "mpc_status",
-        20,
+        vr::integer::MPC_STATUS,
         "0 unconstrained optimum, 1 torque limits active (QP), 2 QP failed (scaled move), 3 singular pose",
         |m| m.out().map_or(0, |c| c.status),
     ));
     t.push(
         V::string_parameter(
             "reference",
-            0,
+            vr::string::REFERENCE,
             reference_description(),
             Kind::DEFAULT.name(),
             |m| &m.reference,
@@ -233,7 +327,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     );
     t.push(V::string_parameter(
         "data_file",
-        1,
+        vr::string::DATA_FILE,
         "Record for the exact reference (t,x,y,z CSV at any rate, brought to the control rate by Lanczos interpolation); empty: the default record in resources/",
         "",
         |m| &m.data_file,
@@ -242,7 +336,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::integer_parameter(
             "order",
-            100,
+            vr::integer::ORDER,
             "RLS/NLMS taps M, spread over the history (history 0: the dense order M)",
             d.order as i32,
             |m| m.s.order as i32,
@@ -253,7 +347,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::integer_parameter(
             "factor",
-            101,
+            vr::integer::FACTOR,
             "Predictor decimation factor (15: 133 Hz)",
             d.factor as i32,
             |m| m.s.factor as i32,
@@ -264,7 +358,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::integer_parameter(
             "aa_taps",
-            102,
+            vr::integer::AA_TAPS,
             "Anti-aliasing FIR length / factor",
             d.aa_taps as i32,
             |m| m.s.aa_taps as i32,
@@ -275,7 +369,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::integer_parameter(
             "mpc_steps",
-            103,
+            vr::integer::MPC_STEPS,
             "MPC horizon in intervals",
             d.mpc.steps as i32,
             |m| m.s.mpc.steps as i32,
@@ -286,7 +380,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "history",
-            100,
+            vr::real::HISTORY,
             "History the RLS regresses on at least: order taps spread over history x rate samples, dense where fewer; 0: the paper's dense lags 1..order",
             d.history,
             |m| m.s.history,
@@ -298,7 +392,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "memory",
-            120,
+            vr::real::MEMORY,
             "RLS forgetting time constant: lambda = exp(-1 / (memory x rate))",
             d.memory,
             |m| m.s.memory,
@@ -310,7 +404,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "nlms_step",
-            122,
+            vr::real::NLMS_STEP,
             "NLMS normalized step (near 2 it overshoots: a predictor made to lose lock)",
             d.nlms_step,
             |m| m.s.nlms_step,
@@ -321,7 +415,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "delta",
-            121,
+            vr::real::DELTA,
             "RLS initialization P(0) = I / delta (positions in mm)",
             d.delta,
             |m| m.s.delta,
@@ -332,7 +426,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "mpc_dt",
-            101,
+            vr::real::MPC_DT,
             "MPC prediction interval",
             d.mpc.dt,
             |m| m.s.mpc.dt,
@@ -344,7 +438,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "effort",
-            102,
+            vr::real::EFFORT,
             "MPC weight on acceleration^2 (s^4, against m^2 of error); bandwidth about effort^(-1/4) rad/s",
             d.mpc.effort,
             |m| m.s.mpc.effort,
@@ -355,7 +449,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "smooth",
-            103,
+            vr::real::SMOOTH,
             "MPC weight on acceleration increments^2",
             d.mpc.smooth,
             |m| m.s.mpc.smooth,
@@ -365,7 +459,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     );
     t.push(V::boolean_parameter(
         "reliability",
-        0,
+        vr::boolean::RELIABILITY,
         "Weight the tracking cost by the inverse variance of the prediction error over lead time",
         false,
         |m| m.reliability,
@@ -374,7 +468,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "sigma0",
-            104,
+            vr::real::SIGMA0,
             "Prediction error SD at lead 0 (reliability weights)",
             0.2,
             |m| m.sigma0_mm,
@@ -386,7 +480,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "slope",
-            105,
+            vr::real::SLOPE,
             "Growth of the prediction error SD with lead time",
             8.0,
             |m| m.slope_mm_s,
@@ -398,7 +492,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "latency",
-            114,
+            vr::real::LATENCY,
             "Round-trip delay the controller compensates (a remote controller): it plans from the state its in-flight moves will have brought the arm to, for a reference that much further ahead; tau_plan then starts at this age (plan_start)",
             d.latency,
             |m| m.s.latency,
@@ -410,7 +504,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "mass_scale",
-            106,
+            vr::real::MASS_SCALE,
             "Nominal model masses and inertias / the plant's (mismatch)",
             1.0,
             |m| m.s.mass_scale,
@@ -419,15 +513,15 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         .range(0.1, 10.0),
     );
     per_component!(t, I, n => V::real_parameter(
-        name("tau_max", n), 107 + I as u32, "Joint torque limit used as MPC constraint",
+        name("tau_max", n), vr::real::TAU_MAX + I as u32, "Joint torque limit used as MPC constraint",
         d.mpc.tau_max[I], |m| m.s.mpc.tau_max[I], |m, v| m.s.mpc.tau_max[I] = v).unit("N.m").range(1e-3, 10.0));
     per_component!(t, I, n => V::real_parameter(
-        name("base", n), 110 + I as u32, "Robot frame origin (tip at q = 0) in the data frame",
+        name("base", n), vr::real::BASE + I as u32, "Robot frame origin (tip at q = 0) in the data frame",
         0.0, |m| m.s.base[I], |m, v| m.s.base[I] = v).unit("mm").range(-1e3, 1e3));
     t.push(
         V::integer_parameter(
             "at_end",
-            104,
+            vr::integer::AT_END,
             "The exact reference past the record's end: 0 hold the last sample, 1 loop (crossfaded), 2 stop (held too; the master ends the run there)",
             0,
             |m| m.s.at_end.code(),
@@ -438,7 +532,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "crossfade",
-            115,
+            vr::real::CROSSFADE,
             "Crossfade of a looped record (at_end = 1)",
             predictor::heart::end::DEFAULT_CROSSFADE,
             |m| m.s.crossfade,
@@ -450,7 +544,7 @@ fn table() -> Vec<Variable<ControllerFmu>> {
     t.push(
         V::real_parameter(
             "step",
-            113,
+            vr::real::STEP,
             "Communication step the controller runs at",
             0.0005,
             |m| m.step,

@@ -75,12 +75,41 @@ impl HeartSourceFmu {
     }
 }
 
+/// The heart FMU's value references, one namespace per FMI 2.0 type (a value
+/// reference names a variable within its type). A vector's constant is its first
+/// element's; element i (from 0) is that plus i.
+pub mod vr {
+    /// Real variables.
+    pub mod real {
+        /// `poi[1]`.
+        pub const POI: u32 = 0;
+        /// `aux[1]`; `aux[k + 1]` is `AUX + k`.
+        pub const AUX: u32 = 10;
+        /// `rate`.
+        pub const RATE: u32 = 100;
+        /// `crossfade`.
+        pub const CROSSFADE: u32 = 101;
+    }
+    /// Integer variables.
+    pub mod integer {
+        /// `at_end`.
+        pub const AT_END: u32 = 100;
+    }
+    /// String variables.
+    pub mod string {
+        /// `data_file`.
+        pub const DATA_FILE: u32 = 0;
+        /// `aux_names`.
+        pub const AUX_NAMES: u32 = 1;
+    }
+}
+
 macro_rules! aux_outputs {
     ($t:ident; $($k:literal)*) => {
         $(
             $t.push(Variable::real_output(
                 Box::leak(format!("aux[{}]", $k + 1).into_boxed_str()),
-                10 + $k,
+                vr::real::AUX + $k,
                 "Further channel of the record, in the order of aux_names (its own unit)",
                 |m: &HeartSourceFmu| m.aux[$k])
                 .nan_means("missing in the record, or a channel it does not have"));
@@ -92,18 +121,18 @@ fn table() -> Vec<Variable<HeartSourceFmu>> {
     type V = Variable<HeartSourceFmu>;
     let mut t: Vec<V> = Vec::new();
     per_component!(t, I, n => V::real_output(
-        name("poi", n), I as u32, "POI position from the record",
+        name("poi", n), vr::real::POI + I as u32, "POI position from the record",
         |m| m.poi[I]).unit("mm").nan_means("a dropout in the record"));
     aux_outputs!(t; 0 1 2 3 4 5 6 7 8 9 10 11 12 13 14 15);
     t.push(V::string_output(
         "aux_names",
-        1,
+        vr::string::AUX_NAMES,
         "Names of the record's further channels (its CSV header after t,x,y,z), comma separated: aux[1], aux[2], ...",
         |m| &m.aux_names,
     ));
     t.push(V::string_parameter(
         "data_file",
-        0,
+        vr::string::DATA_FILE,
         "Record to play (t,x,y,z[,channels] CSV at any constant rate); empty: the default record in resources/",
         "",
         |m| &m.data_file,
@@ -112,7 +141,7 @@ fn table() -> Vec<Variable<HeartSourceFmu>> {
     t.push(
         V::real_parameter(
             "rate",
-            100,
+            vr::real::RATE,
             "Rate the record is brought to by Lanczos (a = 8) interpolation before it is played (linear between those samples)",
             2000.0,
             |m| m.rate,
@@ -124,7 +153,7 @@ fn table() -> Vec<Variable<HeartSourceFmu>> {
     t.push(
         V::integer_parameter(
             "at_end",
-            100,
+            vr::integer::AT_END,
             "Past the record's last sample: 0 hold it (a warning, once), 1 loop the record (crossfaded), 2 stop (fmi2Terminated)",
             0,
             |m| m.at_end,
@@ -135,7 +164,7 @@ fn table() -> Vec<Variable<HeartSourceFmu>> {
     t.push(
         V::real_parameter(
             "crossfade",
-            101,
+            vr::real::CROSSFADE,
             "Crossfade of a looped record (at_end = 1): its last crossfade seconds blend into its start",
             DEFAULT_CROSSFADE,
             |m| m.crossfade,
