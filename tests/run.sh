@@ -10,7 +10,11 @@ cd "$(dirname "$0")/.."
 scratch=$(mktemp -d "${TMPDIR:-/tmp}/armc-tests.XXXXXX")
 export TMPDIR="$scratch"
 
-echo "== win64 toolchain"
+# Each stage says how long the run has taken so far: where the time goes.
+t0=$(date +%s)
+stage() { echo "== $1 ($(( $(date +%s) - t0 )) s so far)"; }
+
+stage "win64 toolchain"
 # armc bundle cross-builds the win64 FMU binaries with MinGW-w64 (and installs Rust's
 # x86_64-pc-windows-gnu standard library with rustup); tests/test_win64.py runs them
 # under wine.
@@ -25,17 +29,17 @@ if ! command -v x86_64-w64-mingw32-gcc >/dev/null || ! command -v wine >/dev/nul
     fi
 fi
 
-echo "== build and bundle (release)"
+stage "build and bundle (release)"
 # The whole workspace in one invocation, armc with its bridge commands (serve, router,
 # latency: the tests use them): armc, the FMU libraries and the proxy share one feature
 # set, so the bundle's own cargo build (the same packages and features) finds them built.
 cargo build --release --locked --workspace --features armc/bridge
 target/release/armc bundle
 
-echo "== Rust tests (release)"
+stage "Rust tests (release)"
 cargo test --release --locked --workspace --features armc/bridge
 
-echo "== Python venv (tests/requirements.txt)"
+stage "Python venv (tests/requirements.txt)"
 if [ ! -x .venv/bin/python ]; then
     if ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
         if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
@@ -51,7 +55,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -r tests/requirements.txt
 
-echo "== FMPy suites"
+stage "FMPy suites"
 # Two processes, each a whole file at a time (module fixtures run once): the suites are
 # mostly closed loops and predictor runs, one core each.
 .venv/bin/python -m pytest -q -n 2 --dist loadfile tests
@@ -63,4 +67,4 @@ if [ "$left" -ne 0 ]; then
     exit 1
 fi
 rm -rf "$scratch"
-echo "== nothing left in the temp directory"
+stage "nothing left in the temp directory"

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The guide's figures, each by the command its page names (SVG and PNG beside the CSV).
-# Run from the repository root after `cargo build --release`; about 15 minutes on 2 cores
+# Run from the repository root after `cargo build --release --features bridge` (the
+# latency study is a bridge command); about 15 minutes on 2 cores
 # (the latency study alone about 11). The latency study's table in docs/bridge.md adds
 # --realtime rows, which the figure does not draw; its emulated rows are reproducible
 # to the bit, so the figure is the table's.
