@@ -401,6 +401,33 @@ pub struct Header {
     pub instance: String,
     pub token: String,
     pub seq: u64,
+    /// Which request the body is, read from its tag alone (None where the tag is not
+    /// one this side knows): the router lets a Close or Reset overtake queued steps.
+    pub body: Option<BodyTag>,
+}
+
+/// The variant of a [`Request`] body, in its declaration order (postcard's tag).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BodyTag {
+    Ping,
+    Open,
+    Step,
+    Reset,
+    Close,
+}
+
+impl BodyTag {
+    const ALL: [BodyTag; 5] = [
+        BodyTag::Ping,
+        BodyTag::Open,
+        BodyTag::Step,
+        BodyTag::Reset,
+        BodyTag::Close,
+    ];
+
+    fn from_name(n: &str) -> Option<BodyTag> {
+        BodyTag::ALL.into_iter().find(|t| format!("{t:?}") == n)
+    }
 }
 
 /// The header fields found before the body (JSON: within [`HEADER_SCAN`] bytes).
@@ -412,6 +439,7 @@ struct Parts {
     token: Option<String>,
     seq: Option<u64>,
     body: bool,
+    tag: Option<BodyTag>,
     duplicate: bool,
 }
 
@@ -439,6 +467,9 @@ impl<'de> serde::de::Visitor<'de> for HeadVisitor<'_> {
                 "seq" => put(&mut p.seq, m.next_value()?, &mut p.duplicate),
                 "body" => {
                     p.body = true;
+                    // A unit variant is its name; any other is a map of one key, its
+                    // name: read the name, not what follows.
+                    let _ = m.next_value_seed(TagSeed(&mut p.tag));
                     return Ok(());
                 }
                 _ => {
@@ -446,6 +477,33 @@ impl<'de> serde::de::Visitor<'de> for HeadVisitor<'_> {
                 }
             }
         }
+        Ok(())
+    }
+}
+
+/// Reads a JSON body's variant name into its slot and stops there (the parser's
+/// complaint about the unfinished body is expected: the name is in the slot by then).
+struct TagSeed<'a>(&'a mut Option<BodyTag>);
+
+impl<'de> serde::de::DeserializeSeed<'de> for TagSeed<'_> {
+    type Value = ();
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+        d.deserialize_any(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for TagSeed<'_> {
+    type Value = ();
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a request body")
+    }
+    fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<(), E> {
+        *self.0 = BodyTag::from_name(v);
+        Ok(())
+    }
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut m: A) -> Result<(), A::Error> {
+        let k = m.next_key::<std::borrow::Cow<'de, str>>()?;
+        *self.0 = k.and_then(|k| BodyTag::from_name(&k));
         Ok(())
     }
 }
@@ -476,9 +534,11 @@ fn parts(bytes: &[u8]) -> Parts {
                 p.instance = Some(i.to_string());
                 let (t, r) = postcard::take_from_bytes::<&str>(r).ok()?;
                 p.token = Some(t.to_string());
-                let (s, _) = postcard::take_from_bytes::<u64>(r).ok()?;
+                let (s, r) = postcard::take_from_bytes::<u64>(r).ok()?;
                 p.seq = Some(s);
                 p.body = true;
+                let (tag, _) = postcard::take_from_bytes::<u32>(r).ok()?;
+                p.tag = BodyTag::ALL.get(tag as usize).copied();
                 Some(())
             })();
         }
@@ -507,6 +567,7 @@ pub fn header(bytes: &[u8]) -> Result<Header, WireError> {
             instance,
             token: token.unwrap_or_default(),
             seq,
+            body: p.tag,
         }),
         _ => Err(malformed(format!(
             "no envelope header: version, guid, instance, token and seq must come before \
@@ -534,6 +595,39 @@ pub fn encoding_of(bytes: &[u8]) -> Encoding {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_header_names_every_body_in_both_encodings() {
+        let body = |t| match t {
+            BodyTag::Ping => Request::Ping,
+            BodyTag::Open => Request::Open {
+                name: "x".into(),
+                start_time: 0.0,
+                stop_time: None,
+                sets: Sets::default(),
+                get: Gets::default(),
+            },
+            BodyTag::Step => step().body,
+            BodyTag::Reset => Request::Reset {
+                start_time: 0.0,
+                stop_time: Some(1.0),
+                sets: Sets::default(),
+                get: Gets::default(),
+            },
+            BodyTag::Close => Request::Close,
+        };
+        for t in BodyTag::ALL {
+            for enc in [Encoding::Postcard, Encoding::Json] {
+                let env = Envelope {
+                    body: body(t),
+                    ..step()
+                };
+                let h = header(&encode(&env, enc)).unwrap();
+                assert_eq!(h.body, Some(t), "{enc:?}");
+                assert_eq!(h.seq, 42);
+            }
+        }
+    }
 
     fn step() -> Envelope<Request> {
         Envelope {

@@ -643,6 +643,18 @@ fn a_hung_instance_stalls_no_one_else() {
     srv.stop().unwrap();
 }
 
+/// The reply of a step sent without waiting, polled for at most 12 s.
+fn awaited(owner: &Client, p: &bridge::client::Pending) -> anyhow::Result<bridge::wire::Values> {
+    for _ in 0..600 {
+        match owner.poll(p) {
+            bridge::client::Poll::Ready(r) => return r,
+            bridge::client::Poll::Waiting => std::thread::sleep(Duration::from_millis(20)),
+            bridge::client::Poll::Gone => panic!("a reply was lost"),
+        }
+    }
+    panic!("no reply within 12 s")
+}
+
 /// Another client's frames are refused before they are queued: 20 frames of 1 MB with
 /// a wrong token, sent while the owner's step is stalled, are each answered Forbidden
 /// at once (the worker is busy: it is not the one answering) and take none of the
@@ -696,18 +708,7 @@ fn another_clients_frames_never_take_the_owners_queue() {
         .send_step(Sets::default(), 5e-4, 5e-4, get.clone())
         .unwrap();
     for p in [&first, &second] {
-        let mut answer = None;
-        for _ in 0..600 {
-            match owner.poll(p) {
-                bridge::client::Poll::Ready(r) => {
-                    answer = Some(r);
-                    break;
-                }
-                bridge::client::Poll::Waiting => std::thread::sleep(Duration::from_millis(20)),
-                bridge::client::Poll::Gone => panic!("a reply was lost"),
-            }
-        }
-        answer.expect("the owner's step answered").unwrap();
+        awaited(&owner, p).unwrap();
     }
     s.close().wait().unwrap();
     owner.close().unwrap();
@@ -738,19 +739,7 @@ fn the_owners_close_overtakes_its_queued_steps() {
     let answers = |owner: &Client, pending: &[bridge::client::Pending]| -> Vec<String> {
         pending
             .iter()
-            .map(|p| {
-                (0..500)
-                    .find_map(|_| match owner.poll(p) {
-                        bridge::client::Poll::Ready(r) => Some(r),
-                        bridge::client::Poll::Waiting => {
-                            std::thread::sleep(Duration::from_millis(10));
-                            None
-                        }
-                        bridge::client::Poll::Gone => panic!("a reply was lost"),
-                    })
-                    .expect("every queued step answered")
-                    .map_or_else(|e| format!("{e}"), |_| "ran".to_string())
-            })
+            .map(|p| awaited(owner, p).map_or_else(|e| format!("{e}"), |_| "ran".to_string()))
             .collect()
     };
     // A Reset overtakes the steps queued before it; the steps after it run.

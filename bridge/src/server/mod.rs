@@ -53,10 +53,6 @@ pub const OPEN_WAIT: Duration = Duration::from_secs(10);
 /// Characters of a client's text (a GUID, a name, a message quoting them) that reach
 /// the log or a reply; control characters are escaped.
 pub const LOG_TEXT: usize = 300;
-/// Frames up to this size are decoded by the router to find an owner's Close or
-/// Reset, which overtakes the steps queued before it (a Close or Reset without a large
-/// set of values is far shorter).
-pub const OVERTAKE_SCAN: usize = 4096;
 
 /// `s` as it may appear in the operator's log: control characters escaped (no forged
 /// lines, no terminal escapes) and at most [`LOG_TEXT`] characters.

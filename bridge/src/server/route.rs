@@ -1,6 +1,7 @@
 //! The serving thread's part: route each request by its key.
 
 use super::*;
+use crate::wire::BodyTag;
 
 /// The serving thread's whole part of a request: look at its key and size, answer a
 /// ping, start an instance's worker, or queue the frame for its instance's worker.
@@ -113,7 +114,7 @@ pub(super) fn route(
             // The owner's token before anything else: another client's frames never
             // take the owner's queue or its worker's time (nor renew its lease). The
             // header is read without the body, in time bounded by the header.
-            match wire::header(&bytes) {
+            let h = match wire::header(&bytes) {
                 Err(e) => return to(e.kind, e.message),
                 Ok(h) if !same_secret(&h.token, &token) => {
                     return to(
@@ -121,23 +122,20 @@ pub(super) fn route(
                         format!("instance {id} belongs to another client (wrong token)"),
                     )
                 }
-                Ok(_) => {}
-            }
+                Ok(h) => h,
+            };
             // The owner's Close or Reset overtakes the steps queued before it: they are
             // answered Stale without running, so the Close is answered at once rather
-            // than after the queue (a short frame only is decoded here).
-            if bytes.len() <= OVERTAKE_SCAN {
-                let ours = |e: &Envelope<Request>| e.guid == shared.guid && e.instance == id;
-                if let Some((_, env)) = wire::decode::<Request>(&bytes).ok().filter(|(_, e)| ours(e)) {
-                    match env.body {
-                        Request::Close => {
-                            overtaken.fetch_max(u64::MAX, Ordering::SeqCst);
-                        }
-                        Request::Reset { .. } => {
-                            overtaken.fetch_max(env.seq, Ordering::SeqCst);
-                        }
-                        _ => {}
+            // than after the queue. The header's body tag says which it is.
+            if h.guid == shared.guid && h.instance == id {
+                match h.body {
+                    Some(BodyTag::Close) => {
+                        overtaken.fetch_max(u64::MAX, Ordering::SeqCst);
                     }
+                    Some(BodyTag::Reset) => {
+                        overtaken.fetch_max(h.seq, Ordering::SeqCst);
+                    }
+                    _ => {}
                 }
             }
             let n = bytes.len() as u64;
