@@ -1,12 +1,15 @@
-//! One MPC solve (20 steps of 2.5 ms, three axes): the unconstrained fast path and a
-//! solve with active torque limits (the exact active-set projection), at a PHANToM configuration.
+//! One MPC solve (20 steps of 2.5 ms, three axes): the unconstrained fast path, a
+//! solve with active torque limits on the first move (the exact active-set projection),
+//! and the constraints over the whole horizon (torque limits at every move, the joint
+//! limits on the predicted path; Clarabel) near the q2 stop.
 //!
 //!     cargo bench -p predictor-fmu --bench mpc
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 use plant::control::{torque_map, NominalModel};
-use predictor::mpc::{Mpc, MpcSettings, MpcStatus};
+use plant::kinematics::{forward, jacobian};
+use predictor::mpc::{Constraints, JointFrame, Mpc, MpcSettings, MpcStatus};
 use std::hint::black_box;
 
 fn solves(c: &mut Criterion) {
@@ -41,6 +44,33 @@ fn solves(c: &mut Criterion) {
             })
         });
     }
+    // Near the q2 stop with a reference 1 cm beyond it: the joint rows are active.
+    let l = NominalModel::phantom().inertial;
+    let q = Vector3::new(0.0, -0.3, 0.07);
+    let fr = JointFrame {
+        q,
+        tip: forward(l.l1, l.l2, &q),
+        j_inv: jacobian(l.l1, l.l2, &q).try_inverse().unwrap(),
+    };
+    let map = torque_map(&NominalModel::phantom(), &q, &Vector3::zeros()).unwrap();
+    let below: [Vec<f64>; 3] =
+        [0, 1, 2].map(|ax| vec![fr.tip[ax] - if ax == 1 { 0.01 } else { 0.0 }; s.steps]);
+    let mut mpc = Mpc::new(MpcSettings {
+        constraints: Constraints::Horizon,
+        ..s
+    })
+    .unwrap();
+    let out = mpc.solve_at(&fr.tip, &v, &below, &map, Some(&fr));
+    assert_eq!(out.status, MpcStatus::Constrained);
+    c.bench_function(
+        "MPC solve, 3 x 20 steps, horizon constraints (Clarabel, joint rows active)",
+        |b| {
+            b.iter(|| {
+                mpc.reset();
+                black_box(mpc.solve_at(black_box(&fr.tip), &v, &below, &map, Some(&fr)))
+            })
+        },
+    );
 }
 
 criterion_group!(benches, solves);

@@ -9,7 +9,7 @@
 
 use crate::heart::end::{AtEnd, DEFAULT_CROSSFADE};
 use crate::heart::HeartData;
-use crate::mpc::{Mpc, MpcSettings};
+use crate::mpc::{JointFrame, Mpc, MpcSettings};
 use crate::multirate::{Multirate, MultirateSettings};
 use crate::predict::kinds::Extras;
 use crate::predict::{shape, Adaptation, AnyPredictor, Kind, Shape};
@@ -471,7 +471,11 @@ impl Controller {
             self.status = 3;
             return Ok(());
         };
-        let out = self.mpc.solve(&p, &v, &self.refs, &map);
+        let l = &self.nominal.inertial;
+        let frame = kinematics::jacobian(l.l1, l.l2, &qv)
+            .try_inverse()
+            .map(|j_inv| JointFrame { q: qv, tip, j_inv });
+        let out = self.mpc.solve_at(&p, &v, &self.refs, &map, frame.as_ref());
         if delay_steps > 0 {
             self.inflight
                 .push_back([out.acc[0], out.acc[1], out.acc[2]]);

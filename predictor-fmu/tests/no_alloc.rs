@@ -40,6 +40,17 @@ static A: Counting = Counting;
 /// of them the torque limits shaped (MPC status 1). `points` further points beside the
 /// POI (its position plus an offset each, with noise) reach the predictor.
 fn allocations(reference: &str, tau_max: f64, dropouts: bool, points: usize) -> (usize, usize) {
+    allocations_with(reference, tau_max, dropouts, points, |_| {})
+}
+
+/// [`allocations`] with the controller's settings changed by `change`.
+fn allocations_with(
+    reference: &str,
+    tau_max: f64,
+    dropouts: bool,
+    points: usize,
+    change: impl Fn(&mut ControllerSettings),
+) -> (usize, usize) {
     let rate = 2000.0;
     let hs = HeartParams {
         duration: 12.0,
@@ -59,6 +70,7 @@ fn allocations(reference: &str, tau_max: f64, dropouts: bool, points: usize) -> 
         ..ControllerSettings::default()
     };
     s.mpc.tau_max = [tau_max; 3];
+    change(&mut s);
     let mut c = Controller::new(s, rate).unwrap();
     let mut robot = Phantom::new(PhantomParams::DEFAULT, Vector3::zeros(), Vector3::zeros());
     let (mut total, mut limited) = (0, 0);
@@ -113,5 +125,22 @@ fn a_control_step_allocates_nothing() {
         allocations(Kind::DEFAULT.name(), 0.32, true, 3).0,
         0,
         "dropouts"
+    );
+    // The constraints over the horizon near the q2 stop (the heart 70 mm below the
+    // workspace's centre): Clarabel's QP, set up in the first constrained step, then
+    // only its numbers change. Clarabel 0.11 itself allocates once per solve, 404
+    // bytes: its timers clear the nested timer maps of the last solve and build them
+    // again (`Timers::start_as_current`); nothing else in the step allocates.
+    let (allocs, limited) = allocations_with(Kind::DEFAULT.name(), 0.32, false, 0, |s| {
+        s.mpc.constraints = predictor::mpc::Constraints::Horizon;
+        s.base[1] = 70.0;
+    });
+    assert_eq!(
+        allocs, limited,
+        "horizon constraints: one allocation per QP solve ({limited} solves)"
+    );
+    assert!(
+        limited > 100,
+        "the horizon QP ran in only {limited} of 4000 steps"
     );
 }

@@ -226,6 +226,7 @@ mod tests {
                 constrained_steps: 0,
                 fallback_steps: 0,
                 scored_steps: 1,
+                stop_steps: 0,
                 trace: Vec::new(),
                 reported: Vec::new(),
             },

@@ -147,6 +147,9 @@ pub struct LoopResult {
     /// steps counted (after the warm-up, outside dropouts).
     pub fallback_steps: usize,
     pub scored_steps: usize,
+    /// Counted steps with the arm past a stop (the plant's exact joint angles outside
+    /// its joint limits, the coupled q2 - q3 included).
+    pub stop_steps: usize,
     /// Every step's [`TraceRow`] where [`LoopOptions::trace`] asked for them.
     pub trace: Vec<TraceRow>,
     /// The values of [`LoopOptions::report`], in its order.
@@ -198,8 +201,9 @@ pub fn run_loop_with(
         let n = names(base);
         Ok([vr(md, &n[0])?, vr(md, &n[1])?, vr(md, &n[2])?])
     };
-    let (p_q, p_qd, p_ee, p_tau) = (
+    let (p_q, p_q_exact, p_qd, p_ee, p_tau) = (
         find(pmd, "q_enc")?,
+        find(pmd, "q")?,
         find(pmd, "qd")?,
         find(pmd, "p_ee")?,
         find(pmd, "tau")?,
@@ -282,6 +286,7 @@ pub fn run_loop_with(
     ctrl.inst
         .get_real(&c_base, &mut base)
         .map_err(e("controller base"))?;
+    let stops = plant_stops(&mut plant.inst, pmd)?;
     let steps = match end {
         AtEnd::Stop => ((duration / h).round() as usize).min(data.len() - 1),
         AtEnd::Hold | AtEnd::Loop => (duration / h).round() as usize,
@@ -289,7 +294,8 @@ pub fn run_loop_with(
     let (mut sq, mut max, mut count, mut constrained) = (0.0, 0.0f64, 0usize, 0usize);
     let (mut q, mut qd, mut tip, mut tau) = ([0.0; 3], [0.0; 3], [0.0; 3], [0.0; 3]);
     let mut status = [0, 0];
-    let mut fallback_steps = 0usize;
+    let (mut fallback_steps, mut stop_steps) = (0usize, 0usize);
+    let mut q_exact = [0.0; 3];
     let mut trace = Vec::new();
     let c_pred: Vec<u32> = (1..=3)
         .map(|k| vr(cmd, &format!("poi_pred[{k}]")))
@@ -365,6 +371,13 @@ pub fn run_loop_with(
             if status[1] != 0 {
                 fallback_steps += 1;
             }
+            plant
+                .inst
+                .get_real(&p_q_exact, &mut q_exact)
+                .map_err(e("plant q"))?;
+            if !stops.contains(&q_exact) {
+                stop_steps += 1;
+            }
         }
     }
     let mut reported = Vec::new();
@@ -408,6 +421,28 @@ pub fn run_loop_with(
         constrained_steps: constrained,
         fallback_steps,
         scored_steps: count,
+        stop_steps,
         trace,
     })
+}
+
+/// The plant's stops as its parameters set them (after initialization).
+fn plant_stops(
+    inst: &mut InstanceCS,
+    md: &fmi::fmi2::schema::Fmi2ModelDescription,
+) -> Result<plant::params::Stops> {
+    let mut s = plant::params::Stops::DEFAULT;
+    let mut get = |name: &str| -> Result<f64> {
+        let mut x = [0.0];
+        inst.get_real(&[vr(md, name)?], &mut x)
+            .map_err(|err| anyhow!("plant {name}: {err}"))?;
+        Ok(x[0])
+    };
+    for j in 0..3 {
+        s.q_min[j] = get(&format!("q_min[{}]", j + 1))?;
+        s.q_max[j] = get(&format!("q_max[{}]", j + 1))?;
+    }
+    s.q23_min = get("q23_min")?;
+    s.q23_max = get("q23_max")?;
+    Ok(s)
 }

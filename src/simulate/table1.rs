@@ -38,6 +38,8 @@ pub(super) struct Summary {
     constrained: f64,
     /// Share of the counted steps in the fallback (the held measurement as reference).
     fallback: f64,
+    /// Share of the counted steps with the arm past a stop.
+    stops: f64,
 }
 
 impl Summary {
@@ -49,7 +51,9 @@ impl Summary {
         let cons: usize = runs.iter().map(|r| r.constrained_steps).sum();
         let fb: usize = runs.iter().map(|r| r.fallback_steps).sum();
         let scored: usize = runs.iter().map(|r| r.scored_steps).sum();
+        let on_stops: usize = runs.iter().map(|r| r.stop_steps).sum();
         Summary {
+            stops: on_stops as f64 / scored.max(1) as f64,
             fallback: fb as f64 / scored.max(1) as f64,
             reference: reference.to_string(),
             max: runs.iter().map(|r| r.max_mm).fold(0.0, f64::max),
@@ -149,7 +153,7 @@ pub(super) fn print_table1_json(a: &SimulateArgs, rows: &[Summary], duration: f6
                 "max_mm": r.max, "steps": r.runs[0].steps,
                 "wall_s": r.runs.iter().map(|p| p.wall_s).sum::<f64>(),
                 "realtime_factor": r.realtime, "constrained_fraction": r.constrained,
-                "fallback_fraction": r.fallback});
+                "fallback_fraction": r.fallback, "stop_fraction": r.stops});
             if a.seeds.is_some() {
                 o["rms_mm_ci95"] = serde_json::json!(r.ci95);
                 o["rms_mm_per_seed"] = serde_json::json!(r.rms);
@@ -183,13 +187,20 @@ pub(super) fn print_table1(a: &SimulateArgs, rows: &[Summary], duration: f64) {
     let seeded = a.seeds.is_some();
     if seeded {
         println!(
-            "{:<16} {:>9} {:>9} {:>9} {:>14} {:>9} {:>12}",
-            "reference", "RMS mean", "95% CI", "max", "limits active", "fallback", "sim s/wall s"
+            "{:<16} {:>9} {:>9} {:>9} {:>14} {:>9} {:>9} {:>12}",
+            "reference",
+            "RMS mean",
+            "95% CI",
+            "max",
+            "limits active",
+            "fallback",
+            "on stops",
+            "sim s/wall s"
         );
     } else {
         println!(
-            "{:<16} {:>9} {:>9} {:>14} {:>9} {:>12}",
-            "reference", "RMS", "max", "limits active", "fallback", "sim s/wall s"
+            "{:<16} {:>9} {:>9} {:>14} {:>9} {:>9} {:>12}",
+            "reference", "RMS", "max", "limits active", "fallback", "on stops", "sim s/wall s"
         );
     }
     for r in rows {
@@ -199,12 +210,13 @@ pub(super) fn print_table1(a: &SimulateArgs, rows: &[Summary], duration: f64) {
             String::new()
         };
         println!(
-            "{:<16} {:>9.4}{ci} {:>9.4} {:>13.1}% {:>8.1}% {:>12.1}",
+            "{:<16} {:>9.4}{ci} {:>9.4} {:>13.1}% {:>8.1}% {:>8.1}% {:>12.1}",
             r.reference,
             r.mean,
             r.max,
             100.0 * r.constrained,
             100.0 * r.fallback,
+            100.0 * r.stops,
             r.realtime
         );
     }

@@ -7,7 +7,7 @@ use fmi2_export::{Context, DefaultExperiment, Log, Model, StepOutcome, Variable}
 use predictor::controller::{Controller, ControllerSettings, Reference};
 use predictor::heart::end::AtEnd;
 use predictor::limits;
-use predictor::mpc::Weights;
+use predictor::mpc::{Constraints, Weights};
 use predictor::predict::Kind;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
@@ -23,6 +23,8 @@ pub struct ControllerFmu {
     pub s: ControllerSettings,
     pub reference: String,
     pub data_file: String,
+    /// `mpc_constraints`, read at initialization ([`Constraints::parse`]).
+    pub mpc_constraints: String,
     pub reliability: bool,
     /// Reliability weights: error SD at lead 0 (mm) and its growth (mm/s).
     pub sigma0_mm: f64,
@@ -112,6 +114,8 @@ pub mod vr {
         pub const DELTA: u32 = 121;
         /// `nlms_step`.
         pub const NLMS_STEP: u32 = 122;
+        /// `joint_margin`.
+        pub const JOINT_MARGIN: u32 = 123;
         /// `aux[1]`; `aux[k + 1]` is `AUX + k`.
         pub const AUX: u32 = 400;
         /// `tau_plan[1,1]`; element k (from 0), joint i (from 0) is `TAU_PLAN + 3 k + i`.
@@ -151,6 +155,8 @@ pub mod vr {
         pub const REFERENCE: u32 = 0;
         /// `data_file`.
         pub const DATA_FILE: u32 = 1;
+        /// `mpc_constraints`.
+        pub const MPC_CONSTRAINTS: u32 = 2;
     }
 }
 
@@ -457,6 +463,29 @@ fn table() -> Vec<Variable<ControllerFmu>> {
         )
         .range(0.0, 1.0),
     );
+    t.push(
+        V::string_parameter(
+            "mpc_constraints",
+            vr::string::MPC_CONSTRAINTS,
+            "Which moves the limits constrain: first (the torque limits on the commanded move, exact and fast) or horizon (the torque limits on every move and the joint limits, less joint_margin, on the whole predicted joint path; Clarabel)",
+            Constraints::First.name(),
+            |m| &m.mpc_constraints,
+            |m, v| m.mpc_constraints = v.to_string(),
+        )
+        .text(),
+    );
+    t.push(
+        V::real_parameter(
+            "joint_margin",
+            vr::real::JOINT_MARGIN,
+            "Distance mpc_constraints = horizon keeps the predicted joint path from every stop (each joint's and the coupled q2 - q3)",
+            d.mpc.joints.margin,
+            |m| m.s.mpc.joints.margin,
+            |m, v| m.s.mpc.joints.margin = v,
+        )
+        .unit("rad")
+        .range(0.0, 0.3),
+    );
     t.push(V::boolean_parameter(
         "reliability",
         vr::boolean::RELIABILITY,
@@ -581,6 +610,7 @@ impl Model for ControllerFmu {
             s: ControllerSettings::default(),
             reference: String::new(),
             data_file: String::new(),
+            mpc_constraints: Constraints::default().name().into(),
             reliability: false,
             sigma0_mm: 0.2,
             slope_mm_s: 8.0,
@@ -598,6 +628,7 @@ impl Model for ControllerFmu {
         let mut s = self.s.clone();
         s.reference = self.reference.clone();
         Reference::parse(&s.reference)?;
+        s.mpc.constraints = Constraints::parse(&self.mpc_constraints)?;
         s.data_file = if !self.data_file.is_empty() {
             PathBuf::from(&self.data_file)
         } else if let Some(d) = &self.resource_dir {

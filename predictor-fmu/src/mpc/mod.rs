@@ -14,15 +14,18 @@
 //! convex QP, if it satisfies the constraints it *is* the constrained optimum.
 //! Otherwise, with only the first move constrained (the default), the answer is the
 //! projection of the unconstrained first move onto the torque box, solved exactly by
-//! enumerating its active sets ([`project`]); with every move constrained the QP goes
-//! to Clarabel. A solve allocates nothing once the controller runs. SI units inside.
+//! enumerating its active sets ([`project`]). With the constraints over the whole
+//! horizon ([`Constraints::Horizon`]) the torque limits hold at every move and the
+//! joint limits on the predicted joint path, one QP solved by Clarabel ([`horizon`]).
+//! A solve allocates nothing once the controller runs. SI units inside.
 
-use clarabel::algebra::CscMatrix;
-use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
-};
-use nalgebra::{DMatrix, DVector, Vector3};
+mod horizon;
+mod project;
+
+use horizon::{HorizonQp, Problem, Shape};
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use plant::control::TorqueMap;
+use project::{project, scale_into};
 
 /// How the tracking error is weighted over the horizon.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -53,9 +56,99 @@ pub struct MpcSettings {
     pub weights: Weights,
     /// Joint torque limits, N m (the plant's continuous torques by default).
     pub tau_max: [f64; 3],
-    /// Constrain every move with the current torque map (true) or only the first.
-    /// Default false: the map is exact only at the current state.
-    pub constrain_all: bool,
+    /// Which moves the limits constrain. Default [`Constraints::First`].
+    #[serde(default)]
+    pub constraints: Constraints,
+    /// The joint limits [`Constraints::Horizon`] keeps the predicted path inside.
+    #[serde(default)]
+    pub joints: JointLimits,
+}
+
+/// Which moves of the plan the limits constrain.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Constraints {
+    /// The torque limits on the first move, the one commanded (the exact projection):
+    /// fast, and what tracking needs where the arm is far from its stops.
+    #[default]
+    First,
+    /// The torque limits on every move and the joint limits on the whole predicted
+    /// joint path (Clarabel): the plan keeps the arm off its stops near the workspace's
+    /// edge, where the first move alone would drive it into them.
+    Horizon,
+}
+
+impl Constraints {
+    /// Every choice with its parameter name, in order.
+    pub const ALL: [(Constraints, &'static str); 2] = [
+        (Constraints::First, "first"),
+        (Constraints::Horizon, "horizon"),
+    ];
+
+    pub fn name(self) -> &'static str {
+        Self::ALL
+            .iter()
+            .find(|(c, _)| *c == self)
+            .map_or("first", |(_, n)| n)
+    }
+
+    pub fn parse(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .iter()
+            .find(|(_, n)| *n == s)
+            .map(|(c, _)| *c)
+            .ok_or_else(|| format!("mpc_constraints = {s:?}: expected first or horizon"))
+    }
+}
+
+/// The joint limits the horizon constraints hold the predicted joint path to, rad: each
+/// joint's own and the coupled q2 - q3 stop, less a margin.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct JointLimits {
+    pub q_min: [f64; 3],
+    pub q_max: [f64; 3],
+    pub q23_min: f64,
+    pub q23_max: f64,
+    /// Distance kept from every stop, rad. Default 0.01 (about 2 mm at the tip). Range
+    /// [0, 0.3].
+    pub margin: f64,
+}
+
+impl JointLimits {
+    pub const DEFAULT_MARGIN: f64 = 0.01;
+
+    /// The limits of a plant's stops with `margin`.
+    pub fn of(stops: &plant::params::Stops, margin: f64) -> Self {
+        JointLimits {
+            q_min: stops.q_min,
+            q_max: stops.q_max,
+            q23_min: stops.q23_min,
+            q23_max: stops.q23_max,
+            margin,
+        }
+    }
+
+    /// Whether joint angles `q` keep the margin from every limit.
+    pub fn keep(&self, q: &Vector3<f64>) -> bool {
+        let m = self.margin;
+        (0..3).all(|j| q[j] >= self.q_min[j] + m && q[j] <= self.q_max[j] - m)
+            && q[1] - q[2] >= self.q23_min + m
+            && q[1] - q[2] <= self.q23_max - m
+    }
+}
+
+impl Default for JointLimits {
+    fn default() -> Self {
+        JointLimits::of(&plant::params::Stops::DEFAULT, Self::DEFAULT_MARGIN)
+    }
+}
+
+/// Where the arm is, for the joint limits over the horizon: the joint angles (rad), the
+/// tip they put it at (m) and the inverse Jacobian there (rad/m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointFrame {
+    pub q: Vector3<f64>,
+    pub tip: Vector3<f64>,
+    pub j_inv: Matrix3<f64>,
 }
 
 impl Default for MpcSettings {
@@ -67,7 +160,8 @@ impl Default for MpcSettings {
             smooth: 1e-10,
             weights: Weights::Uniform,
             tau_max: plant::PhantomParams::DEFAULT.tau_max,
-            constrain_all: false,
+            constraints: Constraints::First,
+            joints: JointLimits::default(),
         }
     }
 }
@@ -85,6 +179,10 @@ impl MpcSettings {
         }
         if self.tau_max.iter().any(|t| t.is_nan() || *t <= 0.0) {
             return Err("tau_max must be > 0".into());
+        }
+        let m = self.joints.margin;
+        if !(0.0..=0.3).contains(&m) {
+            return Err(format!("joint_margin = {m} rad must be in [0, 0.3]"));
         }
         if let Weights::Reliability { sigma0, slope } = self.weights {
             if sigma0.is_nan() || sigma0 <= 0.0 || slope.is_nan() || slope < 0.0 {
@@ -107,8 +205,8 @@ pub enum MpcStatus {
     Unconstrained,
     /// The QP was solved with constraints active.
     Constrained,
-    /// The QP solver failed; the unconstrained first move, scaled into the limits, is
-    /// returned.
+    /// The QP solver failed; the first move alone is constrained (projected, or
+    /// scaled into the limits if even that fails).
     Fallback,
 }
 
@@ -148,6 +246,29 @@ pub struct Mpc {
     /// Per-solve work space (gradients and moves per axis, steps long), made once.
     #[serde(skip)]
     work: Work,
+    /// The horizon QP, set up at its first use ([`Constraints::Horizon`] only).
+    #[serde(skip)]
+    qp: QpCache,
+}
+
+/// The set-up horizon QP; a copy of a controller sets its own up again.
+#[derive(Default)]
+struct QpCache(Option<Box<HorizonQp>>);
+
+impl Clone for QpCache {
+    fn clone(&self) -> Self {
+        QpCache(None)
+    }
+}
+
+impl std::fmt::Debug for QpCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(if self.0.is_some() {
+            "QpCache(set up)"
+        } else {
+            "QpCache(none)"
+        })
+    }
 }
 
 /// The buffers of one solve, kept so a solve allocates nothing.
@@ -224,6 +345,7 @@ impl Mpc {
             last: Vector3::zeros(),
             moves: vec![[0.0; 3]; n],
             work: Work::default(),
+            qp: QpCache::default(),
         })
     }
 
@@ -243,6 +365,7 @@ impl Mpc {
 
     /// Linear term of the cost for one axis, into `f` (steps long), `free` as work:
     /// f = Su^T W (Sx x0 - r), less the smoothing term of the last move.
+    #[cfg(test)]
     fn gradient_into(
         &self,
         p0: f64,
@@ -281,12 +404,27 @@ impl Mpc {
 
     /// Solve for position `p` and velocity `v` of the tip (m, m/s), the reference
     /// `reference[axis][k]` at leads k = 1..=steps (m), and the torque map at this state.
+    /// With [`Constraints::Horizon`] only the torque limits hold over the horizon; give
+    /// the joints with [`Mpc::solve_at`].
     pub fn solve(
         &mut self,
         p: &Vector3<f64>,
         v: &Vector3<f64>,
         reference: &[Vec<f64>; 3],
         map: &TorqueMap,
+    ) -> MpcOutput {
+        self.solve_at(p, v, reference, map, None)
+    }
+
+    /// [`Mpc::solve`] with the arm's joints, so that [`Constraints::Horizon`] also keeps
+    /// the predicted joint path inside [`MpcSettings::joints`].
+    pub fn solve_at(
+        &mut self,
+        p: &Vector3<f64>,
+        v: &Vector3<f64>,
+        reference: &[Vec<f64>; 3],
+        map: &TorqueMap,
+        joints: Option<&JointFrame>,
     ) -> MpcOutput {
         let n = self.s.steps;
         let mut w = std::mem::take(&mut self.work);
@@ -308,91 +446,134 @@ impl Mpc {
                     row.iter().zip(&w.free).map(|(g, x)| g * x).sum::<f64>() + self.g0[r] * s_last;
             }
         }
-        let a = &w.a;
-        let moves = if self.s.constrain_all { n } else { 1 };
-        let feasible = (0..moves).all(|k| {
+        let first = |a: &[Vec<f64>; 3]| Vector3::new(a[0][0], a[1][0], a[2][0]);
+        let fits = |a: &[Vec<f64>; 3], k: usize| {
             let tau = map.torque(&Vector3::new(a[0][k], a[1][k], a[2][k]));
             (0..3).all(|j| tau[j].abs() <= self.s.tau_max[j])
-        });
-        let out = if feasible {
-            MpcOutput {
-                acc: Vector3::new(a[0][0], a[1][0], a[2][0]),
-                status: MpcStatus::Unconstrained,
+        };
+        let status = match self.s.constraints {
+            Constraints::First if fits(&w.a, 0) => MpcStatus::Unconstrained,
+            Constraints::First => {
+                let a_u = first(&w.a);
+                let (acc, status) = match project(map, &a_u, &self.s.tau_max) {
+                    Some(acc) => (acc, MpcStatus::Constrained),
+                    None => (scale_into(map, &a_u, &self.s.tau_max), MpcStatus::Fallback),
+                };
+                (0..3).for_each(|i| w.a[i][0] = acc[i]);
+                status
             }
-        } else {
-            let qp = if self.s.constrain_all {
-                for i in 0..3 {
-                    self.gradient_into(
-                        p[i],
-                        v[i],
-                        &reference[i],
-                        self.last[i],
-                        &mut w.free,
-                        &mut w.f[i],
-                    );
+            Constraints::Horizon
+                if (0..n).all(|k| fits(&w.a, k))
+                    && joints.is_none_or(|fr| self.path_keeps(fr, p, v, &w.a)) =>
+            {
+                MpcStatus::Unconstrained
+            }
+            Constraints::Horizon => {
+                let pr = Problem {
+                    reference,
+                    last: &self.last,
+                    map,
+                    tau_max: &self.s.tau_max,
+                    p,
+                    v,
+                    joints,
+                    limits: &self.s.joints,
+                };
+                if !self
+                    .qp
+                    .0
+                    .as_ref()
+                    .is_some_and(|q| q.serves(joints.is_some()))
+                {
+                    // Once per controller: the QP's structure and equilibration.
+                    self.qp.0 = HorizonQp::new(
+                        Shape::of(&self.s, self.w.as_slice(), joints.is_some()),
+                        &pr,
+                    )
+                    .map(Box::new);
                 }
-                let f = [0, 1, 2].map(|i| DVector::from_column_slice(&w.f[i]));
-                self.solve_qp(&f, map, moves)
-            } else {
-                let first = Vector3::new(a[0][0], a[1][0], a[2][0]);
-                project(map, &first, &self.s.tau_max)
-            };
-            match qp {
-                Some(acc) => MpcOutput {
-                    acc,
-                    status: MpcStatus::Constrained,
-                },
-                None => MpcOutput {
-                    acc: scale_into(
-                        map,
-                        &Vector3::new(a[0][0], a[1][0], a[2][0]),
-                        &self.s.tau_max,
-                    ),
-                    status: MpcStatus::Fallback,
-                },
+                let solved = match self.qp.0.as_mut() {
+                    Some(qp) => qp.solve(&pr, &mut w.a),
+                    None => false,
+                };
+                if solved {
+                    MpcStatus::Constrained
+                } else {
+                    let a_u = first(&w.a);
+                    let acc = project(map, &a_u, &self.s.tau_max)
+                        .unwrap_or_else(|| scale_into(map, &a_u, &self.s.tau_max));
+                    (0..3).for_each(|i| w.a[i][0] = acc[i]);
+                    MpcStatus::Fallback
+                }
             }
+        };
+        let a = &w.a;
+        let out = MpcOutput {
+            acc: first(a),
+            status,
         };
         self.last = out.acc;
         self.moves.resize(n, [0.0; 3]);
         for (k, m) in self.moves.iter_mut().enumerate() {
             *m = [a[0][k], a[1][k], a[2][k]];
         }
-        self.moves[0] = [out.acc[0], out.acc[1], out.acc[2]];
         self.work = w;
         out
     }
 
-    /// The QP with the torque constraints on the first `moves` moves, by Clarabel.
-    fn solve_qp(
+    /// Whether moves `a` from tip position `p` and velocity `v` keep the joint path,
+    /// linearized at `fr`, inside the joint limits at every lead.
+    fn path_keeps(
         &self,
-        f: &[DVector<f64>; 3],
-        map: &TorqueMap,
-        moves: usize,
-    ) -> Option<Vector3<f64>> {
-        let n = self.s.steps;
+        fr: &JointFrame,
+        p: &Vector3<f64>,
+        v: &Vector3<f64>,
+        a: &[Vec<f64>; 3],
+    ) -> bool {
+        let dt = self.s.dt;
+        let (mut p, mut v) = (*p, *v);
+        (0..self.s.steps).all(|k| {
+            let acc = Vector3::new(a[0][k], a[1][k], a[2][k]);
+            p += v * dt + acc * (0.5 * dt * dt);
+            v += acc * dt;
+            self.s.joints.keep(&(fr.q + fr.j_inv * (p - fr.tip)))
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::project::torque_limits;
+    use super::*;
+    use clarabel::algebra::CscMatrix;
+    use clarabel::solver::{
+        DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    };
+    use nalgebra::Matrix3;
+
+    /// The QP with the torque limits on the first move only, by Clarabel: the reference
+    /// the fast path and the projection are held to.
+    fn first_move_qp(mpc: &Mpc, f: &[DVector<f64>; 3], map: &TorqueMap) -> Option<Vector3<f64>> {
+        let n = mpc.s.steps;
         let nv = 3 * n;
-        // Variables ordered axis-major: x = [a_x(0..n), a_y(0..n), a_z(0..n)].
         let mut p = DMatrix::<f64>::zeros(nv, nv);
         for ax in 0..3 {
-            p.view_mut((ax * n, ax * n), (n, n)).copy_from(&self.h);
+            p.view_mut((ax * n, ax * n), (n, n)).copy_from(&mpc.h);
         }
-        // The cost is tiny in SI units (entries of H about dt^4); scale it to order 1 so
-        // the solver's tolerances mean something. The minimizer does not change.
-        let scale = 1.0 / self.h.amax();
+        let scale = 1.0 / mpc.h.amax();
         p *= scale;
         let q: Vec<f64> = (0..3)
             .flat_map(|ax| f[ax].iter().map(|v| v * scale).collect::<Vec<_>>())
             .collect();
-        let (a, b) = torque_limits(map, &self.s.tau_max, moves, nv, |k, ax| ax * n + k);
+        let (a, b) = torque_limits(map, &mpc.s.tau_max, 1, nv, |k, ax| ax * n + k);
         let pc = CscMatrix::from(p.row_iter()).to_triu();
         let ac = CscMatrix::from(a.row_iter());
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
-            .max_iter(100)
             .build()
             .ok()?;
         let mut solver =
-            DefaultSolver::new(&pc, &q, &ac, &b, &[NonnegativeConeT(6 * moves)], settings).ok()?;
+            DefaultSolver::new(&pc, &q, &ac, &b, &[NonnegativeConeT(6)], settings).ok()?;
         solver.solve();
         match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {
@@ -402,169 +583,6 @@ impl Mpc {
             _ => None,
         }
     }
-}
-
-/// The first move when only it is constrained. Eliminating the later moves (for a
-/// given first move a0 the best ones are linear in a0) leaves, per axis,
-/// h0/2 (a0 - a_u)^2 + const with h0 = H00 - H01 H11^-1 H10 the same on every axis and
-/// a_u the unconstrained first move. So the answer is the Euclidean projection of a_u
-/// onto {a : |A a + b| <= tau_max}. In torque coordinates (tau = A a + b) that is the
-/// box |tau_j| <= tau_max_j under the metric G = (A A^T)^-1: a strictly convex QP in
-/// three variables whose optimum lies on exactly one face of the box. Each of the 27
-/// faces (every joint free, at its lower or at its upper limit) has a closed-form
-/// minimizer; the feasible one of least cost is the optimum. Exact and deterministic,
-/// no iterations, no allocation. None only when A is singular.
-fn project(map: &TorqueMap, a_u: &Vector3<f64>, tau_max: &[f64; 3]) -> Option<Vector3<f64>> {
-    let a_inv = map.a.try_inverse()?;
-    let g = a_inv.transpose() * a_inv;
-    let t_u = map.torque(a_u);
-    let cost = |t: &Vector3<f64>| {
-        let d = t - t_u;
-        d.dot(&(g * d))
-    };
-    let mut best: Option<(f64, Vector3<f64>)> = None;
-    for code in 0..27usize {
-        // Per joint: 0 free, 1 at -tau_max, 2 at +tau_max.
-        let side = [code % 3, code / 3 % 3, code / 9];
-        let mut t = t_u;
-        let free: Vec3Set = Vec3Set::from_fn(|j| side[j] == 0);
-        for j in 0..3 {
-            match side[j] {
-                1 => t[j] = -tau_max[j],
-                2 => t[j] = tau_max[j],
-                _ => {}
-            }
-        }
-        // Free joints: minimize (t - t_u)^T G (t - t_u) with the fixed ones fixed:
-        // G_UU (t_U - t_u,U) = -G_UF (t_F - t_u,F).
-        let d = t - t_u;
-        let rhs = |i: usize| -> f64 {
-            -(0..3)
-                .filter(|&k| !free.has(k))
-                .map(|k| g[(i, k)] * d[k])
-                .sum::<f64>()
-        };
-        let u = free.members();
-        match u.len() {
-            0 => {}
-            1 => t[u[0]] = t_u[u[0]] + rhs(u[0]) / g[(u[0], u[0])],
-            2 => {
-                let (i, k) = (u[0], u[1]);
-                let m = nalgebra::Matrix2::new(g[(i, i)], g[(i, k)], g[(k, i)], g[(k, k)]);
-                let x = m.try_inverse()? * nalgebra::Vector2::new(rhs(i), rhs(k));
-                t[i] = t_u[i] + x[0];
-                t[k] = t_u[k] + x[1];
-            }
-            _ => continue, // all free: the unconstrained optimum, infeasible here
-        }
-        let tol = 1e-12;
-        if (0..3).any(|j| t[j].abs() > tau_max[j] * (1.0 + tol)) {
-            continue;
-        }
-        let c = cost(&t);
-        if best.is_none_or(|(bc, _)| c < bc) {
-            best = Some((c, t));
-        }
-    }
-    let (_, t) = best?;
-    Some(a_inv * (t - map.b))
-}
-
-/// A subset of the three joints (the free ones of a face), without allocating.
-#[derive(Clone, Copy)]
-struct Vec3Set([bool; 3]);
-
-impl Vec3Set {
-    fn from_fn(f: impl Fn(usize) -> bool) -> Self {
-        Vec3Set([f(0), f(1), f(2)])
-    }
-    fn has(&self, j: usize) -> bool {
-        self.0[j]
-    }
-    /// The members in order (at most three), as a fixed-capacity list.
-    fn members(&self) -> Members {
-        let mut m = Members {
-            idx: [0; 3],
-            len: 0,
-        };
-        for j in 0..3 {
-            if self.0[j] {
-                m.idx[m.len] = j;
-                m.len += 1;
-            }
-        }
-        m
-    }
-}
-
-struct Members {
-    idx: [usize; 3],
-    len: usize,
-}
-
-impl Members {
-    fn len(&self) -> usize {
-        self.len
-    }
-}
-
-impl std::ops::Index<usize> for Members {
-    type Output = usize;
-    fn index(&self, i: usize) -> &usize {
-        &self.idx[..self.len][i]
-    }
-}
-
-/// The rows A a_k + b <= tau_max and -(A a_k + b) <= tau_max for moves k < `moves`,
-/// as (matrix, right-hand side) over `vars` variables; `col(k, axis)` places a_k.
-fn torque_limits(
-    map: &TorqueMap,
-    tau_max: &[f64; 3],
-    moves: usize,
-    vars: usize,
-    col: impl Fn(usize, usize) -> usize,
-) -> (DMatrix<f64>, Vec<f64>) {
-    let mut a = DMatrix::<f64>::zeros(6 * moves, vars);
-    let mut b = vec![0.0; 6 * moves];
-    for k in 0..moves {
-        for j in 0..3 {
-            for ax in 0..3 {
-                a[(6 * k + j, col(k, ax))] = map.a[(j, ax)];
-                a[(6 * k + 3 + j, col(k, ax))] = -map.a[(j, ax)];
-            }
-            b[6 * k + j] = tau_max[j] - map.b[j];
-            b[6 * k + 3 + j] = tau_max[j] + map.b[j];
-        }
-    }
-    (a, b)
-}
-
-/// Scale `acc` towards the gravity-and-bias torque until the torque fits the limits.
-fn scale_into(map: &TorqueMap, acc: &Vector3<f64>, tau_max: &[f64; 3]) -> Vector3<f64> {
-    let mut lo: f64 = 0.0;
-    let mut hi: f64 = 1.0;
-    let fits = |s: f64| {
-        let t = map.torque(&(acc * s));
-        (0..3).all(|j| t[j].abs() <= tau_max[j])
-    };
-    if fits(1.0) {
-        return *acc;
-    }
-    for _ in 0..40 {
-        let mid = 0.5 * (lo + hi);
-        if fits(mid) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    acc * lo
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::Matrix3;
 
     /// A torque map of a unit-mass point robot with no bias: tau = a.
     fn unit_map() -> TorqueMap {
@@ -663,7 +681,7 @@ mod tests {
         assert_eq!(out.status, MpcStatus::Unconstrained);
         mpc.reset();
         let f = [0, 1, 2].map(|i| mpc.gradient(p[i], v[i], &r[i], 0.0));
-        let qp = mpc.solve_qp(&f, &map, 1).expect("solved");
+        let qp = first_move_qp(&mpc, &f, &map).expect("solved");
         assert!(
             (qp - out.acc).norm() < 1e-6 * (1.0 + out.acc.norm()),
             "{qp} vs {}",
@@ -829,7 +847,7 @@ mod tests {
             Vector3::new(0.0, 0.05, 0.0),
         );
         let f = [0, 1, 2].map(|i| mpc.gradient(p[i], v[i], &r[i], 0.0));
-        let full = mpc.solve_qp(&f, &map, 1).unwrap();
+        let full = first_move_qp(&mpc, &f, &map).unwrap();
         let out = mpc.solve(&p, &v, &r, &map);
         assert_eq!(out.status, MpcStatus::Constrained);
         // The 60-variable QP is solved to about 1e-5 relative, the 3-variable one tighter.
@@ -837,6 +855,232 @@ mod tests {
             (out.acc - full).norm() < 1e-4 * full.norm(),
             "{} vs {full}",
             out.acc
+        );
+    }
+
+    fn horizon(s: MpcSettings) -> MpcSettings {
+        MpcSettings {
+            constraints: Constraints::Horizon,
+            ..s
+        }
+    }
+
+    /// A frame of the PHANToM at `q` (nominal link lengths).
+    fn frame(q: Vector3<f64>) -> JointFrame {
+        let l = plant::params::Inertial::PHANTOM_1_5A;
+        JointFrame {
+            q,
+            tip: plant::kinematics::forward(l.l1, l.l2, &q),
+            j_inv: plant::kinematics::jacobian(l.l1, l.l2, &q)
+                .try_inverse()
+                .unwrap(),
+        }
+    }
+
+    /// The joint path the last solve plans, linearized as the constraints are.
+    fn planned_path(
+        mpc: &Mpc,
+        fr: &JointFrame,
+        p: Vector3<f64>,
+        v: Vector3<f64>,
+    ) -> Vec<Vector3<f64>> {
+        let dt = mpc.s.dt;
+        let (mut p, mut v) = (p, v);
+        mpc.moves()
+            .iter()
+            .map(|a| {
+                let a = Vector3::from(*a);
+                p += v * dt + a * (0.5 * dt * dt);
+                v += a * dt;
+                fr.q + fr.j_inv * (p - fr.tip)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn constraint_names_round_trip_and_others_are_refused() {
+        for (c, name) in Constraints::ALL {
+            assert_eq!(Constraints::parse(name), Ok(c));
+            assert_eq!(c.name(), name);
+        }
+        assert!(Constraints::parse("all").is_err());
+        assert!(Mpc::new(MpcSettings {
+            joints: JointLimits {
+                margin: 0.5,
+                ..JointLimits::default()
+            },
+            ..Default::default()
+        })
+        .is_err());
+    }
+
+    #[test]
+    fn over_the_horizon_with_no_limit_reached_the_answer_is_the_unconstrained_one() {
+        let s = MpcSettings {
+            tau_max: [1e3; 3],
+            ..MpcSettings::default()
+        };
+        let r = reference(|ax, t: f64| 0.001 * (t * 10.0 + ax as f64).sin(), &s, 0.0);
+        let (p, v) = (Vector3::new(0.0005, 0.0, 0.0), Vector3::zeros());
+        let fr = frame(Vector3::new(0.1, 0.3, 0.2));
+        let mut first = Mpc::new(s).unwrap();
+        let mut over = Mpc::new(horizon(s)).unwrap();
+        let a = first.solve(&p, &v, &r, &unit_map());
+        let b = over.solve_at(
+            &(p + fr.tip),
+            &v,
+            &shift(&r, &fr.tip),
+            &unit_map(),
+            Some(&fr),
+        );
+        assert_eq!(a.status, MpcStatus::Unconstrained);
+        assert_eq!(b.status, MpcStatus::Unconstrained);
+        assert!(
+            (a.acc - b.acc).norm() < 1e-9 * a.acc.norm(),
+            "{} vs {}",
+            a.acc,
+            b.acc
+        );
+    }
+
+    /// `r` moved by `by` (the tip's position in the robot frame).
+    fn shift(r: &[Vec<f64>; 3], by: &Vector3<f64>) -> [Vec<f64>; 3] {
+        [0, 1, 2].map(|ax| r[ax].iter().map(|x| x + by[ax]).collect())
+    }
+
+    #[test]
+    fn the_torque_limits_hold_at_every_move_and_equal_the_dense_qp() {
+        // A far reference and tight, coupled limits: every move of the plan is limited.
+        let (s, _, map) = tight();
+        let mut mpc = Mpc::new(horizon(s)).unwrap();
+        let r = reference(|ax, _| 0.01 * (ax as f64 + 1.0), &s, 0.0);
+        let (p, v) = (Vector3::zeros(), Vector3::zeros());
+        let out = mpc.solve(&p, &v, &r, &map);
+        assert_eq!(out.status, MpcStatus::Constrained);
+        for a in mpc.moves() {
+            let tau = map.torque(&Vector3::from(*a));
+            assert!((0..3).all(|j| tau[j].abs() <= 0.5 * (1.0 + 1e-6)), "{tau}");
+        }
+        // The same QP written densely (torque rows only) gives the same optimum: the same
+        // cost to 1e-6 and the same first move (the last moves barely change the cost).
+        let n = s.steps;
+        let f = [0, 1, 2].map(|i| mpc.gradient(p[i], v[i], &r[i], 0.0));
+        let dense = dense_torque_qp(&mpc, &f, &map).unwrap();
+        let dense = [0, 1, 2].map(|ax| DVector::from_column_slice(&dense[ax * n..(ax + 1) * n]));
+        let plan = [0, 1, 2].map(|ax| DVector::from_iterator(n, mpc.moves().iter().map(|a| a[ax])));
+        let (c_plan, c_dense) = (mpc.cost(&plan, &f), mpc.cost(&dense, &f));
+        assert!(
+            (c_plan - c_dense).abs() <= 1e-6 * c_dense.abs(),
+            "{c_plan} vs {c_dense}"
+        );
+        let d0 = Vector3::new(dense[0][0], dense[1][0], dense[2][0]);
+        assert!(
+            (out.acc - d0).norm() < 1e-4 * d0.norm(),
+            "{} vs {d0}",
+            out.acc
+        );
+        // And a second solve from another state reuses the set-up solver.
+        let out2 = mpc.solve(&Vector3::new(0.002, 0.0, 0.0), &v, &r, &map);
+        assert_eq!(out2.status, MpcStatus::Constrained);
+    }
+
+    /// Every move's torque limits as one dense Clarabel QP (the moves, axis-major).
+    fn dense_torque_qp(mpc: &Mpc, f: &[DVector<f64>; 3], map: &TorqueMap) -> Option<Vec<f64>> {
+        let n = mpc.s.steps;
+        let nv = 3 * n;
+        let mut p = DMatrix::<f64>::zeros(nv, nv);
+        for ax in 0..3 {
+            p.view_mut((ax * n, ax * n), (n, n)).copy_from(&mpc.h);
+        }
+        let scale = 1.0 / mpc.h.amax();
+        p *= scale;
+        let q: Vec<f64> = (0..3)
+            .flat_map(|ax| f[ax].iter().map(|v| v * scale).collect::<Vec<_>>())
+            .collect();
+        let (a, b) = torque_limits(map, &mpc.s.tau_max, n, nv, |k, ax| ax * n + k);
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .build()
+            .ok()?;
+        let mut solver = DefaultSolver::new(
+            &CscMatrix::from(p.row_iter()).to_triu(),
+            &q,
+            &CscMatrix::from(a.row_iter()),
+            &b,
+            &[NonnegativeConeT(6 * n)],
+            settings,
+        )
+        .ok()?;
+        solver.solve();
+        Some(solver.solution.x.clone())
+    }
+
+    #[test]
+    fn the_planned_joint_path_keeps_off_the_stops_where_the_first_move_alone_does_not() {
+        // The arm near its q2 lower stop (-0.35 rad) and a reference beyond it: q2 falls
+        // as the tip goes down (y), so a reference 3 cm lower pulls q2 past the stop.
+        let s = MpcSettings::default();
+        let q = Vector3::new(0.0, -0.25, 0.1);
+        let fr = frame(q);
+        let (p, v) = (fr.tip, Vector3::zeros());
+        let r = [0, 1, 2].map(|ax| {
+            (1..=s.steps)
+                .map(|_| fr.tip[ax] - if ax == 1 { 0.03 } else { 0.0 })
+                .collect::<Vec<_>>()
+        });
+        let map = TorqueMap {
+            a: Matrix3::identity() * 0.01,
+            b: Vector3::zeros(),
+        };
+        let lim = s.joints;
+        let mut first = Mpc::new(s).unwrap();
+        first.solve_at(&p, &v, &r, &map, Some(&fr));
+        let worst = |path: &[Vector3<f64>]| path.iter().map(|q| q[1]).fold(f64::INFINITY, f64::min);
+        let free = worst(&planned_path(&first, &fr, p, v));
+        assert!(
+            free < lim.q_min[1],
+            "the unconstrained plan reaches q2 = {free}"
+        );
+        let mut over = Mpc::new(horizon(s)).unwrap();
+        let out = over.solve_at(&p, &v, &r, &map, Some(&fr));
+        assert_eq!(out.status, MpcStatus::Constrained);
+        let path = planned_path(&over, &fr, p, v);
+        let bound = lim.q_min[1] + lim.margin;
+        assert!(
+            worst(&path) >= bound - 1e-6,
+            "q2 = {} against {bound}",
+            worst(&path)
+        );
+        // It still goes as far towards the reference as the bound lets it.
+        assert!(worst(&path) < bound + 1e-3, "q2 = {}", worst(&path));
+    }
+
+    #[test]
+    fn past_the_margin_already_the_plan_leads_back_instead_of_failing() {
+        // q2 inside the margin zone, moving towards the stop: no plan meets the bound at
+        // the first lead, the slacks take it, and the plan turns back.
+        let s = horizon(MpcSettings::default());
+        let lim = s.joints;
+        let q = Vector3::new(0.0, lim.q_min[1] + 0.2 * lim.margin, 0.1);
+        let fr = frame(q);
+        let v = Vector3::new(0.0, -0.1, 0.0);
+        let r = [0, 1, 2].map(|ax| vec![fr.tip[ax]; s.steps]);
+        let map = TorqueMap {
+            a: Matrix3::identity() * 0.01,
+            b: Vector3::zeros(),
+        };
+        let mut mpc = Mpc::new(s).unwrap();
+        let out = mpc.solve_at(&fr.tip, &v, &r, &map, Some(&fr));
+        assert_eq!(out.status, MpcStatus::Constrained);
+        let path = planned_path(&mpc, &fr, fr.tip, v);
+        // Never onto the stop, and back within a tenth of the margin by the end.
+        let low = path.iter().map(|q| q[1]).fold(f64::INFINITY, f64::min);
+        assert!(low > lim.q_min[1], "the plan reaches q2 = {low}");
+        let last = path.last().unwrap()[1];
+        let bound = lim.q_min[1] + lim.margin;
+        assert!(
+            last >= bound - 0.1 * lim.margin,
+            "the plan ends at q2 = {last}"
         );
     }
 }
