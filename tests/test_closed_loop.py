@@ -179,3 +179,25 @@ def test_the_score_is_in_the_frame_the_user_set(tmp_path):
         assert found[ref]["rms_mm"] == pytest.approx(centred[ref]["rms_mm"], rel=0.02)
     _, said, code = run(shifted, "--center", "--param", "base[1]=10")
     assert code != 0 and "--center sets base[1..3] itself" in said
+
+
+def test_horizon_constraints_keep_the_arm_off_its_stops(tmp_path):
+    """docs/closed-loop.md, "Near the workspace's edge": the default record 70 mm below
+    the robot's origin dips past the q2 stop. With the first move alone constrained the
+    arm follows it onto the stop 0.9% of the time; with mpc_constraints = horizon the
+    predicted joint path is held inside the limits and the arm never touches a stop,
+    at the RMS the docs state."""
+    def run(mode):
+        r = subprocess.run([str(ARMC), "simulate", "--json", "--duration", "20", "--reference",
+                            "exact", "--param", "base[2]=70", "--param",
+                            f"mpc_constraints={mode}", "--out", str(tmp_path)],
+                           check=True, capture_output=True, text=True)
+        return json.loads(r.stdout)["results"][0]
+
+    first, horizon = run("first"), run("horizon")
+    assert first["stop_fraction"] == pytest.approx(0.009, abs=0.0005), first
+    assert first["rms_mm"] == pytest.approx(0.2733, abs=5e-5)
+    assert horizon["stop_fraction"] == 0.0, horizon
+    assert horizon["rms_mm"] == pytest.approx(0.2897, abs=5e-5)
+    assert horizon["constrained_fraction"] == pytest.approx(0.055, abs=0.0005)
+    assert horizon["fallback_fraction"] == 0.0

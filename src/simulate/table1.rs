@@ -33,7 +33,8 @@ pub(super) struct Summary {
     ci95: f64,
     /// The largest error of any step, mm.
     max: f64,
-    /// Simulated seconds per wall second, and the share of steps with a limit active.
+    /// Simulated seconds per wall second, and the share of the counted steps with a
+    /// limit active.
     realtime: f64,
     constrained: f64,
     /// Share of the counted steps in the fallback (the held measurement as reference).
@@ -58,7 +59,7 @@ impl Summary {
             reference: reference.to_string(),
             max: runs.iter().map(|r| r.max_mm).fold(0.0, f64::max),
             realtime: steps as f64 / rate / wall,
-            constrained: cons as f64 / steps.max(1) as f64,
+            constrained: cons as f64 / scored.max(1) as f64,
             runs,
             rms,
             mean,

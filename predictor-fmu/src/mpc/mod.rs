@@ -108,13 +108,13 @@ pub struct JointLimits {
     pub q_max: [f64; 3],
     pub q23_min: f64,
     pub q23_max: f64,
-    /// Distance kept from every stop, rad. Default 0.01 (about 2 mm at the tip). Range
+    /// Distance kept from every stop, rad. Default 0.002 (about 0.4 mm at the tip). Range
     /// [0, 0.3].
     pub margin: f64,
 }
 
 impl JointLimits {
-    pub const DEFAULT_MARGIN: f64 = 0.01;
+    pub const DEFAULT_MARGIN: f64 = 0.002;
 
     /// The limits of a plant's stops with `margin`.
     pub fn of(stops: &plant::params::Stops, margin: f64) -> Self {
