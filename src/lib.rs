@@ -8,7 +8,6 @@ pub mod figures;
 pub mod fmu_log;
 pub mod fmus;
 pub mod generate;
-pub mod guard;
 pub mod loader;
 pub mod plant_sim;
 pub mod plot;

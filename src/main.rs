@@ -153,7 +153,7 @@ fn is_broken_pipe(payload: &(dyn std::any::Any + Send)) -> bool {
 fn quiet_broken_pipe() {
     let default = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
-        if !is_broken_pipe(info.payload()) && !armc::guard::is_quiet() {
+        if !is_broken_pipe(info.payload()) && !bridge::import::is_quiet() {
             default(info)
         }
     }));

@@ -249,6 +249,13 @@ def test_hostile_inputs_to_the_cli_are_refused_not_hung_or_aborted(tmp_path):
                     [("x.so", b"")])
     r = armc("run-fmu", evil, "--stop-time", 0.002, check=False)
     assert r.returncode == 1 and "is not an identifier" in r.stderr, r.stderr
+    # The bridge server imports through the same checks, and makes one instance, before
+    # it opens a session.
+    for fmu, says in ((evil, "is not an identifier"), (empty, "cannot be used as an FMI 2.0"),
+                      (fifo_fmu, "not a regular file")):
+        r = armc("serve", "--fmu", fmu, "--seconds", 2, check=False)
+        assert r.returncode == 1 and says in r.stderr, (fmu, r.stderr)
+        assert "panicked" not in r.stderr and "backtrace" not in r.stderr, r.stderr
     bomb = tmp_path / "bomb.fmu"
     with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("modelDescription.xml", xml[:100] + " " * (70 << 20))

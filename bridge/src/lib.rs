@@ -8,6 +8,7 @@ pub mod catalog;
 #[cfg(feature = "zenoh")]
 pub mod client;
 pub mod fmu_messages;
+pub mod import;
 pub mod link;
 pub mod proxy_spec;
 #[cfg(feature = "zenoh")]

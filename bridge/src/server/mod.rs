@@ -21,7 +21,7 @@ mod worker;
 use crate::catalog::{self, Catalog, Limits, Phase, Refusal};
 use crate::session::{config, SessionOptions};
 use crate::wire::{self, Encoding, Envelope, ErrorKind, Gets, Reply, Request, Sets, Values};
-use anyhow::{anyhow, bail, Context as _, Result};
+use anyhow::{anyhow, bail, Result};
 use fmi::fmi2::import::Fmi2Import;
 use fmi::fmi2::instance::{CoSimulation, Common, InstanceCS};
 use fmi::traits::FmiImport;
@@ -242,10 +242,15 @@ fn load(opts: &ServerOptions, stats: Arc<ServerStats>) -> Result<Shared> {
             bail!("--data-dir {}: not a directory", d.display());
         }
     }
-    // A regular file only (a FIFO hung the archive reader).
-    fmi2_export::files::regular_file(&opts.fmu).map_err(|e| anyhow!("--fmu {e}"))?;
-    let import: Fmi2Import = fmi::import::from_path(&opts.fmu)
-        .with_context(|| format!("loading {}", opts.fmu.display()))?;
+    // The checks armc's masters make: a regular file (a FIFO hung the archive reader),
+    // a Co-Simulation FMU whose library is inside its archive, no importer panic.
+    let import: Fmi2Import = crate::import::checked(&opts.fmu).map_err(|e| anyhow!("--fmu {e}"))?;
+    // One instance made and freed at start: a library without the FMI functions is
+    // refused now, not at a client's first open.
+    drop(
+        crate::import::instantiate(&import, &opts.fmu, "armc-serve-probe", false)
+            .map_err(|e| anyhow!("--fmu {e}"))?,
+    );
     let catalog =
         Catalog::from_xml(&fmi2_export::docs::read_description(&opts.fmu).map_err(|e| anyhow!(e))?)
             .map_err(|e| anyhow!("{}: {e}", opts.fmu.display()))?;
