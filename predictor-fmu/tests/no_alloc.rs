@@ -133,6 +133,8 @@ fn a_control_step_allocates_nothing() {
     // again (`Timers::start_as_current`); nothing else in the step allocates.
     let (allocs, limited) = allocations_with(Kind::DEFAULT.name(), 0.32, false, 0, |s| {
         s.mpc.constraints = predictor::mpc::Constraints::Horizon;
+        // A wider margin than the default's, so that the QP runs in many counted steps.
+        s.mpc.joints.margin = 0.01;
         s.base[1] = 70.0;
     });
     assert_eq!(
