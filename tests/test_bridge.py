@@ -326,6 +326,23 @@ def test_the_latency_study_command(server, tmp_path):
     assert header.startswith("run,delay_ms,compensation")
 
 
+def test_the_latency_study_runs_at_once_to_the_same_figures(tmp_path):
+    """`armc latency --jobs 2` (jitter and loss seeded) gives every row of `--jobs 1`
+    but the measured wall time and round trip."""
+    def rows(jobs):
+        out = subprocess.run(
+            [str(ARMC), "latency", "--json", "--duration", "3", "--warmup", "1", "--delays",
+             "0,5", "--jitter", "2", "--loss", "0.05", "--jobs", str(jobs),
+             "--out", str(tmp_path / f"j{jobs}")],
+            capture_output=True, text=True, timeout=300, check=True).stdout
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "rtt")}
+                for r in json.loads(out)["rows"]]
+
+    one, two = rows(1), rows(2)
+    assert len(one) == 9 and one == two
+    assert any(r["lost"] > 0 for r in one if r["run"] == "remote-emulated")
+
+
 def test_uplink_loss_makes_the_remote_controller_miss_samples(tmp_path):
     """The emulated link loses requests too: the remote controller steps on its
     previous inputs; the count is the asked fraction and the run is no longer the

@@ -201,3 +201,27 @@ def test_horizon_constraints_keep_the_arm_off_its_stops(tmp_path):
     assert horizon["rms_mm"] == pytest.approx(0.2897, abs=5e-5)
     assert horizon["constrained_fraction"] == pytest.approx(0.055, abs=0.0005)
     assert horizon["fallback_fraction"] == 0.0
+
+
+def test_runs_at_once_give_the_figures_of_runs_one_after_another(tmp_path):
+    """`--jobs`: Table I over seeds and a sweep, its runs on two cores and on one, equal
+    to the last bit (only the wall-clock figures differ)."""
+    def run(jobs, *extra):
+        r = subprocess.run([str(ARMC), "simulate", "--json", "--seeds", "2", "--duration", "6",
+                            "--reference", "exact,rls-bank,none", "--jobs", str(jobs),
+                            "--out", str(tmp_path / f"j{jobs}"), *extra],
+                           check=True, capture_output=True, text=True)
+        return [{k: v for k, v in x.items() if k not in ("wall_s", "realtime_factor")}
+                for x in json.loads(r.stdout)["results"]]
+
+    assert run(1) == run(2)
+    sweep = []
+    for jobs in (1, 2):
+        out = tmp_path / f"s{jobs}"
+        subprocess.run([str(ARMC), "simulate", "--duration", "6", "--reference", "exact,rls-bank",
+                        "--sweep-param", "effort=1e-9,4.5e-8", "--jobs", str(jobs),
+                        "--out", str(out)], check=True, capture_output=True)
+        sweep.append((out / "closed_loop_effort.csv").read_text())
+    assert sweep[0] == sweep[1] and len(sweep[0].splitlines()) == 3
+    r = subprocess.run([str(ARMC), "simulate", "--jobs", "0"], capture_output=True, text=True)
+    assert r.returncode != 0 and "--jobs 0: must be in [1, 256]" in r.stderr

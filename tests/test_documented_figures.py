@@ -87,7 +87,7 @@ def test_table_one(tmp_path, source, title):
 
 @pytest.fixture(scope="module")
 def ten_seeds(tmp_path_factory):
-    """`simulate --seeds 10 --json` (about 90 s): every reference on ten records."""
+    """`simulate --seeds 10 --json` (about 45 s on two cores): every reference on ten records."""
     return run_json("simulate", "--json", "--seeds", "10", "--out",
                     tmp_path_factory.mktemp("seeds"))
 

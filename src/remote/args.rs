@@ -141,4 +141,17 @@ pub struct LatencyArgs {
     /// Print JSON instead of a table
     #[arg(long)]
     pub json: bool,
+    /// Runs at once (each its own FMU instances, the remote ones their own instance on
+    /// the server): the same figures as one at a time; the real-time runs go alone,
+    /// after. Default: one per core. Range [1, 256]
+    #[arg(long)]
+    pub jobs: Option<usize>,
+}
+
+impl LatencyArgs {
+    /// Runs at once: `--jobs`, or one per core.
+    pub fn jobs(&self) -> usize {
+        self.jobs
+            .unwrap_or_else(crate::simulate::parallel::default_jobs)
+    }
 }

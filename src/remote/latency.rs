@@ -7,12 +7,17 @@ use super::table::{write_outputs, LatencyRow, COUNTERS};
 use crate::proxy_fmu::ProxyEndpoint;
 use crate::simulate::{run_loop_with, LoopOptions, LoopResult};
 use anyhow::{anyhow, bail, Context as _, Result};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
     // Every setting before any run (a --delays 201 ran every local loop first and was
     // refused at the first remote one).
     let f = fmi2_export::variable::format_real;
+    if let Some(j) = a.jobs {
+        if !(1..=256).contains(&j) {
+            bail!("--jobs {j}: must be in [1, 256]");
+        }
+    }
     if !(a.warmup.is_finite() && (0.0..=3600.0).contains(&a.warmup)) {
         bail!("--warmup {}: must be in [0, 3600] s", f(a.warmup));
     }
@@ -96,8 +101,8 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             a.warmup
         );
     }
-    // Progress on stderr: the full study is about 25 closed loops of `duration` each
-    // (about 10 minutes with the defaults on this project's 2-core machine).
+    // Progress on stderr: the study is 3 + 3 per delay closed loops of `duration`
+    // each (and two in real time), a few minutes in all.
     let total = 3 + 3 * delays.len() as u64 + if a.realtime { 2 } else { 0 };
     let bar = indicatif::ProgressBar::new(total);
     bar.set_style(
@@ -145,24 +150,54 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             compensation,
             result,
         };
-    let mut rows = vec![
-        row(
+    // Every run but the real-time ones is a job; they go on all cores at once (each its
+    // own FMU instances, the remote ones their own server-side instance), the figures
+    // those of one run after another.
+    struct Job {
+        run: &'static str,
+        delay_ms: f64,
+        compensation: &'static str,
+        fmu: PathBuf,
+        reference: String,
+        params: Vec<(String, String)>,
+        what: String,
+    }
+    let job = |run, delay_ms, compensation, fmu: &Path, reference: &str, params, what: &str| Job {
+        run,
+        delay_ms,
+        compensation,
+        fmu: fmu.to_path_buf(),
+        reference: reference.to_string(),
+        params,
+        what: what.to_string(),
+    };
+    let mut jobs = vec![
+        job(
             "local",
             0.0,
             "none",
-            run(&ctrl, &a.reference, vec![], false)?,
+            &ctrl,
+            &a.reference,
+            vec![],
+            "the local run",
         ),
-        row(
+        job(
             "local-exact",
             0.0,
             "none",
-            run(&ctrl, "exact", vec![], false)?,
+            &ctrl,
+            "exact",
+            vec![],
+            "the local exact run",
         ),
-        row(
+        job(
             "remote-lockstep",
             0.0,
             "none",
-            run(&proxy, &a.reference, vec![], false).context("the remote lock-step run")?,
+            &proxy,
+            &a.reference,
+            vec![],
+            "the remote lock-step run",
         ),
     ];
     let p = |n: &str, v: String| (format!("bridge.{n}"), v);
@@ -181,12 +216,28 @@ pub fn latency(a: &LatencyArgs) -> Result<Vec<LatencyRow>> {
             if comp == "predict" {
                 params.push(("latency".into(), format!("{}", d / 1000.0)));
             }
-            let r = run(&proxy, &a.reference, params, false)
-                .with_context(|| format!("the remote run at {d} ms"))?;
-            rows.push(row("remote-emulated", d, comp, r));
+            let what = format!("the remote run at {d} ms");
+            jobs.push(job(
+                "remote-emulated",
+                d,
+                comp,
+                &proxy,
+                &a.reference,
+                params,
+                &what,
+            ));
         }
     }
+    let results = crate::simulate::parallel::map(&jobs, a.jobs(), |j| {
+        run(&j.fmu, &j.reference, j.params.clone(), false).context(j.what.clone())
+    })?;
+    let mut rows: Vec<LatencyRow> = jobs
+        .iter()
+        .zip(results)
+        .map(|(j, r)| row(j.run, j.delay_ms, j.compensation, r))
+        .collect();
     if a.realtime {
+        // Paced against the wall clock: one at a time, after the others.
         for comp in ["none", "plan"] {
             let params = vec![
                 p("mode", "2".into()),

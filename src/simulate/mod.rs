@@ -9,6 +9,7 @@
 
 mod frame;
 mod master;
+pub(crate) mod parallel;
 mod studies;
 mod table1;
 mod trajectory;
@@ -90,6 +91,11 @@ pub struct SimulateArgs {
     /// F's name with _REFERENCE before its extension
     #[arg(long, value_name = "F")]
     pub trajectory: Option<PathBuf>,
+    /// Runs at once (Table I's references and records, the sweeps' points), each on
+    /// its own FMU instances: the same figures as one at a time. Default: one per core.
+    /// Range [1, 256]
+    #[arg(long)]
+    pub jobs: Option<usize>,
 }
 
 /// Parse `--param NAME=VALUE` items.
@@ -165,7 +171,19 @@ pub(crate) fn loop_record(path: &Path) -> Result<Record> {
     })
 }
 
+impl SimulateArgs {
+    /// Runs at once: `--jobs`, or one per core.
+    pub(crate) fn jobs(&self) -> usize {
+        self.jobs.unwrap_or_else(parallel::default_jobs)
+    }
+}
+
 pub fn run(a: &SimulateArgs) -> Result<()> {
+    if let Some(j) = a.jobs {
+        if !(1..=256).contains(&j) {
+            bail!("--jobs {j}: must be in [1, 256]");
+        }
+    }
     // Every clash and range before anything is read or written (a refused --truth with
     // --seeds had already written the seeds' records over OUT/records/).
     if a.seeds.is_some() && (a.sweep_factor.is_some() || a.sweep_param.is_some() || a.figure8) {
@@ -291,27 +309,35 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         .and_then(|spec| spec.split_once('='))
         .map(|(n, _)| n.trim());
     refuse_params_that_act_on_nothing(params.iter().map(|(n, _)| n.as_str()).chain(swept), &refs)?;
+    let jobs: Vec<(&str, &Record)> = refs
+        .iter()
+        .flat_map(|r| recs.iter().map(move |rec| (*r, rec)))
+        .collect();
+    let mut runs = parallel::map(&jobs, a.jobs(), |(r, rec)| {
+        let opt = LoopOptions {
+            params: params.clone(),
+            at_end: Some(at_end),
+            truth: truth.clone(),
+            trace: a.trajectory.is_some(),
+            ..LoopOptions::default()
+        };
+        run_loop_with(
+            &plant, &ctrl, &rec.data, &rec.path, r, a.warmup, duration, opt,
+        )
+    })?
+    .into_iter();
     let mut rows = Vec::new();
     for r in &refs {
-        let mut per = Vec::new();
-        for rec in &recs {
-            let opt = LoopOptions {
-                params: params.clone(),
-                at_end: Some(at_end),
-                truth: truth.clone(),
-                trace: a.trajectory.is_some(),
-                ..LoopOptions::default()
-            };
-            let mut run = run_loop_with(
-                &plant, &ctrl, &rec.data, &rec.path, r, a.warmup, duration, opt,
-            )?;
-            if let Some(f) = &a.trajectory {
-                let path = trajectory::path_for(f, r, refs.len());
-                trajectory::write(&path, &run.trace)?;
-                eprintln!("wrote {} ({} steps, {r})", path.display(), run.trace.len());
-                run.trace = Vec::new();
-            }
-            per.push(run);
+        let mut per: Vec<LoopResult> = runs.by_ref().take(recs.len()).collect();
+        if let Some(f) = &a.trajectory {
+            let path = trajectory::path_for(f, r, refs.len());
+            trajectory::write(&path, &per[0].trace)?;
+            eprintln!(
+                "wrote {} ({} steps, {r})",
+                path.display(),
+                per[0].trace.len()
+            );
+            per[0].trace = Vec::new();
         }
         rows.push(Summary::of(r, per, recs[0].data.sample_rate));
     }

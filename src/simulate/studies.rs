@@ -50,18 +50,23 @@ pub(super) fn sweep_param(
         &format!("Closed loop: RMS end-effector error (mm) against {name}"),
         &colrefs,
     );
-    for (text, x) in &values {
+    let jobs: Vec<(&String, &str)> = values
+        .iter()
+        .flat_map(|(text, _)| refs.iter().map(move |r| (text, *r)))
+        .collect();
+    let rms = super::parallel::map(&jobs, a.jobs(), |(text, r)| {
+        let mut p = params.to_vec();
+        p.retain(|(n, _)| n != name);
+        p.push((name.to_string(), (*text).clone()));
+        let opt = LoopOptions {
+            params: p,
+            ..LoopOptions::default()
+        };
+        Ok(run_loop_with(plant, ctrl, data, &a.data, r, a.warmup, duration, opt)?.rms_mm)
+    })?;
+    for ((_, x), per) in values.iter().zip(rms.chunks(refs.len())) {
         let mut row = vec![*x];
-        for r in refs {
-            let mut p = params.to_vec();
-            p.retain(|(n, _)| n != name);
-            p.push((name.to_string(), text.clone()));
-            let opt = LoopOptions {
-                params: p,
-                ..LoopOptions::default()
-            };
-            row.push(run_loop_with(plant, ctrl, data, &a.data, r, a.warmup, duration, opt)?.rms_mm);
-        }
+        row.extend_from_slice(per);
         t.rows.push(row);
     }
     std::fs::create_dir_all(&a.out)
@@ -143,17 +148,20 @@ pub(super) fn sweep(
         "Closed loop: RMS end-effector error (mm) against the predictor's downsampling factor (rls-correlated, its history in seconds at every rate)",
         &["factor", "rate_hz", "rms_mm", "max_mm"],
     );
-    for f in factors {
-        let limit = predictor::limits::FACTOR;
-        if !(f >= 1 && limit.contains(f as usize)) {
-            bail!("--sweep-factor {f}: must be in {}", limit.text());
-        }
+    let limit = predictor::limits::FACTOR;
+    if let Some(f) = factors
+        .iter()
+        .find(|&&f| !(f >= 1 && limit.contains(f as usize)))
+    {
+        bail!("--sweep-factor {f}: must be in {}", limit.text());
+    }
+    let runs = super::parallel::map(&factors, a.jobs(), |&f| {
         let opt = LoopOptions {
             factor: Some(f),
             params: params.to_vec(),
             ..LoopOptions::default()
         };
-        let r = run_loop_with(
+        run_loop_with(
             plant,
             ctrl,
             data,
@@ -162,10 +170,12 @@ pub(super) fn sweep(
             a.warmup,
             duration,
             opt,
-        )?;
+        )
+    })?;
+    for (f, r) in factors.iter().zip(&runs) {
         t.rows.push(vec![
-            f as f64,
-            data.sample_rate / f as f64,
+            *f as f64,
+            data.sample_rate / *f as f64,
             r.rms_mm,
             r.max_mm,
         ]);
@@ -240,7 +250,8 @@ pub(super) fn figure8(
             opt.clone(),
         )
     };
-    let (ex, pr) = (run("exact")?, run(predictor)?);
+    let mut both = super::parallel::map(&["exact", predictor], a.jobs(), |r| run(r))?;
+    let (pr, ex) = (both.pop().expect("two runs"), both.pop().expect("two runs"));
     let (t0, t1) = (FIG8_START, FIG8_END);
     let mut s = [Vec::new(), Vec::new(), Vec::new()];
     let scored = |r: &&super::TraceRow| r.scored;
