@@ -9,9 +9,10 @@ use clarabel::solver::{
 };
 use nalgebra::Matrix3;
 
-/// The QP with the torque limits on the first move only, by Clarabel: the reference
-/// the fast path and the projection are held to.
-fn first_move_qp(mpc: &Mpc, f: &[DVector<f64>; 3], map: &TorqueMap) -> Option<Vector3<f64>> {
+/// The QP with the torque limits on the first `moves` moves, written densely and solved
+/// by Clarabel: the moves, axis-major (3 x steps). The reference the fast path, the
+/// projection and the horizon QP are held to.
+fn dense_qp(mpc: &Mpc, f: &[DVector<f64>; 3], map: &TorqueMap, moves: usize) -> Option<Vec<f64>> {
     let n = mpc.s.steps;
     let nv = 3 * n;
     let mut p = DMatrix::<f64>::zeros(nv, nv);
@@ -23,22 +24,32 @@ fn first_move_qp(mpc: &Mpc, f: &[DVector<f64>; 3], map: &TorqueMap) -> Option<Ve
     let q: Vec<f64> = (0..3)
         .flat_map(|ax| f[ax].iter().map(|v| v * scale).collect::<Vec<_>>())
         .collect();
-    let (a, b) = torque_limits(map, &mpc.s.tau_max, 1, nv, |k, ax| ax * n + k);
-    let pc = CscMatrix::from(p.row_iter()).to_triu();
-    let ac = CscMatrix::from(a.row_iter());
+    let (a, b) = torque_limits(map, &mpc.s.tau_max, moves, nv, |k, ax| ax * n + k);
     let settings = DefaultSettingsBuilder::default()
         .verbose(false)
         .build()
         .ok()?;
-    let mut solver = DefaultSolver::new(&pc, &q, &ac, &b, &[NonnegativeConeT(6)], settings).ok()?;
+    let mut solver = DefaultSolver::new(
+        &CscMatrix::from(p.row_iter()).to_triu(),
+        &q,
+        &CscMatrix::from(a.row_iter()),
+        &b,
+        &[NonnegativeConeT(6 * moves)],
+        settings,
+    )
+    .ok()?;
     solver.solve();
-    match solver.solution.status {
-        SolverStatus::Solved | SolverStatus::AlmostSolved => {
-            let x = &solver.solution.x;
-            Some(Vector3::new(x[0], x[n], x[2 * n]))
-        }
-        _ => None,
-    }
+    matches!(
+        solver.solution.status,
+        SolverStatus::Solved | SolverStatus::AlmostSolved
+    )
+    .then(|| solver.solution.x.clone())
+}
+
+/// The first move of [`dense_qp`] with only it constrained.
+fn first_move_qp(mpc: &Mpc, f: &[DVector<f64>; 3], map: &TorqueMap) -> Option<Vector3<f64>> {
+    let n = mpc.s.steps;
+    dense_qp(mpc, f, map, 1).map(|x| Vector3::new(x[0], x[n], x[2 * n]))
 }
 
 /// A torque map of a unit-mass point robot with no bias: tau = a.
@@ -415,7 +426,7 @@ fn the_torque_limits_hold_at_every_move_and_equal_the_dense_qp() {
     // cost to 1e-6 and the same first move (the last moves barely change the cost).
     let n = s.steps;
     let f = [0, 1, 2].map(|i| mpc.gradient(p[i], v[i], &r[i], 0.0));
-    let dense = dense_torque_qp(&mpc, &f, &map).unwrap();
+    let dense = dense_qp(&mpc, &f, &map, n).unwrap();
     let dense = [0, 1, 2].map(|ax| DVector::from_column_slice(&dense[ax * n..(ax + 1) * n]));
     let plan = [0, 1, 2].map(|ax| DVector::from_iterator(n, mpc.moves().iter().map(|a| a[ax])));
     let (c_plan, c_dense) = (mpc.cost(&plan, &f), mpc.cost(&dense, &f));
@@ -432,37 +443,6 @@ fn the_torque_limits_hold_at_every_move_and_equal_the_dense_qp() {
     // And a second solve from another state reuses the set-up solver.
     let out2 = mpc.solve(&Vector3::new(0.002, 0.0, 0.0), &v, &r, &map);
     assert_eq!(out2.status, MpcStatus::Constrained);
-}
-
-/// Every move's torque limits as one dense Clarabel QP (the moves, axis-major).
-fn dense_torque_qp(mpc: &Mpc, f: &[DVector<f64>; 3], map: &TorqueMap) -> Option<Vec<f64>> {
-    let n = mpc.s.steps;
-    let nv = 3 * n;
-    let mut p = DMatrix::<f64>::zeros(nv, nv);
-    for ax in 0..3 {
-        p.view_mut((ax * n, ax * n), (n, n)).copy_from(&mpc.h);
-    }
-    let scale = 1.0 / mpc.h.amax();
-    p *= scale;
-    let q: Vec<f64> = (0..3)
-        .flat_map(|ax| f[ax].iter().map(|v| v * scale).collect::<Vec<_>>())
-        .collect();
-    let (a, b) = torque_limits(map, &mpc.s.tau_max, n, nv, |k, ax| ax * n + k);
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .build()
-        .ok()?;
-    let mut solver = DefaultSolver::new(
-        &CscMatrix::from(p.row_iter()).to_triu(),
-        &q,
-        &CscMatrix::from(a.row_iter()),
-        &b,
-        &[NonnegativeConeT(6 * n)],
-        settings,
-    )
-    .ok()?;
-    solver.solve();
-    Some(solver.solution.x.clone())
 }
 
 #[test]
