@@ -79,6 +79,30 @@ def test_bad_parameters_are_refused(ctrl):
     fmu.freeInstance()
 
 
+def test_mpc_constraints_are_a_name_the_fmu_knows(ctrl):
+    """`mpc_constraints` takes first or horizon; another name is refused when the
+    controller is built, with a logged reason, and joint_margin outside [0, 0.3] at set."""
+    fmu, vr, log = make(ctrl, "ctrl-constraints")
+    fmu.setupExperiment()
+    fmu.enterInitializationMode()
+    assert fmu.getString([vr["mpc_constraints"]]) == [b"first"]
+    with pytest.raises(FMICallException):
+        fmu.setReal([vr["joint_margin"]], [0.5])
+    fmu.setString([vr["mpc_constraints"]], ["all"])
+    with pytest.raises(FMICallException):
+        fmu.exitInitializationMode()
+    assert 'mpc_constraints = "all": expected first or horizon' in log.text(), log.text()
+    fmu.freeInstance()
+    fmu, vr, _ = make(ctrl, "ctrl-horizon")
+    fmu.setupExperiment()
+    fmu.enterInitializationMode()
+    fmu.setString([vr["mpc_constraints"]], ["horizon"])
+    fmu.setReal([vr["step"]], [H])
+    fmu.exitInitializationMode()
+    drive(fmu, vr, 0, 20)
+    fmu.freeInstance()
+
+
 def test_the_published_torque_plan_starts_with_tau(ctrl):
     """tau_plan[k,i] is the MPC's plan (what a plant behind a delayed link plays by
     age): its first element is tau itself, the later ones differ as the plan moves."""
