@@ -453,15 +453,10 @@ impl Mpc {
         };
         let status = match self.s.constraints {
             Constraints::First if fits(&w.a, 0) => MpcStatus::Unconstrained,
-            Constraints::First => {
-                let a_u = first(&w.a);
-                let (acc, status) = match project(map, &a_u, &self.s.tau_max) {
-                    Some(acc) => (acc, MpcStatus::Constrained),
-                    None => (scale_into(map, &a_u, &self.s.tau_max), MpcStatus::Fallback),
-                };
-                (0..3).for_each(|i| w.a[i][0] = acc[i]);
-                status
+            Constraints::First if constrain_first(map, &self.s.tau_max, &mut w.a) => {
+                MpcStatus::Constrained
             }
+            Constraints::First => MpcStatus::Fallback,
             Constraints::Horizon
                 if (0..n).all(|k| fits(&w.a, k))
                     && joints.is_none_or(|fr| self.path_keeps(fr, p, v, &w.a)) =>
@@ -499,10 +494,7 @@ impl Mpc {
                 if solved {
                     MpcStatus::Constrained
                 } else {
-                    let a_u = first(&w.a);
-                    let acc = project(map, &a_u, &self.s.tau_max)
-                        .unwrap_or_else(|| scale_into(map, &a_u, &self.s.tau_max));
-                    (0..3).for_each(|i| w.a[i][0] = acc[i]);
+                    constrain_first(map, &self.s.tau_max, &mut w.a);
                     MpcStatus::Fallback
                 }
             }
@@ -539,6 +531,18 @@ impl Mpc {
             self.s.joints.keep(&(fr.q + fr.j_inv * (p - fr.tip)))
         })
     }
+}
+
+/// Put the first move of `a` inside the torque limits: its projection onto the torque
+/// box, or (A singular) the move scaled into the limits. Whether it was projected.
+fn constrain_first(map: &TorqueMap, tau_max: &[f64; 3], a: &mut [Vec<f64>; 3]) -> bool {
+    let a_u = Vector3::new(a[0][0], a[1][0], a[2][0]);
+    let (acc, projected) = match project(map, &a_u, tau_max) {
+        Some(acc) => (acc, true),
+        None => (scale_into(map, &a_u, tau_max), false),
+    };
+    (0..3).for_each(|i| a[i][0] = acc[i]);
+    projected
 }
 
 #[cfg(test)]
